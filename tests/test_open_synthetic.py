@@ -39,8 +39,16 @@ def test_window_shapes_and_init_frame(batch):
 def test_targets_are_mutually_consistent(batch):
     b = to_torch(batch, "cpu")
     # world trajectory = roll-out of the ego-frame velocities with the previous root (spec §4.2)
-    rolled = roll_out(b["root_world"], rot6d_to_matrix(b["init_root"]), b["vel"])
+    rolled = roll_out(b["root_world"], rot6d_to_matrix(b["init_root_true"]), b["vel"])
     assert torch.allclose(rolled, b["trans_world"], atol=1e-4)
+    # the init frame's world root is built as the solver builds it: the (noisy) camera-frame init
+    # root turned into the world by the first camera rotation (blind windows: the truth)
+    y = torch.diag(torch.tensor([1.0, -1.0, -1.0]))
+    blind = b["blind"]
+    solver_root = y @ b["cam_R_init"].transpose(-1, -2) @ rot6d_to_matrix(b["init_pose"][:, 0])
+    assert torch.allclose(rot6d_to_matrix(b["init_root"])[~blind], solver_root[~blind], atol=1e-5)
+    assert torch.allclose(b["init_root"][blind], b["init_root_true"][blind])
+    assert (~blind).any() and not torch.allclose(b["init_root"][~blind], b["init_root_true"][~blind])
     # camera-frame root = camera rotation · world root (y-up world)
     y = torch.diag(torch.tensor([1.0, -1.0, -1.0]))
     assert torch.allclose(b["cam_R"] @ y @ b["root_world"], b["pose_cam"][:, :, 0], atol=1e-5)

@@ -30,8 +30,10 @@ sees and what it should predict:
    world trajectory, soft contact labels (spec §7).
 
 The initialisation frame is either the truth with noise (the body pose rotated per joint by
-N(0, 0.1 rad), the root by N(0, 0.15 rad), 3D joints ±2 cm) or, with probability ``blind_init``,
-the "blind" initialisation the solver's first pass uses (see ``open_model.blind_init``).
+N(0, 0.1 rad), the root by N(0, 0.15 rad), 3D joints ±2 cm; the world root of that frame is the
+noisy camera-frame root turned into the world by the first camera rotation, as the solver's second
+pass builds it) or, with probability ``blind_init``, the "blind" initialisation the solver's first
+pass uses (see ``open_model.blind_init``).
 """
 from __future__ import annotations
 
@@ -323,11 +325,15 @@ def synthesize(motion: dict, rng: np.random.Generator, settings: SyntheticSettin
     kp3d = coco_cam - pel_cam[:, None]
 
     init_pose, init_kp3d, blind = _init_frame(rng, pose_cam[0], kp3d[0], settings)
+    # The world root of the initialisation frame as the solver builds it: the (noisy) camera-frame
+    # root turned into the world by the first camera rotation. Blind windows keep the truth (the
+    # solver's blind pass uses only the encoder's and the motion decoder's first-frame outputs).
+    init_root = root_down[0] if blind else Y_DOWN @ R[0].T @ init_pose[0]
     rest = motion.get("rest_joints") if rest_joints is None else rest_joints
     out = {
         "x": x[1:], "mask": mask[1:], "kp2d": kp2d[1:], "bbox": bbox[1:],
         "init_kp": np.concatenate((init_kp3d.reshape(-1), x[0])), "init_pose": _rot6d(init_pose),
-        "init_root": _rot6d(root_down[0]), "blind": np.array(blind),
+        "init_root": _rot6d(init_root), "init_root_true": _rot6d(root_down[0]), "blind": np.array(blind),
         "cam_angvel": _angvel(R[:-1], R[1:]), "focal": np.array(f), "res": np.array([W, H], float),
         "K": K, "cam_R": R[1:], "cam_t": tvec[1:], "cam_R_init": R[0],
         "pose_cam": pose_cam[1:], "kp3d": kp3d[1:], "joints_cam": joints_cam[1:] - pel_cam[1:, None],

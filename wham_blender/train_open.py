@@ -189,6 +189,7 @@ def train(seed: int, config: TrainConfig, out_dir: str | Path, data_dir: str | P
         sched.step()
         if step % config.log_every == 0 or step == 1:
             row = {"step": step, "loss": float(total.detach()), **{k: round(float(v.detach()), 5) for k, v in terms.items()},
+                   "vel_zero": round(float(2 * b["vel"].abs().mean()), 5),  # the vel term of predicting 0
                    "minutes": round((time.time() - started) / 60, 2)}
             history.append(row)
             log(json.dumps(row))
