@@ -91,3 +91,30 @@ def test_blender_batch_form_through_the_bpy_module(baked, tmp_path):
     """)
     _run(["-c", code], tmp_path)
     assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == ["sample.blend", "sample.fbx", "sample.glb"]
+
+
+def test_default_model_bakes_a_walk_like_the_true_one(baked):
+    """The sample is a CMU walk rendered with its exact truth (samples/sample_truth.npz): the
+    default model's capture must travel about as far, stay upright, alternate its feet and keep
+    the body close to the truth (metrics after the paper's alignments)."""
+    import numpy as np
+
+    from bench.footage_metrics import motion_errors
+    from wham_blender.results import load
+
+    truth_file = REPO / "samples" / "sample_truth.npz"
+    if not truth_file.is_file():
+        pytest.skip("samples/sample_truth.npz is not in this checkout")
+    solved, truth = load(baked / "sample.npz"), load(truth_file)
+    person = max(solved.persons.values(), key=lambda p: p.n_frames)
+    true = truth.persons[0]
+    ids = person.frame_ids
+    true_travel = np.linalg.norm(true.trans_world[ids[-1]] - true.trans_world[ids[0]])
+    travel = np.linalg.norm(person.trans_world[-1] - person.trans_world[0])
+    assert true_travel > 3.0 and 0.7 * true_travel < travel < 1.4 * true_travel
+    assert np.mean(person.pose_world[:, 0, 1, 1]) > 0.9            # pelvis up-axis stays vertical
+    left, right = person.contact[:, :2].max(1) > 0.5, person.contact[:, 2:].max(1) > 0.5
+    assert 0.2 < left.mean() < 0.95 and 0.2 < right.mean() < 0.95  # each foot both plants and swings
+    assert (left != right).mean() > 0.2                            # ... and they alternate
+    errors = motion_errors(person, true)
+    assert errors["PA-MPJPE"] < 120.0 and errors["RTE"] < 20.0 and errors["WA-MPJPE100"] < 250.0
