@@ -7,7 +7,7 @@ import torch
 from conftest import shared_path
 
 from wham_blender import cmu_retarget, keypoints, synthetic
-from wham_blender.open_model import Kinematics, angvel_6d, full_to_weak_camera, roll_out, rot6d_to_matrix, \
+from wham_blender.open_model import Kinematics, angvel_6d, camera_rotations, full_to_weak_camera, roll_out, rot6d_to_matrix, \
     weak_to_full_translation
 from wham_blender.train_open import to_torch
 
@@ -41,14 +41,16 @@ def test_targets_are_mutually_consistent(batch):
     # world trajectory = roll-out of the ego-frame velocities with the previous root (spec §4.2)
     rolled = roll_out(b["root_world"], rot6d_to_matrix(b["init_root_true"]), b["vel"])
     assert torch.allclose(rolled, b["trans_world"], atol=1e-4)
-    # the init frame's world root is built as the solver builds it: the (noisy) camera-frame init
-    # root turned into the world by the first camera rotation (blind windows: the truth)
+    # the init frame's world root is built as the solver builds it: the camera-frame init root
+    # (noisy truth or the blind guess) turned into the world by the first camera rotation
     y = torch.diag(torch.tensor([1.0, -1.0, -1.0]))
-    blind = b["blind"]
     solver_root = y @ b["cam_R_init"].transpose(-1, -2) @ rot6d_to_matrix(b["init_pose"][:, 0])
-    assert torch.allclose(rot6d_to_matrix(b["init_root"])[~blind], solver_root[~blind], atol=1e-5)
-    assert torch.allclose(b["init_root"][blind], b["init_root_true"][blind])
-    assert (~blind).any() and not torch.allclose(b["init_root"][~blind], b["init_root_true"][~blind])
+    assert torch.allclose(rot6d_to_matrix(b["init_root"]), solver_root, atol=1e-5)
+    assert not torch.allclose(b["init_root"], b["init_root_true"])
+    # with the true camera-frame root and the angular velocity, the camera implies the true world root
+    w2c = camera_rotations(b["cam_R_init"] @ y, b["cam_angvel"])
+    assert torch.allclose(w2c, b["cam_R"] @ y, atol=1e-4)
+    assert torch.allclose(w2c.transpose(-1, -2) @ b["pose_cam"][:, :, 0], b["root_world"], atol=1e-4)
     # camera-frame root = camera rotation · world root (y-up world)
     y = torch.diag(torch.tensor([1.0, -1.0, -1.0]))
     assert torch.allclose(b["cam_R"] @ y @ b["root_world"], b["pose_cam"][:, :, 0], atol=1e-5)

@@ -55,6 +55,12 @@ class OpenWhamConfig:
     # is added to the fed-back previous root (a residual), which is much easier to learn from
     # little data; the shipped config says which one the weights use.
     root_residual: bool = False
+    # True: the residual base is instead the world root the camera implies — the motion decoder's
+    # camera-frame root turned into the world by the camera rotation, which is the init frame's
+    # (from init_root and the init pose) carried forward by the fed angular velocity. The
+    # decoder then learns only a correction of what geometry already gives (overrides
+    # root_residual).
+    root_from_camera: bool = False
 
     @property
     def d_context(self) -> int:
@@ -223,12 +229,21 @@ class TrajectoryDecoder(nn.Module):
         self.regressor = Regressor(d + 12, (3, 6), d, cfg.n_layers, cfg.lstm_dropout)
         self.residual = cfg.root_residual
 
-    def forward(self, ctx: torch.Tensor, init_root: torch.Tensor, cam_angvel: torch.Tensor):
+    def forward(self, ctx: torch.Tensor, init_root: torch.Tensor, cam_angvel: torch.Tensor,
+                base: torch.Tensor | None = None):
+        """ctx (B, F, d), init_root (B, 6), cam_angvel (B, F, 6) → velocities (B, F, 3), roots (B, F, 6).
+
+        ``base`` (B, F, 6): when given, each root is base_t + the decoder's output (the
+        camera-implied root, see ``OpenWhamConfig.root_from_camera``).
+        """
         prev, state = init_root, self.regressor.initial_state(ctx.shape[0], ctx)
         vels, roots = [], []
         for t in range(ctx.shape[1]):
             (vel, root), _, state = self.regressor.step(torch.cat((ctx[:, t], prev, cam_angvel[:, t]), -1), state)
-            prev = prev + root if self.residual else root
+            if base is not None:
+                prev = base[:, t] + root
+            else:
+                prev = prev + root if self.residual else root
             vels.append(vel)
             roots.append(prev)
         return torch.stack(vels, 1), torch.stack(roots, 1)
@@ -272,6 +287,17 @@ class TrajectoryRefiner(nn.Module):
 
 
 # ----------------------------------------------------------------------------- trajectory math
+def camera_rotations(init_world_to_cam: torch.Tensor, cam_angvel: torch.Tensor, scale: float = 30.0) -> torch.Tensor:
+    """World-to-camera rotations (B, F, 3, 3) from the init frame's (B, 3, 3) and the angular
+    velocity (B, F, 6) of :func:`angvel_6d` (entry t encodes R_{t−1} R_tᵀ, so R_t = relᵀ R_{t−1})."""
+    rel = rot6d_to_matrix(cam_angvel / scale + cam_angvel.new_tensor(IDENTITY_6D))
+    R, out = init_world_to_cam, []
+    for t in range(cam_angvel.shape[1]):
+        R = rel[:, t].transpose(-1, -2) @ R
+        out.append(R)
+    return torch.stack(out, 1)
+
+
 def roll_out(root_mats: torch.Tensor, init_root: torch.Tensor, vel: torch.Tensor) -> torch.Tensor:
     """trans_t = Σ_{i≤t} Γ_{i−1} v_i (spec §4.2); root_mats (B, F, 3, 3), init (B, 3, 3), vel (B, F, 3)."""
     prev = torch.cat((init_root[:, None], root_mats[:, :-1]), 1)
@@ -359,14 +385,20 @@ class OpenWham(nn.Module):
         x = torch.cat((kp.reshape(B, F, -1), x[..., N_COCO * 2:]), -1)
 
         kp3d, ctx = self.motion_encoder(x, init_kp)
-        vel0, root6d0 = self.trajectory_decoder(ctx, init_root, cam_angvel)
         pose6d, cam, contact = self.motion_decoder(ctx, init_pose)
-
         pose = rot6d_to_matrix(pose6d)                       # (B, F, 24, 3, 3)
+        init_R = rot6d_to_matrix(init_root)
+        base = None
+        if self.cfg.root_from_camera:
+            # y-down world → camera at the init frame: Γc Γwᵀ of the init frame, then carried on
+            init_w2c = rot6d_to_matrix(init_pose[:, 0]) @ init_R.transpose(-1, -2)
+            w2c = camera_rotations(init_w2c, cam_angvel)
+            base = matrix_to_6d(w2c.transpose(-1, -2) @ pose[:, :, 0])
+        vel0, root6d0 = self.trajectory_decoder(ctx, init_root, cam_angvel, base)
+
         joints_cam, sites_cam, _ = self.kinematics(pose)     # pelvis-centred, camera orientation
         trans_cam = weak_to_full_translation(cam, bbox, focal, res)
 
-        init_R = rot6d_to_matrix(init_root)
         root0 = rot6d_to_matrix(root6d0)
         cam_to_world = root0 @ pose[:, :, 0].transpose(-1, -2)      # Γw Γcᵀ
         feet_w_local = (cam_to_world[:, :, None] @ sites_cam[..., None])[..., 0]

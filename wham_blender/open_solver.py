@@ -161,9 +161,9 @@ def run_network(model: OpenWham, x: np.ndarray, mask: np.ndarray, bbox: np.ndarr
     t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=dev)[None]  # noqa: E731
     R = torch.as_tensor(R_track, dtype=torch.float32)
     if use_angvel:
+        # entry t: frame t−1 → t; frame 0 is its own initialisation frame, so its entry is the
+        # identity (0), which also starts the camera-implied world root at the init root exactly
         av = angvel_6d(torch.cat((R[:1], R[:-1])), R)
-        if F > 1:
-            av[0] = av[1]
     else:
         av = torch.zeros(F, 6)
     av = av.to(dev)[None]

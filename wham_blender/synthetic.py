@@ -30,10 +30,10 @@ sees and what it should predict:
    world trajectory, soft contact labels (spec §7).
 
 The initialisation frame is either the truth with noise (the body pose rotated per joint by
-N(0, 0.1 rad), the root by N(0, 0.15 rad), 3D joints ±2 cm; the world root of that frame is the
-noisy camera-frame root turned into the world by the first camera rotation, as the solver's second
-pass builds it) or, with probability ``blind_init``, the "blind" initialisation the solver's first
-pass uses (see ``open_model.blind_init``).
+N(0, 0.1 rad), the root by N(0, 0.15 rad), 3D joints ±2 cm) or, with probability ``blind_init``,
+the "blind" initialisation the solver's first pass uses (see ``open_model.blind_init``). Either
+way the world root of that frame is its camera-frame root turned into the world by the first
+camera rotation, as the solver builds it.
 """
 from __future__ import annotations
 
@@ -325,10 +325,10 @@ def synthesize(motion: dict, rng: np.random.Generator, settings: SyntheticSettin
     kp3d = coco_cam - pel_cam[:, None]
 
     init_pose, init_kp3d, blind = _init_frame(rng, pose_cam[0], kp3d[0], settings)
-    # The world root of the initialisation frame as the solver builds it: the (noisy) camera-frame
-    # root turned into the world by the first camera rotation. Blind windows keep the truth (the
-    # solver's blind pass uses only the encoder's and the motion decoder's first-frame outputs).
-    init_root = root_down[0] if blind else Y_DOWN @ R[0].T @ init_pose[0]
+    # The world root of the initialisation frame as the solver builds it: the camera-frame init
+    # root (noisy truth, or the blind guess facing the camera) turned into the world by the first
+    # camera rotation, so Γc Γwᵀ of the init frame is that camera rotation in both cases.
+    init_root = Y_DOWN @ R[0].T @ init_pose[0]
     rest = motion.get("rest_joints") if rest_joints is None else rest_joints
     out = {
         "x": x[1:], "mask": mask[1:], "kp2d": kp2d[1:], "bbox": bbox[1:],

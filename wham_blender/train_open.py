@@ -70,7 +70,7 @@ class TrainConfig:
 
 
 LOSS_WEIGHTS = {"kp3d": 10.0, "pose": 2.0, "joints": 10.0, "cam": 1.0, "contact": 1.0,
-                "root": 2.0, "vel": 30.0, "traj": 1.0}
+                "root": 2.0, "vel": 30.0, "traj": 1.0, "vel_l2": 0.0}
 
 
 # ------------------------------------------------------------------------------------ data
@@ -115,6 +115,9 @@ def losses(model: OpenWham, out: dict, b: dict) -> dict[str, torch.Tensor]:
     cam_err = (out["cam"] - cam_gt).abs()
     root_err = ((out["root_world"] - b["root_world"]) ** 2).mean() + ((out["root_world0"] - b["root_world"]) ** 2).mean()
     vel_err = (out["vel"] - b["vel"]).abs().mean() + (out["vel0"] - b["vel"]).abs().mean()
+    # the same in squared centimetres per frame: L1 alone lets an uninformed head settle on the
+    # median velocity (≈ 0 on a corpus with many near-still windows), L2 on the mean
+    vel_l2 = (((out["vel"] - b["vel"]) * 100.0) ** 2).mean() + (((out["vel0"] - b["vel"]) * 100.0) ** 2).mean()
     return {
         "kp3d": (out["kp3d"] - b["kp3d"]).norm(dim=-1).mean(),
         "pose": ((out["pose"] - b["pose_cam"]) ** 2).mean(),
@@ -124,6 +127,7 @@ def losses(model: OpenWham, out: dict, b: dict) -> dict[str, torch.Tensor]:
         "root": root_err,
         "vel": vel_err,
         "traj": (out["trans_world"] - b["trans_world"]).norm(dim=-1).mean(),
+        "vel_l2": vel_l2,
     }
 
 
