@@ -95,6 +95,30 @@ def test_forward_shapes_and_blind_init():
     assert all(torch.isfinite(v).all() for v in out.values())
 
 
+def test_camera_implied_world_root(sampler):
+    """root_from_camera: with the decoder's correction at zero, the world root is exactly the
+    motion decoder's camera-frame root turned into the world by the camera the angular velocity
+    integrates to (from the init frame's Γc Γwᵀ), so the network implies the fed camera."""
+    torch.manual_seed(0)
+    model = OpenWham(OpenWhamConfig(**{**TINY.to_dict(), "root_from_camera": True})).eval()
+    head = model.trajectory_decoder.regressor.declayer1
+    torch.nn.init.zeros_(head.weight)
+    torch.nn.init.zeros_(head.bias)
+    b = to_torch(sampler.batch(np.random.default_rng(1), 3), "cpu")
+    with torch.no_grad():
+        out = forward_batch(model, b)
+    y = torch.diag(torch.tensor([1.0, -1.0, -1.0]))
+    w2c = b["cam_R"] @ y                                     # the true y-down world → camera
+    implied = out["pose"][:, :, 0] @ out["root_world0"].transpose(-1, -2)
+    assert torch.allclose(implied, w2c, atol=1e-4)
+    # a static camera (angular velocity 0) keeps the init frame's camera
+    b["cam_angvel"] = torch.zeros_like(b["cam_angvel"])
+    with torch.no_grad():
+        out = forward_batch(model, b)
+    implied = out["pose"][:, :, 0] @ out["root_world0"].transpose(-1, -2)
+    assert torch.allclose(implied, (b["cam_R_init"] @ y)[:, None].expand_as(implied), atol=1e-4)
+
+
 def test_a_few_training_steps_reduce_the_loss(sampler):
     torch.manual_seed(0)
     model = OpenWham(TINY)
