@@ -13,7 +13,11 @@ learned trajectory refiner. Differences from the faithful network, all on purpos
   (:func:`wham_blender.skeleton.default_rest_joints`) through a torch forward kinematics, and the
   heel/toe points are the skeleton's sites;
 - the body centre is the pelvis joint (the results contract's ``trans_cam``), not the COCO hip
-  midpoint.
+  midpoint;
+- with ``root_from_camera`` (the shipped config) the trajectory decoder's root head predicts a
+  correction of the world root the camera implies (camera-frame root turned into the world by
+  the init camera carried forward by the angular velocity, :func:`camera_rotations`) instead of
+  the world root itself.
 
 Frames: the camera frame is OpenCV; the network's world frame is WHAM's **y-down** gravity frame
 (multiply by ``Y_DOWN = diag(1, -1, -1)`` to get the y-up results world). Root velocities are per
