@@ -291,6 +291,31 @@ def test_capture_path_uses_the_default_solver_and_records_it(motion, tmp_path):
         assert np.linalg.norm(person.joints_world - truth["joints_world"], axis=-1).mean() < 0.08
 
 
+def test_the_open_model_can_be_chosen_explicitly_and_is_recorded(motion, tmp_path):
+    from wham_blender import pipeline
+    from wham_blender.camera_motion import CameraMotion
+    from wham_blender.errors import InputError
+    from wham_blender.tracking import Tracks
+    from wham_blender.video import VideoInfo
+
+    with pytest.raises(InputError, match="solver 'smpl'"):
+        pipeline.CaptureSettings(solver="smpl").validated()
+    if not pipeline.open_model_available():
+        pytest.skip("the open WHAM weights are not in this checkout")
+    n = motion.n_frames
+    cam_R = camera_path(n)
+    track, _ = synthesize(motion, cam_R)
+    camera = CameraMotion(cam_R=cam_R @ pipeline.FLIP_YZ, cam_angvel=np.zeros((n, 6)), source="static",
+                          intrinsics=K, fps=30.0)
+    info = VideoInfo(path=str(tmp_path / "clip.mp4"), fps=30.0, n_frames=n, width=1280, height=720,
+                     timestamps=np.arange(n) / 30.0)
+    settings = pipeline.CaptureSettings(solver="open_wham").validated()
+    out = pipeline.run_solve(tmp_path / "clip.mp4", Tracks(info, {3: track}, {}), camera, settings)
+    person = results.load(out.save(tmp_path / "r.npz")).persons[3]
+    assert out.info["solver"] == "open_wham" and out.info["settings"]["solver"] == "open_wham"
+    assert person.model == "open_wham" and len(person.weights_sha256) == 64
+
+
 def test_track_gaps_are_gaps_in_time(motion):
     cam_R = camera_path(motion.n_frames)
     track, truth = synthesize(motion, cam_R, seed=4)

@@ -48,6 +48,8 @@ def _add_capture_options(p: argparse.ArgumentParser, camera: bool = True, solve:
         p.add_argument("--person", default="subject", help="'subject' (default), 'all', or track ids like 1,4")
         p.add_argument("--smpl", default="", help="SMPL model folder (SMPL_NEUTRAL.pkl + WHAM regressors)")
         p.add_argument("--checkpoint", default="", help="official WHAM checkpoint (.pth.tar); default: open model")
+        p.add_argument("--solver", default="", choices=("", "baseline", "open_wham"),
+                       help="open solver without a checkpoint (default: the benchmark's winner)")
         p.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
         p.add_argument("--no-flip-test", action="store_true", help="turn the flip test off for the WHAM checkpoint")
         p.add_argument("--hmr2", default="", help="HMR2.0 checkpoint (hmr2a.ckpt) for image features and initialisation")
@@ -64,7 +66,7 @@ def _settings(args):
         camera=get("camera", "auto"), gyro_path=get("gyro", ""), gyro_offset=get("gyro_offset"),
         gyro_orientation=get("gyro_orientation", ""), gyro_units=get("gyro_units", ""),
         estimate_focal=get("estimate_focal", False), segment_people=get("segment_people", False), person=get("person", "subject"),
-        smpl_dir=get("smpl", ""), checkpoint=get("checkpoint", ""), device=get("device", "cpu"),
+        smpl_dir=get("smpl", ""), checkpoint=get("checkpoint", ""), solver=get("solver", ""), device=get("device", "cpu"),
         flip_test=False if get("no_flip_test", False) else None, focal_px=get("focal"),
         focal_mm=get("focal_mm"), sensor_mm=get("sensor_mm"), fov_deg=get("fov"),
         onnx_detector=get("onnx_detector", ""), min_track_frames=get("min_track_frames", 30),

@@ -38,6 +38,7 @@ class CaptureSettings:
     person: str = "subject"         # "subject" (longest/largest track), "all", or ids "3" / "1,4"
     smpl_dir: str = ""              # folder with the SMPL neutral model and WHAM's regressors
     checkpoint: str = ""            # official WHAM checkpoint; "" = the open default model
+    solver: str = ""                # without a checkpoint: "" = the default, "baseline" or "open_wham"
     hmr2_checkpoint: str = ""       # hmr2a.ckpt: image features + first-frame init (official path)
     vitpose_checkpoint: str = ""    # vitpose-h-multi-coco.pth: official 2D keypoints
     yolo_weights: str = ""          # yolov8x.pt: official person boxes (needs ultralytics)
@@ -66,6 +67,11 @@ class CaptureSettings:
             raise InputError("camera mode 'gyro' needs a gyro log (--gyro FILE)")
         if self.gyro_path and not Path(self.gyro_path).is_file():
             raise MissingAssetError(f"gyro log not found: {self.gyro_path}")
+        if self.solver not in OPEN_SOLVERS:
+            raise InputError(f"solver '{self.solver}' is not one of {', '.join(repr(x) for x in OPEN_SOLVERS)}")
+        if self.solver == "open_wham" and not open_model_available():
+            raise MissingAssetError("solver 'open_wham' needs wham_blender/models/open_wham.pt (shipped with the "
+                                    "add-on; restore it from the repository)")
         if self.checkpoint and not Path(self.checkpoint).is_file():
             raise MissingAssetError(f"WHAM checkpoint not found: {self.checkpoint}")
         if self.checkpoint and not self.smpl_dir:
@@ -216,6 +222,8 @@ def open_model_available() -> bool:
             and (Path(__file__).parent / "models" / "open_wham.pt").is_file())
 
 
+OPEN_SOLVERS = ("", "baseline", "open_wham")  # "" = default_solver()
+
 # The accuracy benchmark (bench/accuracy.py, README) decides the default: the baseline wins on
 # PA-MPJPE, MPJPE and WA-MPJPE100 against the open WHAM weights shipped so far.
 _OPEN_MODEL_IS_DEFAULT = False
@@ -232,7 +240,7 @@ def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSet
     ids = select_track_ids(tracks, settings.person)
     info = tracks.video
     cam_R = np.einsum("tij,jk->tik", np.asarray(camera.cam_R, dtype=np.float64), FLIP_YZ)
-    solver = "wham" if settings.checkpoint else default_solver()
+    solver = "wham" if settings.checkpoint else (settings.solver or default_solver())
     persons: dict[int, PersonResult] = {}
     wham = features = None
     if solver == "wham":  # load the checkpoint and body model once per capture
