@@ -265,7 +265,8 @@ def test_tilted_world_still_finds_contacts(motion):
     assert np.abs(diff - np.median(diff)).max() < 0.015 and abs(np.median(diff)) < 0.03
 
 
-def test_capture_path_uses_the_default_solver_and_records_it(motion, tmp_path):
+def _stage_inputs(motion, tmp_path):
+    """A synthetic walk as the pipeline's solve stage receives it: (tracks, camera, cam_R, truth)."""
     from wham_blender import pipeline
     from wham_blender.camera_motion import CameraMotion
     from wham_blender.tracking import Tracks
@@ -279,9 +280,16 @@ def test_capture_path_uses_the_default_solver_and_records_it(motion, tmp_path):
                           intrinsics=K, fps=30.0)
     info = VideoInfo(path=str(tmp_path / "clip.mp4"), fps=30.0, n_frames=n, width=1280, height=720,
                      timestamps=np.arange(n) / 30.0)
+    return Tracks(info, {3: track}, {}), camera, cam_R, truth
+
+
+def test_capture_path_uses_the_default_solver_and_records_it(motion, tmp_path):
+    from wham_blender import pipeline
+
+    tracks, camera, cam_R, truth = _stage_inputs(motion, tmp_path)
     settings = pipeline.CaptureSettings()
     assert not settings.checkpoint
-    out = pipeline.run_solve(tmp_path / "clip.mp4", Tracks(info, {3: track}, {}), camera, settings)
+    out = pipeline.run_solve(tmp_path / "clip.mp4", tracks, camera, settings)
     solver = pipeline.default_solver()
     assert out.info["solver"] == solver
     person = results.load(out.save(tmp_path / "r.npz")).persons[3]
@@ -293,24 +301,15 @@ def test_capture_path_uses_the_default_solver_and_records_it(motion, tmp_path):
 
 def test_the_open_model_can_be_chosen_explicitly_and_is_recorded(motion, tmp_path):
     from wham_blender import pipeline
-    from wham_blender.camera_motion import CameraMotion
     from wham_blender.errors import InputError
-    from wham_blender.tracking import Tracks
-    from wham_blender.video import VideoInfo
 
     with pytest.raises(InputError, match="solver 'smpl'"):
         pipeline.CaptureSettings(solver="smpl").validated()
     if not pipeline.open_model_available():
         pytest.skip("the open WHAM weights are not in this checkout")
-    n = motion.n_frames
-    cam_R = camera_path(n)
-    track, _ = synthesize(motion, cam_R)
-    camera = CameraMotion(cam_R=cam_R @ pipeline.FLIP_YZ, cam_angvel=np.zeros((n, 6)), source="static",
-                          intrinsics=K, fps=30.0)
-    info = VideoInfo(path=str(tmp_path / "clip.mp4"), fps=30.0, n_frames=n, width=1280, height=720,
-                     timestamps=np.arange(n) / 30.0)
+    tracks, camera, _, _ = _stage_inputs(motion, tmp_path)
     settings = pipeline.CaptureSettings(solver="open_wham").validated()
-    out = pipeline.run_solve(tmp_path / "clip.mp4", Tracks(info, {3: track}, {}), camera, settings)
+    out = pipeline.run_solve(tmp_path / "clip.mp4", tracks, camera, settings)
     person = results.load(out.save(tmp_path / "r.npz")).persons[3]
     assert out.info["solver"] == "open_wham" and out.info["settings"]["solver"] == "open_wham"
     assert person.model == "open_wham" and len(person.weights_sha256) == 64
