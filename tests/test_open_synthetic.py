@@ -52,7 +52,6 @@ def test_targets_are_mutually_consistent(batch):
     assert torch.allclose(w2c, b["cam_R"] @ y, atol=1e-4)
     assert torch.allclose(w2c.transpose(-1, -2) @ b["pose_cam"][:, :, 0], b["root_world"], atol=1e-4)
     # camera-frame root = camera rotation · world root (y-up world)
-    y = torch.diag(torch.tensor([1.0, -1.0, -1.0]))
     assert torch.allclose(b["cam_R"] @ y @ b["root_world"], b["pose_cam"][:, :, 0], atol=1e-5)
     # the angular velocity is the virtual camera's, previous → current, ×30
     prev = torch.cat((b["cam_R_init"][:, None], b["cam_R"][:, :-1]), 1)

@@ -32,11 +32,11 @@ import torch
 from torch import nn
 
 from . import skeleton
+from .rotations import IDENTITY_6D, matrix_to_rotation_6d, rotation_6d_to_matrix
 
 N_COCO = 17
 IN_DIM = N_COCO * 2 + 3  # 37: normalised 2D keypoints + CLIFF-style bbox vector (spec §3.2)
 POSE_DIM = 24 * 6
-IDENTITY_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 Y_DOWN = np.diag([1.0, -1.0, -1.0])
 CONTACT_THRESHOLD = 0.5
 FOOT_VELOCITY_SCALE = 30.0
@@ -55,15 +55,11 @@ class OpenWhamConfig:
     refiner_layers: int = 2
     embed_dropout: float = 0.1
     lstm_dropout: float = 0.1
-    # False: the trajectory decoder predicts the world root absolutely (WHAM). True: its 6D output
-    # is added to the fed-back previous root (a residual), which is much easier to learn from
-    # little data; the shipped config says which one the weights use.
-    root_residual: bool = False
-    # True: the residual base is instead the world root the camera implies — the motion decoder's
-    # camera-frame root turned into the world by the camera rotation, which is the init frame's
-    # (from init_root and the init pose) carried forward by the fed angular velocity. The
-    # decoder then learns only a correction of what geometry already gives (overrides
-    # root_residual).
+    # False: the trajectory decoder predicts the world root absolutely (WHAM). True: it predicts
+    # a correction of the world root the camera implies — the motion decoder's camera-frame root
+    # turned into the world by the camera rotation, which is the init frame's (from init_root and
+    # the init pose) carried forward by the fed angular velocity; the decoder then learns only
+    # what geometry does not already give. The shipped config says which one the weights use.
     root_from_camera: bool = False
 
     @property
@@ -79,18 +75,9 @@ class OpenWhamConfig:
 
 
 # ----------------------------------------------------------------------------------- rotations
-def matrix_to_6d(R: torch.Tensor) -> torch.Tensor:
-    """(..., 3, 3) → (..., 6): the first two rows, row-major (PyTorch3D / WHAM convention)."""
-    return R[..., :2, :].reshape(*R.shape[:-2], 6)
-
-
-def rot6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
-    """(..., 6) → (..., 3, 3) by Gram–Schmidt on the two rows, third row = cross product."""
-    a1, a2 = d6[..., :3], d6[..., 3:]
-    b1 = nn.functional.normalize(a1, dim=-1)
-    b2 = nn.functional.normalize(a2 - (b1 * a2).sum(-1, keepdim=True) * b1, dim=-1)
-    b3 = torch.cross(b1, b2, dim=-1)
-    return torch.stack((b1, b2, b3), dim=-2)
+# The engine's one 6D convention (first two rows, Gram–Schmidt), under the names this module uses.
+matrix_to_6d = matrix_to_rotation_6d
+rot6d_to_matrix = rotation_6d_to_matrix
 
 
 def angvel_6d(R_prev: torch.Tensor, R_cur: torch.Tensor, scale: float = 30.0) -> torch.Tensor:
@@ -231,7 +218,6 @@ class TrajectoryDecoder(nn.Module):
         super().__init__()
         d = cfg.d_context
         self.regressor = Regressor(d + 12, (3, 6), d, cfg.n_layers, cfg.lstm_dropout)
-        self.residual = cfg.root_residual
 
     def forward(self, ctx: torch.Tensor, init_root: torch.Tensor, cam_angvel: torch.Tensor,
                 base: torch.Tensor | None = None):
@@ -244,10 +230,7 @@ class TrajectoryDecoder(nn.Module):
         vels, roots = [], []
         for t in range(ctx.shape[1]):
             (vel, root), _, state = self.regressor.step(torch.cat((ctx[:, t], prev, cam_angvel[:, t]), -1), state)
-            if base is not None:
-                prev = base[:, t] + root
-            else:
-                prev = prev + root if self.residual else root
+            prev = root if base is None else base[:, t] + root
             vels.append(vel)
             roots.append(prev)
         return torch.stack(vels, 1), torch.stack(roots, 1)
@@ -299,7 +282,7 @@ def camera_rotations(init_world_to_cam: torch.Tensor, cam_angvel: torch.Tensor, 
     for t in range(cam_angvel.shape[1]):
         R = rel[:, t].transpose(-1, -2) @ R
         out.append(R)
-    return torch.stack(out, 1)
+    return torch.stack(out, 1) if out else init_world_to_cam[:, None][:, :0]
 
 
 def roll_out(root_mats: torch.Tensor, init_root: torch.Tensor, vel: torch.Tensor) -> torch.Tensor:

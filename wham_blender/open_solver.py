@@ -37,8 +37,8 @@ from . import progress as progress_mod
 from . import skeleton
 from .errors import InputError, MissingAssetError
 from .keypoints import network_inputs
-from .open_model import (Y_DOWN, OpenWham, OpenWhamConfig, angvel_6d, blind_init, matrix_to_6d,
-                         rot6d_to_matrix)
+from .open_model import (FACING_CAMERA, Y_DOWN, OpenWham, OpenWhamConfig, angvel_6d, blind_init,
+                         camera_rotations, matrix_to_6d)
 from .results import PersonResult
 from .video import file_sha256
 
@@ -117,12 +117,9 @@ def track_rotations(cam_R, frame_ids: np.ndarray, cam_angvel=None, fps: float = 
         av = np.asarray(cam_angvel, dtype=np.float64)
         if av.ndim != 2 or av.shape[1] != 6 or frame_ids.max() >= len(av):
             raise InputError(f"cam_angvel must be (T >= {int(frame_ids.max()) + 1}, 6), got {av.shape}")
-        rel = rot6d_to_matrix(torch.from_numpy(av / fps + np.array([1.0, 0, 0, 0, 1.0, 0]))).numpy()
-        R = np.empty((len(av), 3, 3))
-        R[0] = np.eye(3)
-        for t in range(1, len(av)):
-            R[t] = rel[t - 1].T @ R[t - 1]
-        return R[frame_ids]
+        # entry t encodes R_t R_{t+1}ᵀ, i.e. the network's "previous → current" entry of frame t+1
+        later = camera_rotations(torch.eye(3, dtype=torch.float64)[None], torch.from_numpy(av[None, :-1]), fps)
+        return np.concatenate((np.eye(3)[None], later[0].numpy()))[frame_ids]
     return np.repeat(np.eye(3)[None], len(frame_ids), 0)
 
 
@@ -172,7 +169,7 @@ def run_network(model: OpenWham, x: np.ndarray, mask: np.ndarray, bbox: np.ndarr
     xt, mt, bt = t(x), torch.as_tensor(mask, device=dev)[None], t(bbox)
     kp0, pose0 = blind_init(1, device=dev)
     R0 = R_track[0] if init_R_true is None else init_R_true
-    root_guess = Y_DOWN @ R0.T @ np.diag([1.0, -1.0, -1.0])
+    root_guess = Y_DOWN @ R0.T @ FACING_CAMERA
     first = model(xt, mt, torch.cat((kp0, xt[:, 0]), -1), pose0, t(matrix_to_6d(torch.as_tensor(root_guess))),
                   av, bt, focal, res)
     init_kp = torch.cat((first["kp3d"][:, 0].reshape(1, -1), xt[:, 0]), -1)

@@ -114,10 +114,11 @@ def losses(model: OpenWham, out: dict, b: dict) -> dict[str, torch.Tensor]:
     cam_gt = full_to_weak_camera(b["trans_cam"], b["bbox"], b["focal"], b["res"])
     cam_err = (out["cam"] - cam_gt).abs()
     root_err = ((out["root_world"] - b["root_world"]) ** 2).mean() + ((out["root_world0"] - b["root_world"]) ** 2).mean()
-    vel_err = (out["vel"] - b["vel"]).abs().mean() + (out["vel0"] - b["vel"]).abs().mean()
+    vel_diffs = (out["vel"] - b["vel"], out["vel0"] - b["vel"])  # refined and rough, m/frame
+    vel_err = sum(d.abs().mean() for d in vel_diffs)
     # the same in squared centimetres per frame: L1 alone lets an uninformed head settle on the
     # median velocity (≈ 0 on a corpus with many near-still windows), L2 on the mean
-    vel_l2 = (((out["vel"] - b["vel"]) * 100.0) ** 2).mean() + (((out["vel0"] - b["vel"]) * 100.0) ** 2).mean()
+    vel_l2 = sum(((d * 100.0) ** 2).mean() for d in vel_diffs)
     return {
         "kp3d": (out["kp3d"] - b["kp3d"]).norm(dim=-1).mean(),
         "pose": ((out["pose"] - b["pose_cam"]) ** 2).mean(),
