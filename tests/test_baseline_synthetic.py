@@ -315,6 +315,24 @@ def test_the_open_model_can_be_chosen_explicitly_and_is_recorded(motion, tmp_pat
     assert person.model == "open_wham" and len(person.weights_sha256) == 64
 
 
+def test_choosing_the_open_model_without_its_weights_names_the_file(tmp_path):
+    """A checkout without models/open_wham.pt: the choice fails up front with the missing file named."""
+    import shutil
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    shutil.copytree(REPO / "wham_blender", tmp_path / "wham_blender", ignore=shutil.ignore_patterns("*.pt", "__pycache__"))
+    code = ("from wham_blender.pipeline import CaptureSettings\n"
+            "CaptureSettings(solver='open_wham').validated()")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0
+    assert "MissingAssetError" in proc.stderr and "open_wham.pt" in proc.stderr
+    assert sorted(p.name for p in (tmp_path / "wham_blender" / "models").iterdir()) == \
+        ["open_wham.json", "open_wham_train.json"]  # nothing written
+
+
 def test_track_gaps_are_gaps_in_time(motion):
     cam_R = camera_path(motion.n_frames)
     track, truth = synthesize(motion, cam_R, seed=4)
