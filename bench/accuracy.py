@@ -32,10 +32,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from wham_blender import metrics  # noqa: E402
-from wham_blender.baseline import solve_baseline  # noqa: E402
-from wham_blender.open_solver import DEFAULT_WEIGHTS, OpenSolverSettings, solve_track_open  # noqa: E402
-from wham_blender.train_open import BENCH_SEED, DEFAULT_DATA, held_out_sequences  # noqa: E402
+from wham_blender.training import metrics  # noqa: E402
+from wham_blender.solvers.baseline import solve_baseline  # noqa: E402
+from wham_blender.solvers.open_solver import DEFAULT_WEIGHTS, OpenSolverSettings, solve_track_open  # noqa: E402
+from wham_blender.training.trainer import BENCH_SEED, DEFAULT_DATA, held_out_sequences  # noqa: E402
 
 ROWS = (("baseline", "est"), ("baseline", "true"), ("open WHAM", "est"), ("open WHAM", "true"))
 CAMERA_LABEL = {"est": "estimated camera rotation", "true": "true camera rotation / angular velocity"}

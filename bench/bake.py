@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 from test_bake_data import walk_results, write_clip  # noqa: E402
 
 from wham_capture.core import armature, bake, bake_file, export, scene  # noqa: E402
-from wham_capture.wham_blender import skeleton  # noqa: E402
+from wham_capture.wham_blender.body import skeleton  # noqa: E402
 
 
 def _reset():

@@ -15,9 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from wham_blender import metrics, skeleton
+from wham_blender.training import metrics
+
+from wham_blender.body import skeleton
 from wham_blender.errors import InputError
-from wham_blender.results import PersonResult, Results
+from wham_blender.io.results import PersonResult, Results
 
 # MediaPipe Pose landmark index of each COCO-17 keypoint (nose, eyes, ears, shoulders ... ankles).
 MEDIAPIPE_TO_COCO = (0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28)

@@ -35,10 +35,10 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from test_frontend_clips import (paste_people, rendered_walker,  # noqa: E402
                                  textured_background, write_clip)
-from wham_blender.detection import (BlazePose, DetectionSettings, FrameDetector,  # noqa: E402
+from wham_blender.people.detection import (BlazePose, DetectionSettings, FrameDetector,  # noqa: E402
                                     HogPersonDetector, square_region)
-from wham_blender.tracking import ByteTracker, TrackingSettings, track_people  # noqa: E402
-from wham_blender.video import iter_frames  # noqa: E402
+from wham_blender.people.tracking import ByteTracker, TrackingSettings, track_people  # noqa: E402
+from wham_blender.io.video import iter_frames  # noqa: E402
 
 
 def one_person_frames(n: int) -> list[np.ndarray]:

@@ -26,9 +26,10 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from wham_blender.body_model import BodyModel, SMPLData, load_smpl  # noqa: E402
-from wham_blender.network import Network  # noqa: E402
-from wham_blender.weight_generator import generate_state_dict  # noqa: E402
+from wham_blender.body.lbs import BodyModel
+from wham_blender.body.smpl import SMPLData, load_smpl  # noqa: E402
+from wham_blender.solvers.network import Network  # noqa: E402
+from wham_blender.training.weight_generator import generate_state_dict  # noqa: E402
 
 SYNTHETIC_SMPL = REPO.parent / "shared" / "golden" / "smpl_synthetic.npz"
 
@@ -194,7 +195,7 @@ def matvec_ceiling_fps(net, device, repeats: int = 3) -> float:
 
 def batched_tracks(net, bm, n_tracks: int, n_frames: int, device) -> None:
     """Person-frames/s of solve_tracks_wham with the flip test (2 rows per person)."""
-    from wham_blender.wham_solver import TrackInputs, WhamSettings, solve_tracks_wham
+    from wham_blender.solvers.wham_solver import TrackInputs, WhamSettings, solve_tracks_wham
 
     rng = np.random.default_rng(1)
     tracks = [TrackInputs(x=(rng.normal(size=(n_frames, 37)) * 0.5).astype(np.float32),

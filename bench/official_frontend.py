@@ -16,8 +16,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from wham_blender.hmr2 import HMR2  # noqa: E402
-from wham_blender.vitpose import ViTPose  # noqa: E402
+from wham_blender.people.hmr2 import HMR2  # noqa: E402
+from wham_blender.people.vitpose import ViTPose  # noqa: E402
 
 
 def time_model(fn, batch: int, n: int, shape, device: str) -> float:

@@ -14,8 +14,10 @@ import sys
 import time
 from pathlib import Path
 
-from wham_blender import pipeline, results
-from wham_blender.cmu_retarget import HELD_OUT, load_cmu_motion
+from wham_blender import pipeline
+
+from wham_blender.io import results
+from wham_blender.training.retarget import HELD_OUT, load_cmu_motion
 
 from . import footage_metrics as fm
 from .render_footage import cached_render

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wham_blender import skeleton
+from wham_blender.body import skeleton
 from wham_blender.errors import MissingAssetError
 
 DM_TO_M = 0.1  # the hm08 base mesh is modelled in decimetres

@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from wham_blender import progress as progress_mod
-from wham_blender import skeleton
+from wham_blender.body import skeleton
 from wham_blender.errors import InputError, WhamError
-from wham_blender.results import Results
+from wham_blender.io.results import Results
 
 from .render_body import load_body
 from .render_camera import VARIANTS, CameraPath, camera_track, look_at
@@ -142,7 +142,7 @@ def prepare_clip(bvh: str | Path | None = None, start_s: float = 0.0, duration_s
 
 def clip_truth(clip: ClipScene, video_name: str, render_s: float = float("nan")) -> Results:
     """The truth Results (camera_source "truth") of a prepared clip."""
-    from wham_blender.camera_motion import angvel_from_rotations
+    from wham_blender.camera.motion import angvel_from_rotations
     s = clip.settings
     uv, _ = projected_vertices(clip.body, clip.fitted, clip.K, clip.cam_R, clip.cam_pos)
     person = person_truth(clip.fitted, clip.body, clip.cam_R, clip.cam_pos, clip.K, 0, uv)

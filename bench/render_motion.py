@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from wham_blender import skeleton
-from wham_blender.cmu_retarget import contact_labels, load_cmu_motion, sites_from_joints
+from wham_blender.body import skeleton
+from wham_blender.training.retarget import contact_labels, load_cmu_motion, sites_from_joints
 from wham_blender.errors import InputError
 
 from .render_body import BodyAsset, PosedBody, pose_body

@@ -14,7 +14,7 @@ import bmesh
 import numpy as np
 from mathutils import Matrix
 
-from wham_blender import skeleton
+from wham_blender.body import skeleton
 
 from .render_body import PART_NAMES, BodyAsset, PosedBody
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wham_blender.results import PersonResult
+from wham_blender.io.results import PersonResult
 
 from .render_body import BodyAsset, skin_vertices
 from .render_motion import FittedMotion

@@ -31,7 +31,10 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))
 
-from wham_blender import baseline, bvh, cmu_retarget as cr, metrics, skeleton  # noqa: E402
+from wham_blender.body import skeleton  # noqa: E402
+from wham_blender.io import bvh  # noqa: E402
+from wham_blender.solvers import baseline  # noqa: E402
+from wham_blender.training import metrics, retarget as cr  # noqa: E402
 
 CMU = REPO.parent / "shared" / "data" / "cmu"
 LIMBS = [(1, 4), (4, 7), (7, 10), (2, 5), (5, 8), (8, 11), (16, 18), (18, 20), (20, 22),
@@ -121,8 +124,8 @@ def table_baseline(names) -> None:
 def table_real() -> None:
     import cv2
 
-    from wham_blender import detection
-    from wham_blender.tracking import Track
+    from wham_blender.people import detection
+    from wham_blender.people.tracking import Track
 
     clip = REPO / "tests" / "data" / "two_people_cross.mp4"
     truth = json.loads(clip.with_suffix(".json").read_text())

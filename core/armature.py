@@ -20,7 +20,7 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-from ..wham_blender import skeleton
+from ..wham_blender.body import skeleton
 from ..wham_blender.errors import InputError, MissingAssetError
 from . import coords
 

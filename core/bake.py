@@ -19,7 +19,8 @@ import bpy
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
-from ..wham_blender import skeleton
+from ..wham_blender.body import skeleton
+from ..wham_blender.body.rotations import make_continuous, matrices_to_quaternions
 from . import coords
 
 ROOT_SMOOTHING_S = 0.1  # seconds; Gaussian σ of the root bone's travel and heading (see docs)
@@ -92,7 +93,7 @@ def root_motion(pelvis_rotation: np.ndarray, pelvis: np.ndarray, fps: float) -> 
 
 
 def _quats(rotations: np.ndarray) -> np.ndarray:
-    return coords.make_continuous(coords.matrices_to_quaternions(rotations))
+    return make_continuous(matrices_to_quaternions(rotations))
 
 
 # --- Blender side ---------------------------------------------------------------------------

@@ -14,8 +14,8 @@ import bpy
 import numpy as np
 
 from ..wham_blender import progress as progress_mod
-from ..wham_blender import results as results_mod
-from ..wham_blender import skeleton
+from ..wham_blender.io import results as results_mod
+from ..wham_blender.body import skeleton
 from ..wham_blender.errors import InputError
 from . import armature, bake, body_mesh, camera, markers
 from . import scene as scene_mod
@@ -172,7 +172,7 @@ def load_any(results_or_path, settings: BakeSettings) -> results_mod.Results:
         return results_or_path
     path = Path(results_or_path)
     if path.suffix.lower() in (".pkl", ".pt", ".pth"):
-        from ..wham_blender import foreign_results
+        from ..wham_blender.io import foreign_results
         smpl = armature.validate_smpl_dir(settings.smpl_dir)
         return foreign_results.load_foreign(path, video_path=settings.clip_path, smpl=smpl)
     results = results_mod.load(path)

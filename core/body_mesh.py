@@ -15,7 +15,7 @@ import bpy
 import numpy as np
 import trimesh
 
-from ..wham_blender import skeleton
+from ..wham_blender.body import skeleton
 from . import coords
 
 # Capsule radius per bone (metres at 1.70 m height): named by the bone's joint.

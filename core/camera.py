@@ -17,6 +17,7 @@ import bpy
 import numpy as np
 
 from ..wham_blender.errors import MissingAssetError
+from ..wham_blender.body.rotations import make_continuous, matrices_to_quaternions
 from . import bake, coords
 
 SENSOR_MM = 36.0
@@ -94,7 +95,7 @@ def create_camera(scene, collection, name: str, results, ground: float, frame_st
     collection.objects.link(obj)
     obj.rotation_mode = "QUATERNION"
     frames = np.arange(results.n_frames, dtype=np.float64) + frame_start
-    quats = coords.make_continuous(coords.matrices_to_quaternions(coords.camera_world_rotation(results.cam_R)))
+    quats = make_continuous(matrices_to_quaternions(coords.camera_world_rotation(results.cam_R)))
     centres = camera_centres(results, ground)
     interp = bake.key_interpolation(np.arange(results.n_frames), interpolate_gaps=True)
     writer = bake.ChannelWriter(obj, f"{name} motion")

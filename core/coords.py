@@ -49,47 +49,6 @@ def camera_world_rotation(cam_R: np.ndarray) -> np.ndarray:
     return YUP_TO_ZUP @ cam_to_world @ OPENCV_TO_BLENDER_CAMERA
 
 
-def matrices_to_quaternions(rotations: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) → unit quaternions (..., 4), w first (Blender's order).
-
-    Shepperd's method, vectorised: per matrix, the largest of (w, x, y, z) is recovered from the
-    diagonal and the others from the off-diagonal sums, which keeps it accurate near 180°.
-    (scipy's ``from_matrix`` re-orthogonalises every matrix with an SVD, 20× slower here.)
-    """
-    m = np.asarray(rotations, dtype=np.float64)
-    shape = m.shape[:-2]
-    m = m.reshape(-1, 3, 3)
-    m00, m11, m22 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
-    trace = m00 + m11 + m22
-    # Four candidate 4·q·q_k products; pick the best-conditioned one per matrix.
-    cand = np.stack([
-        np.stack([1 + trace, m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]], -1),
-        np.stack([m[:, 2, 1] - m[:, 1, 2], 1 + m00 - m11 - m22, m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0]], -1),
-        np.stack([m[:, 0, 2] - m[:, 2, 0], m[:, 0, 1] + m[:, 1, 0], 1 - m00 + m11 - m22, m[:, 1, 2] + m[:, 2, 1]], -1),
-        np.stack([m[:, 1, 0] - m[:, 0, 1], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1], 1 - m00 - m11 + m22], -1),
-    ], axis=1)                                                           # (N, 4, 4)
-    best = np.argmax(np.stack([trace, m00, m11, m22], -1), axis=-1)      # (N,)
-    q = cand[np.arange(len(m)), best]
-    q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    q *= np.where(q[:, :1] < 0, -1.0, 1.0)                               # w ≥ 0
-    return q.reshape(shape + (4,))
-
-
-def make_continuous(quaternions: np.ndarray) -> np.ndarray:
-    """Flip quaternion signs along axis 0 so neighbours lie in one hemisphere, (F, ..., 4).
-
-    q and −q are the same rotation, but linear interpolation between keys of opposite sign
-    swings through a large detour; keeping consecutive dot products ≥ 0 avoids that.
-    """
-    q = np.array(quaternions, dtype=np.float64, copy=True)
-    if len(q) < 2:
-        return q
-    dots = np.sum(q[1:] * q[:-1], axis=-1)  # (F-1, ...)
-    flips = np.cumprod(np.where(dots < 0, -1.0, 1.0), axis=0)
-    q[1:] *= flips[..., None]
-    return q
-
-
 def yaw_from_forward(forward: np.ndarray) -> np.ndarray:
     """Heading about Blender's +Z, radians (F,), unwrapped, of forward vectors (F, 3).
 

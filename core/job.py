@@ -413,7 +413,7 @@ def track_job(clip: str, settings, output: str, python: str | None, thumbs_dir: 
         argv = [python, "-m", "wham_blender", "track", clip, "-o", output] + cli_options(settings, "track")
 
         def load():  # runs in the job's thread, after the engine process has finished
-            tracks = _engine("tracking").Tracks.load(output)
+            tracks = _engine("people.tracking").Tracks.load(output)
             return TrackOutcome(tracks, _thumbnails(clip, tracks, thumbs_dir))
         return SubprocessJob("Track", argv, load, output)
 
@@ -432,10 +432,10 @@ def camera_job(clip: str, tracks_file: str, settings, output: str, python: str |
     if python:
         argv = [python, "-m", "wham_blender", "camera", clip, "-o", output, "--tracks", tracks_file]
         return SubprocessJob("Camera", argv + cli_options(settings, "camera"),
-                             lambda: _engine("camera_motion").CameraMotion.load(output), output)
+                             lambda: _engine("camera.motion").CameraMotion.load(output), output)
 
     def work(progress):
-        tracks = _engine("tracking").Tracks.load(tracks_file) if tracks_file else None
+        tracks = _engine("people.tracking").Tracks.load(tracks_file) if tracks_file else None
         camera = _engine("pipeline").run_camera(clip, tracks, settings, progress)
         progress.check_cancelled()
         camera.save(output)
@@ -445,7 +445,7 @@ def camera_job(clip: str, tracks_file: str, settings, output: str, python: str |
 
 def solve_job(clip: str, tracks_file: str, camera_file: str, settings, output: str, python: str | None) -> Job:
     """Solve → ``output`` (results file); result is the Results."""
-    results_mod = _engine("results")
+    results_mod = _engine("io.results")
     if python:
         argv = [python, "-m", "wham_blender", "solve", clip, "--tracks", tracks_file,
                 "--camera-file", camera_file, "-o", output]
@@ -453,8 +453,8 @@ def solve_job(clip: str, tracks_file: str, camera_file: str, settings, output: s
                              lambda: results_mod.load(output), output)
 
     def work(progress):
-        tracks = _engine("tracking").Tracks.load(tracks_file)
-        camera = _engine("camera_motion").CameraMotion.load(camera_file)
+        tracks = _engine("people.tracking").Tracks.load(tracks_file)
+        camera = _engine("camera.motion").CameraMotion.load(camera_file)
         results = _engine("pipeline").run_solve(clip, tracks, camera, settings, progress)
         progress.check_cancelled()
         results.save(output)

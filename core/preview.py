@@ -236,7 +236,7 @@ def track_thumbnails(clip_path: str, tracks, folder, size: int = 96) -> dict[int
     import cv2
     import numpy as np
 
-    from ..wham_blender.video import iter_frames
+    from ..wham_blender.io.video import iter_frames
 
     wanted = {}
     for tid, track in tracks.tracks.items():

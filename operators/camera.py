@@ -42,7 +42,7 @@ def read_gyro_log(path: str):
     if not os.path.isfile(path):
         raise MissingAssetError(f"gyro log not found: {path}")
     try:
-        gyro = importlib.import_module(f"{__package__.rpartition('.')[0]}.wham_blender.gyro")
+        gyro = importlib.import_module(f"{__package__.rpartition('.')[0]}.wham_blender.camera.gyro")
     except ImportError as exc:
         raise MissingAssetError(f"the gyro reader cannot load here ({exc}); "
                                 "install the engine packages (scripts/setup.sh)") from None

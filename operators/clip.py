@@ -21,7 +21,7 @@ def probe_clip(path: str) -> dict:
     if not os.path.isfile(path):
         raise MissingAssetError(f"video file not found: {path}")
     if importlib.util.find_spec("cv2") is not None:
-        from ..wham_blender.video import probe_video
+        from ..wham_blender.io.video import probe_video
 
         info = probe_video(path)
         return {"fps": info.fps, "n_frames": info.n_frames, "width": info.width, "height": info.height,

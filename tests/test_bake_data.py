@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from wham_blender import results as results_mod
-from wham_blender import skeleton
+from wham_blender.io import results as results_mod
+from wham_blender.body import skeleton
 
 GROUND_Y = 0.12   # the synthetic world's floor height (y-up); baking must move it to z = 0
 

@@ -14,7 +14,8 @@ pkg = conftest.load_extension()
 from bpy_extras.object_utils import world_to_camera_view  # noqa: E402
 
 from wham_capture.core import bake_file, coords  # noqa: E402
-from wham_capture.wham_blender import results, skeleton  # noqa: E402
+from wham_capture.wham_blender.io import results  # noqa: E402
+from wham_capture.wham_blender.body import skeleton  # noqa: E402
 
 SAMPLE = conftest.REPO / "samples" / "sample_truth.npz"
 COCO_FROM_SMPL = {5: 16, 6: 17, 7: 18, 8: 19, 9: 20, 10: 21, 13: 4, 14: 5, 15: 7, 16: 8}

@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 
 from conftest import REPO
-from wham_blender import baseline, cmu_retarget as cr, skeleton
-from wham_blender.tracking import Track
+from wham_blender.solvers import baseline
+from wham_blender.body import kinematics
+from wham_blender.body import skeleton
+from wham_blender.people.tracking import Track
 
 CLIP = REPO / "tests" / "data" / "two_people_cross.mp4"
 TRUTH = REPO / "tests" / "data" / "two_people_cross.json"
@@ -25,7 +27,7 @@ START_X, END_X, WALK_Z = -1.95, 1.91, 0.6  # person 0's pelvis path (render_foot
 def solved():
     if not CLIP.is_file():
         pytest.skip("tests/data/two_people_cross.mp4 is absent")
-    detection = pytest.importorskip("wham_blender.detection")
+    detection = pytest.importorskip("wham_blender.people.detection")
     truth = json.loads(TRUTH.read_text())
     n = truth["n_frames"]
     pose = detection.BlazePose(tracking=True)
@@ -65,7 +67,7 @@ def test_mediapipe_follows_the_near_walker(solved):
 def test_solved_body_reprojects_onto_the_person(solved):
     truth, track, res, K = solved
     glob, joints = skeleton.forward_kinematics(res.pose_cam, res.rest_joints, res.trans_cam)
-    coco = cr.coco_from_joints(joints, glob)
+    coco = kinematics.coco_from_joints(joints, glob)
     uv = np.einsum("ij,fkj->fki", K, coco)
     uv = uv[..., :2] / uv[..., 2:]
     kp = np.array(truth["persons"]["0"]["keypoints"])[track.frame_ids]

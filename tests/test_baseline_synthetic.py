@@ -12,10 +12,14 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from conftest import shared_path
-from wham_blender import baseline, cmu_retarget as cr, results, skeleton
+from wham_blender.solvers import baseline
+from wham_blender.body import kinematics
+from wham_blender.training import retarget as cr
+from wham_blender.io import results
+from wham_blender.body import skeleton
 from wham_blender.errors import CancelledError, InputError
 from wham_blender.progress import Progress
-from wham_blender.tracking import Track
+from wham_blender.people.tracking import Track
 
 K = np.array([[1000.0, 0.0, 640.0], [0.0, 1000.0, 360.0], [0.0, 0.0, 1.0]])
 LEVEL = np.diag([1.0, -1.0, -1.0])  # world-to-camera of a level camera looking along world −z
@@ -109,7 +113,7 @@ def test_velocity_reset_reduces_foot_sliding(motion):
 
     def sliding(res):
         glob = skeleton.forward_kinematics(res.pose_world, res.rest_joints, res.trans_world)[0]
-        sites = cr.sites_from_joints(res.joints_world, glob, res.rest_joints)
+        sites = kinematics.sites_from_joints(res.joints_world, glob, res.rest_joints)
         speed = np.linalg.norm(np.diff(sites[..., [0, 2]], axis=0), axis=-1)
         return speed[truth["contacts"][1:] > 0.5].mean()
 
@@ -268,9 +272,9 @@ def test_tilted_world_still_finds_contacts(motion):
 def _stage_inputs(motion, tmp_path):
     """A synthetic walk as the pipeline's solve stage receives it: (tracks, camera, cam_R, truth)."""
     from wham_blender import pipeline
-    from wham_blender.camera_motion import CameraMotion
-    from wham_blender.tracking import Tracks
-    from wham_blender.video import VideoInfo
+    from wham_blender.camera.motion import CameraMotion
+    from wham_blender.people.tracking import Tracks
+    from wham_blender.io.video import VideoInfo
 
     n = motion.n_frames
     cam_R = camera_path(n)

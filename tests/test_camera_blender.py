@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from test_camera_synthetic import rotation_errors_deg
-from wham_blender import camera_motion
-from wham_blender.camera_motion import estimate_camera
+from wham_blender.camera import footage as camera_motion
+from wham_blender.camera.footage import estimate_camera
 
 pytest.importorskip("bpy")
 

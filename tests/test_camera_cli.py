@@ -10,7 +10,7 @@ import pytest
 
 from test_camera_synthetic import make_clip, rotation_errors_deg, write_video
 from test_gyro_sync import FPS, OFFSET, ORIENTATION, synthetic_log, truth_rotations
-from wham_blender.camera_motion import CameraMotion
+from wham_blender.camera.motion import CameraMotion
 
 REPO = __import__("pathlib").Path(__file__).resolve().parents[1]
 

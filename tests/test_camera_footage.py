@@ -7,10 +7,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from test_camera_synthetic import make_clip, rotation_errors_deg, write_video
-from wham_blender import camera_motion
-from wham_blender.camera_motion import CameraMotion, angvel_from_rotations, estimate_camera
+from wham_blender.camera import footage as camera_motion, masks
+from wham_blender.camera.motion import CameraMotion, angvel_from_rotations
+from wham_blender.camera.footage import estimate_camera
 from wham_blender.errors import InputError, MissingAssetError, ResultsFormatError
-from wham_blender.intrinsics import IntrinsicsError, intrinsics_matrix
+from wham_blender.camera.intrinsics import IntrinsicsError, intrinsics_matrix
 
 
 @pytest.fixture(scope="module")
@@ -69,24 +70,24 @@ def test_person_boxes_are_ignored():
     clip = make_clip(n=40, seed=6)
     masked = camera_motion.track_rotations(enumerate(clip.frames), 40, clip.K, clip.fps, clip.boxes)
     # no corner may be taken inside the box: the box region is ignored at every keyframe
-    mask = camera_motion._ignore_mask((360, 640), clip.boxes[0], 1.0, 0.1)
+    mask = masks.ignore_mask((360, 640), clip.boxes[0], 1.0, 0.1)
     x0, y0, x1, y1 = clip.boxes[0][0]
     assert mask[int((y0 + y1) / 2), int((x0 + x1) / 2)] and not mask[5, 5]
     assert np.median(rotation_errors_deg(masked.cam_R, clip.cam_R)[0]) <= 0.05
 
 
 def test_tracks_object_boxes_are_converted():
-    from wham_blender.tracking import Track, Tracks
-    from wham_blender.video import VideoInfo
+    from wham_blender.people.tracking import Track, Tracks
+    from wham_blender.io.video import VideoInfo
 
     track = Track(track_id=7, frame_ids=np.array([3, 4]), keypoints=np.zeros((2, 17, 3), np.float32),
                   bbox=np.array([[100.0, 120.0, 0.5], [110.0, 120.0, 0.5]], np.float32))
     tracks = Tracks(video=VideoInfo(path="x.mp4", fps=30.0, n_frames=10, width=640, height=360),
                     tracks={7: track})
-    boxes = camera_motion.person_boxes_by_frame(tracks)
+    boxes = masks.person_boxes_by_frame(tracks)
     assert boxes[3] == [(50.0, 70.0, 150.0, 170.0)] and 5 not in boxes
     with pytest.raises(InputError):
-        camera_motion.person_boxes_by_frame(object())
+        masks.person_boxes_by_frame(object())
 
 
 def test_angvel_encoding_matches_the_spec():

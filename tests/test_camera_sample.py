@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from test_camera_synthetic import rotation_errors_deg
-from wham_blender import results
-from wham_blender.camera_motion import CameraMotionError, estimate_camera
+from wham_blender.io import results
+from wham_blender.camera.motion import CameraMotionError
+from wham_blender.camera.footage import estimate_camera
 
 SAMPLES = Path(__file__).resolve().parents[1] / "samples"
 
@@ -48,7 +49,7 @@ def test_masking_everything_is_an_error_not_a_static_camera(sample):
 def test_sample_clip_focal_estimate(sample):
     """Without the focal length, WHAM's default (734 px) is used and the real one (533 px) is found."""
     clip, truth, K, boxes = sample
-    from wham_blender.camera_motion import FootageSettings
+    from wham_blender.camera.footage import FootageSettings
 
     motion = estimate_camera(clip, tracks=boxes, settings=FootageSettings(estimate_focal=True))
     assert abs(motion.intrinsics[0, 0] / K[0, 0] - 1) < 0.02

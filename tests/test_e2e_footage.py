@@ -19,7 +19,7 @@ torch = pytest.importorskip("torch")
 from bench import footage_metrics as fm  # noqa: E402
 from bench import render_footage as rf  # noqa: E402
 from wham_blender import pipeline  # noqa: E402
-from wham_blender import results as results_mod  # noqa: E402
+from wham_blender.io import results as results_mod  # noqa: E402
 from wham_blender.errors import InputError  # noqa: E402
 
 # the same held-out render as tests/test_render_footage.py (shared through the session temp dir)

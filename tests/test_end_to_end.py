@@ -36,7 +36,7 @@ def baked(tmp_path_factory):
 
 
 def test_capture_writes_a_valid_results_file(baked):
-    from wham_blender.results import load
+    from wham_blender.io.results import load
 
     results = load(baked / "sample.npz")
     assert results.persons, "nobody was captured in the sample clip"
@@ -100,7 +100,7 @@ def test_default_model_bakes_a_walk_like_the_true_one(baked):
     import numpy as np
 
     from bench.footage_metrics import motion_errors
-    from wham_blender.results import load
+    from wham_blender.io.results import load
 
     truth_file = REPO / "samples" / "sample_truth.npz"
     if not truth_file.is_file():

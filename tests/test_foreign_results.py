@@ -15,7 +15,8 @@ from scipy.spatial.transform import Rotation
 
 import conftest
 from test_bake_data import walk_results, write_clip
-from wham_blender import foreign_results, skeleton
+from wham_blender.io import foreign_results
+from wham_blender.body import skeleton
 from wham_blender.errors import InputError, ResultsFormatError
 
 
@@ -66,7 +67,7 @@ def test_wham_output_pkl_converts_to_the_contract(tmp_path, joblib, compress):
 
 
 def test_wham_output_with_smpl_model_uses_its_pelvis(tmp_path, joblib):
-    from wham_blender import body_model
+    from wham_blender.body import smpl as body_model
 
     smpl = body_model.load_smpl(conftest.shared_path("golden", "smpl_synthetic.npz"))
     truth = walk_results(gap=None)

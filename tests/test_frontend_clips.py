@@ -119,7 +119,7 @@ def rendered_walker(n: int, width: int = 110, height: int = 170):
     """
     import json
 
-    from wham_blender.video import iter_frames
+    from wham_blender.io.video import iter_frames
 
     if not CROSSING_CLIP.exists():
         pytest.skip("rendered clip not in the repo")

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from test_frontend_clips import CROSSING_CLIP
-from wham_blender.keypoints import network_inputs, track_boxes
-from wham_blender.tracking import Tracks, track_people
+from wham_blender.people.keypoints import network_inputs, track_boxes
+from wham_blender.people.tracking import Tracks, track_people
 
 pytest.importorskip("mediapipe")
 pytestmark = pytest.mark.skipif(not CROSSING_CLIP.exists(), reason="rendered clip not in the repo")

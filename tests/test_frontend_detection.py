@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from test_frontend_clips import CROSSING_CLIP
-from wham_blender.detection import (BlazePose, FrameDetector, HogPersonDetector, box_iou,
+from wham_blender.people.detection import (BlazePose, FrameDetector, HogPersonDetector, box_iou,
                                     detection_score, frame_tiles, paint_out, square_region)
-from wham_blender.video import iter_frames
+from wham_blender.io.video import iter_frames
 
 
 def test_box_iou_from_its_definition():

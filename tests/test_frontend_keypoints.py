@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wham_blender import keypoints as K
+from wham_blender.people import keypoints as K
 from wham_blender.errors import InputError
-from wham_blender.skeleton import COCO_NAMES
-from wham_blender.tracking import Track
+from wham_blender.body.skeleton import COCO_NAMES
+from wham_blender.people.tracking import Track
 
 
 def _random_keypoints(n=40, seed=0, width=640, height=360):

@@ -12,10 +12,10 @@ onnx = pytest.importorskip("onnx")
 pytest.importorskip("onnxruntime")
 from onnx import TensorProto, helper, numpy_helper  # noqa: E402
 
-from wham_blender.detection import DetectionSettings, DetectorUnavailableError  # noqa: E402
+from wham_blender.people.detection import DetectionSettings, DetectorUnavailableError  # noqa: E402
 from wham_blender.errors import InputError, MissingAssetError  # noqa: E402
-from wham_blender.onnx_detector import OnnxModelError, OnnxPersonDetector, letterbox  # noqa: E402
-from wham_blender.tracking import TrackingSettings, track_people  # noqa: E402
+from wham_blender.people.onnx_detector import OnnxModelError, OnnxPersonDetector, letterbox  # noqa: E402
+from wham_blender.people.tracking import TrackingSettings, track_people  # noqa: E402
 
 
 def constant_detector(path, table: np.ndarray, size=(320, 320), dynamic=False):

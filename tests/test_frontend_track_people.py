@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from test_frontend_clips import paste_people, rendered_walker, textured_background, write_clip
-from wham_blender.detection import DetectionSettings
+from wham_blender.people.detection import DetectionSettings
 from wham_blender.errors import CancelledError
-from wham_blender.keypoints import track_boxes
+from wham_blender.people.keypoints import track_boxes
 from wham_blender.progress import Progress
-from wham_blender.tracking import Tracks, TrackingSettings, track_people
-from wham_blender.video import VideoError, VideoNotFoundError
+from wham_blender.people.tracking import Tracks, TrackingSettings, track_people
+from wham_blender.io.video import VideoError, VideoNotFoundError
 
 pytest.importorskip("mediapipe")
 

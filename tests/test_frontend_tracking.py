@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from wham_blender.errors import InputError, ResultsFormatError
-from wham_blender.keypoints import track_boxes
-from wham_blender.tracking import (ByteTracker, NoPeopleError, Track, Tracks, TrackingSettings,
+from wham_blender.people.keypoints import track_boxes
+from wham_blender.people.tracking import (ByteTracker, NoPeopleError, Track, Tracks, TrackingSettings,
                                    merge_tracks, split_track)
-from wham_blender.video import VideoInfo
+from wham_blender.io.video import VideoInfo
 
 
 def _box(cx, cy, w=60, h=160):
@@ -194,7 +194,7 @@ def test_bad_merges_and_splits_are_refused(tracks):
 # Relinking of tracklets (exits and re-entries)
 
 def _tracklet(frames, colour, size=100.0):
-    from wham_blender.tracking import _Collected
+    from wham_blender.people.tracking import _Collected
 
     kp = np.zeros((17, 3), np.float32)
     kp[:, 2] = 0.9
@@ -213,7 +213,7 @@ def _hist(peak):
 
 
 def _relinked(parts, **overrides):
-    from wham_blender.tracking import _relink
+    from wham_blender.people.tracking import _relink
 
     settings = TrackingSettings(**overrides)
     return sorted(tuple(c.frames) for c in _relink(dict(enumerate(parts)), settings, 30.0))

@@ -10,7 +10,7 @@ import pytest
 from test_frontend_clips import (pattern_frames, write_audio_only, write_clip,
                                  write_zero_frame_clip)
 from wham_blender.errors import InputError, MissingAssetError
-from wham_blender.video import (VideoError, VideoNotFoundError, file_sha256, iter_frames,
+from wham_blender.io.video import (VideoError, VideoNotFoundError, file_sha256, iter_frames,
                                 probe_video)
 
 

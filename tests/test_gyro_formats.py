@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wham_blender import gyro
-from wham_blender.gyro import GyroFormatError, load_gyro_log
+from wham_blender.camera import gyro
+from wham_blender.camera.gyro import GyroFormatError, load_gyro_log
 
 RNG = np.random.default_rng(5)
 T = np.round(np.arange(0, 2.0, 0.005), 6)           # 400 samples at 200 Hz

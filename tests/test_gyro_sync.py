@@ -12,9 +12,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from test_camera_synthetic import make_clip, rotation_errors_deg
-from wham_blender import camera_motion, gyro
+from wham_blender.camera import footage as camera_motion
+from wham_blender.camera.motion import static_motion
+from wham_blender.camera import gyro
 from wham_blender.errors import InputError
-from wham_blender.gyro import GyroLog, GyroSyncError
+from wham_blender.camera.gyro import GyroLog, GyroSyncError
 
 FPS = 30.0
 OFFSET = 0.37
@@ -33,7 +35,7 @@ def truth_rotations(frame_times: np.ndarray, dt: float = 1e-4) -> np.ndarray:
     """World-to-camera (T, 3, 3), world = frame 0, by fine integration of omega."""
     tau = np.arange(frame_times[0], frame_times[-1] + dt, dt)
     q = gyro.integrate(tau, omega(tau))
-    c2w = Rotation.from_quat(q)
+    c2w = Rotation.from_quat(q, scalar_first=True)
     from scipy.spatial.transform import Slerp
 
     c2w_f = Slerp(tau, c2w)(np.clip(frame_times, tau[0], tau[-1])).as_matrix()
@@ -136,7 +138,7 @@ def test_log_not_covering_the_clip_is_an_error(scene):
 
 def test_static_footage_cannot_be_synced(scene):
     times, _, clip, _, log = scene
-    still = camera_motion.static_motion(len(times), FPS, clip.K)
+    still = static_motion(len(times), FPS, clip.K)
     with pytest.raises(GyroSyncError, match="no rotation"):
         gyro.camera_from_gyro(log, times, FPS, footage_motion=still)
 
@@ -171,7 +173,7 @@ def test_network_trajectory_decoder_consumes_both_sources(scene):
     """Footage and gyro angular velocity feed WHAM's trajectory decoder alike (and differ from a
     static camera), with the network's own input checks."""
     torch = pytest.importorskip("torch")
-    from wham_blender.network_modules import TrajectoryDecoder
+    from wham_blender.solvers.network_modules import TrajectoryDecoder
 
     torch.set_num_threads(2)
     torch.manual_seed(0)

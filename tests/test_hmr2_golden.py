@@ -13,10 +13,10 @@ import pytest
 import torch
 
 from conftest import SHARED, shared_path
-from wham_blender import hmr2
-from wham_blender.checkpoint import CheckpointError
+from wham_blender.people import hmr2
+from wham_blender.io.checkpoint import CheckpointError
 from wham_blender.errors import MissingAssetError
-from wham_blender.weight_generator import generate_tensor, key_seed, uniform01
+from wham_blender.training.weight_generator import generate_tensor, key_seed, uniform01
 
 GOLDEN = sorted((SHARED / "golden" / "hmr2").glob("hmr2_golden_*.npz"))
 
@@ -104,7 +104,7 @@ def test_rows_and_columns_6d_conventions_differ_by_a_transpose():
 
 
 def test_lightning_checkpoint_loads_strictly_and_ignores_other_modules(tmp_path):
-    from wham_blender.vit import ViTConfig
+    from wham_blender.people.vit import ViTConfig
 
     tiny = ViTConfig(width=32, depth=1, heads=2)
     torch.manual_seed(0)

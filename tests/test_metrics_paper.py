@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from wham_blender import metrics
+from wham_blender.training import metrics
 from wham_blender.errors import InputError
-from wham_blender.skeleton import default_rest_joints
+from wham_blender.body.skeleton import default_rest_joints
 
 
 def _walk(n=120, seed=0):

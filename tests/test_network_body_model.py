@@ -12,10 +12,11 @@ import scipy.sparse
 import torch
 
 from conftest import shared_path
-from wham_blender.body_model import (BodyModel, BodyModelError, SMPLData, UnsafePickleError,
+from wham_blender.body.lbs import BodyModel
+from wham_blender.body.smpl import (BodyModelError, SMPLData, UnsafePickleError,
                                      find_smpl_model, load_regressors, load_smpl, rest_joints)
 from wham_blender.errors import MissingAssetError
-from wham_blender.rotations import axis_angle_to_matrix
+from wham_blender.body.rotations_torch import axis_angle_to_matrix
 
 
 @pytest.fixture(scope="module")

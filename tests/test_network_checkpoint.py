@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from wham_blender.checkpoint import CheckpointError, load_checkpoint
+from wham_blender.io.checkpoint import CheckpointError, load_checkpoint
 from wham_blender.errors import MissingAssetError
-from wham_blender.network import Network
-from wham_blender.weight_generator import generate_state_dict
+from wham_blender.solvers.network import Network
+from wham_blender.training.weight_generator import generate_state_dict
 
 SALT = 3
 
@@ -102,7 +102,7 @@ def test_pickled_code_is_refused_and_never_runs(tmp_path, weights):
 def test_build_wham_from_user_folders(tmp_path, weights):
     """Checkpoint + SMPL pickle + regressor .npy files side by side, as the user installs them."""
     from conftest import shared_path
-    from wham_blender.wham_solver import build_wham
+    from wham_blender.solvers.wham_solver import build_wham
 
     golden = shared_path("golden")
     folder = tmp_path / "body_models"

@@ -15,9 +15,10 @@ import pytest
 import torch
 
 from conftest import SHARED, shared_path
-from wham_blender.body_model import BodyModel, load_smpl
-from wham_blender.network import Network
-from wham_blender.weight_generator import generate_state_dict, overrides_from_npz
+from wham_blender.body.lbs import BodyModel
+from wham_blender.body.smpl import load_smpl
+from wham_blender.solvers.network import Network
+from wham_blender.training.weight_generator import generate_state_dict, overrides_from_npz
 
 GOLDEN_DIR = SHARED / "golden"
 GOLDEN_FILES = sorted(GOLDEN_DIR.glob("wham_golden_*.npz")) if GOLDEN_DIR.is_dir() else []

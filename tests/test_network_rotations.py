@@ -5,7 +5,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
-from wham_blender.rotations import (axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_quaternion,
+from wham_blender.body.rotations_torch import (axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_quaternion,
                                     matrix_to_rotation_6d, mirror_rotation_x, project_to_rotation,
                                     quaternion_to_matrix, rotation_6d_to_matrix)
 

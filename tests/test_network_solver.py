@@ -6,13 +6,14 @@ import pytest
 import torch
 
 from conftest import shared_path
-from wham_blender import results
-from wham_blender.body_model import BodyModel, load_smpl
+from wham_blender.io import results
+from wham_blender.body.lbs import BodyModel
+from wham_blender.body.smpl import load_smpl
 from wham_blender.errors import InputError
-from wham_blender.network import Network
-from wham_blender.rotations import rotation_6d_to_matrix
-from wham_blender.weight_generator import generate_state_dict, overrides_from_npz
-from wham_blender.wham_solver import (WhamSettings, build_inits, mirror_keypoint_inputs, mirror_pose,
+from wham_blender.solvers.network import Network
+from wham_blender.body.rotations_torch import rotation_6d_to_matrix
+from wham_blender.training.weight_generator import generate_state_dict, overrides_from_npz
+from wham_blender.solvers.wham_solver import (WhamSettings, build_inits, mirror_keypoint_inputs, mirror_pose,
                                       solve_track_wham)
 
 OFFICIAL = WhamSettings(flip_test=False, angvel_by_frame_id=False)
@@ -159,7 +160,7 @@ def test_bad_inputs_raise_input_error(golden, network, body_model, change, messa
 def test_batched_tracks_equal_separate_solves(golden, network, body_model):
     """Several people of one video in one batch (different lengths and starts, one with flip) give
     each person's separate result."""
-    from wham_blender.wham_solver import TrackInputs, solve_tracks_wham
+    from wham_blender.solvers.wham_solver import TrackInputs, solve_tracks_wham
 
     settings = WhamSettings(flip_test=True, angvel_by_frame_id=True)
     a = _track(golden, 10, img_features=None)

@@ -10,10 +10,10 @@ import torch
 
 from conftest import shared_path
 from wham_blender.errors import InputError
-from wham_blender.network import Network, rollout, weak_perspective_to_translation
-from wham_blender.network_modules import Integrator, NeuralInitialization, Regressor
-from wham_blender.rotations import axis_angle_to_matrix, matrix_to_rotation_6d
-from wham_blender.weight_generator import generate_state_dict, generate_tensor, key_seed, uniform01
+from wham_blender.solvers.network import Network, rollout, weak_perspective_to_translation
+from wham_blender.solvers.network_modules import Integrator, NeuralInitialization, Regressor
+from wham_blender.body.rotations_torch import axis_angle_to_matrix, matrix_to_rotation_6d
+from wham_blender.training.weight_generator import generate_state_dict, generate_tensor, key_seed, uniform01
 
 # Parameter counts per module, spec §2.4.
 SPEC_MODULE_PARAMS = {"mask_embedding": 34, "motion_encoder": 12_009_011, "trajectory_decoder": 7_652_868,
@@ -181,7 +181,7 @@ def test_forward_rejects_bad_inputs_with_clear_errors(network):
 
 
 def test_exact_float32_forces_and_restores_matmul_precision():
-    from wham_blender.network import exact_float32
+    from wham_blender.solvers.network import exact_float32
 
     before = torch.get_float32_matmul_precision()
     torch.set_float32_matmul_precision("high")

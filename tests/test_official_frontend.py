@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from wham_blender import official_frontend as of
+from wham_blender.people import official as of
 from wham_blender.errors import MissingAssetError
-from wham_blender.hmr2 import HMR2
-from wham_blender.tracking import Track, Tracks
-from wham_blender.video import probe_video
-from wham_blender.vit import ViTConfig
-from wham_blender.vitpose import ViTPose
+from wham_blender.people.hmr2 import HMR2
+from wham_blender.people.tracking import Track, Tracks
+from wham_blender.io.video import probe_video
+from wham_blender.people.vit import ViTConfig
+from wham_blender.people.vitpose import ViTPose
 
 TINY = ViTConfig(width=32, depth=1, heads=2)
 

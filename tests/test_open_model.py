@@ -9,10 +9,15 @@ import torch
 from conftest import shared_path
 from scipy.spatial.transform import Rotation
 
-from wham_blender import cmu_retarget, skeleton, synthetic
-from wham_blender.open_model import (Kinematics, OpenWham, OpenWhamConfig, Regressor, angvel_6d, blind_init,
+from wham_blender.body import kinematics
+from wham_blender.training import retarget as cmu_retarget
+
+from wham_blender.body import skeleton
+
+from wham_blender.training import synthetic
+from wham_blender.solvers.open_model import (Kinematics, OpenWham, OpenWhamConfig, Regressor, angvel_6d, blind_init,
                                      matrix_to_6d, reset_velocity, roll_out, rot6d_to_matrix)
-from wham_blender.train_open import LOSS_WEIGHTS, TrainConfig, forward_batch, losses, to_torch, train
+from wham_blender.training.trainer import LOSS_WEIGHTS, TrainConfig, forward_batch, losses, to_torch, train
 
 TINY = OpenWhamConfig(d_embed=32, n_layers=2, d_refiner=32, refiner_layers=1)
 
@@ -50,7 +55,7 @@ def test_torch_kinematics_match_the_skeleton_module():
     rest = skeleton.default_rest_joints()
     glob, ref = skeleton.forward_kinematics(rot, rest, np.zeros((3, 3)))
     assert np.allclose(joints.numpy(), ref, atol=1e-5)
-    ref_sites = cmu_retarget.sites_from_joints(ref, glob, rest)
+    ref_sites = kinematics.sites_from_joints(ref, glob, rest)
     assert np.allclose(sites.numpy(), ref_sites, atol=1e-5)
 
 
@@ -137,7 +142,7 @@ def test_a_few_training_steps_reduce_the_loss(sampler):
 
 
 def test_train_command_writes_loadable_weights(tmp_path):
-    from wham_blender.open_solver import load_open_model
+    from wham_blender.solvers.open_solver import load_open_model
 
     cfg = TrainConfig(steps=3, batch=2, log_every=1, save_every=5, model=TINY.to_dict(), synthetic={"window": 16})
     meta = train(0, cfg, tmp_path, shared_path("data", "cmu"), evaluate=False, log=lambda *_: None,

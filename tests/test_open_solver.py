@@ -8,10 +8,16 @@ import pytest
 import torch
 from conftest import shared_path
 
-from wham_blender import cmu_retarget, metrics, results, synthetic
+from wham_blender.training import retarget as cmu_retarget
+
+from wham_blender.training import metrics
+
+from wham_blender.io import results
+
+from wham_blender.training import synthetic
 from wham_blender.errors import InputError, MissingAssetError
-from wham_blender.open_model import angvel_6d
-from wham_blender.open_solver import DEFAULT_WEIGHTS, load_open_model, solve_track_open, track_rotations
+from wham_blender.solvers.open_model import angvel_6d
+from wham_blender.solvers.open_solver import DEFAULT_WEIGHTS, load_open_model, solve_track_open, track_rotations
 
 SHIPPED = DEFAULT_WEIGHTS.is_file()
 needs_weights = pytest.mark.skipif(not SHIPPED, reason="wham_blender/models/open_wham.pt is not shipped yet")

@@ -6,10 +6,14 @@ import pytest
 import torch
 from conftest import shared_path
 
-from wham_blender import cmu_retarget, keypoints, synthetic
-from wham_blender.open_model import Kinematics, angvel_6d, camera_rotations, full_to_weak_camera, roll_out, rot6d_to_matrix, \
+from wham_blender.training import retarget as cmu_retarget
+
+from wham_blender.people import keypoints
+
+from wham_blender.training import synthetic
+from wham_blender.solvers.open_model import Kinematics, angvel_6d, camera_rotations, full_to_weak_camera, roll_out, rot6d_to_matrix, \
     weak_to_full_translation
-from wham_blender.train_open import to_torch
+from wham_blender.training.trainer import to_torch
 
 # One torch thread: on the shared 2-core machine two threads are several times slower.
 torch.set_num_threads(1)
@@ -132,7 +136,7 @@ def test_benchmark_sequence_is_reproducible_and_drifts_like_a_gyro():
     a, b = synthetic.benchmark_sequence(m, 0), synthetic.benchmark_sequence(m, 0)
     assert np.array_equal(a["track"].keypoints, b["track"].keypoints)
     assert a["track"].landmarks_world.shape == (len(a["x"]), 33, 4)
-    from wham_blender.metrics import camera_rotation_error
+    from wham_blender.training.metrics import camera_rotation_error
 
     err = camera_rotation_error(a["cam_R_est"], a["cam_R_true"])
     assert err[0] < 1.0 and 0.0 < err[-1] < 10.0

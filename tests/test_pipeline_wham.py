@@ -13,10 +13,10 @@ import pytest
 import torch
 
 from conftest import REPO, shared_path
-from wham_blender.network import Network
+from wham_blender.solvers.network import Network
 from wham_blender.pipeline import CaptureSettings, capture
-from wham_blender.results import load
-from wham_blender.weight_generator import generate_state_dict
+from wham_blender.io.results import load
+from wham_blender.training.weight_generator import generate_state_dict
 
 CLIP = REPO / "tests" / "data" / "two_people_cross.mp4"
 
@@ -78,9 +78,9 @@ def test_official_path_end_to_end_with_user_model_files(tmp_path, user_files):
     """WHAM with features: ViTPose-H keypoints, HMR2.0 features and init, flip test, recorded
     per person. The HMR2.0/ViTPose files are small checkpoints in the official layouts (their
     size is read off the file; the released ones give ViT-H)."""
-    from wham_blender.hmr2 import HMR2
-    from wham_blender.vit import ViTConfig
-    from wham_blender.vitpose import ViTPose
+    from wham_blender.people.hmr2 import HMR2
+    from wham_blender.people.vit import ViTConfig
+    from wham_blender.people.vitpose import ViTPose
 
     smpl_dir, checkpoint = user_files
     tiny = ViTConfig(width=32, depth=1, heads=1)

@@ -19,9 +19,9 @@ from bench import footage_metrics as fm  # noqa: E402
 from bench import render_footage as rf  # noqa: E402
 from bench.render_body import load_body  # noqa: E402
 from bench.render_truth import project, projected_vertices, silhouette  # noqa: E402
-from wham_blender import results as results_mod  # noqa: E402
-from wham_blender import skeleton  # noqa: E402
-from wham_blender.cmu_retarget import HELD_OUT  # noqa: E402
+from wham_blender.io import results as results_mod  # noqa: E402
+from wham_blender.body import skeleton  # noqa: E402
+from wham_blender.training.retarget import HELD_OUT  # noqa: E402
 from wham_blender.errors import InputError  # noqa: E402
 
 CLIP = ("007", "007_01.bvh")
@@ -250,7 +250,7 @@ def test_two_people_fixture_matches_its_annotations():
 def test_sample_clip_ships_with_truth_and_licence():
     from pathlib import Path
 
-    from wham_blender.cmu_retarget import is_held_out
+    from wham_blender.training.retarget import is_held_out
     samples = Path(__file__).resolve().parents[1] / "samples"
     mp4 = samples / "sample.mp4"
     assert mp4.stat().st_size <= 5 * 1024 * 1024

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from wham_blender import results as R
+from wham_blender.io import results as R
 from wham_blender.errors import ResultsFormatError
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import shared_path
-from wham_blender import bvh
+from wham_blender.io import bvh
 from wham_blender.errors import InputError, MissingAssetError
 
 TINY = """HIERARCHY

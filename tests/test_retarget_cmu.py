@@ -7,7 +7,10 @@ import numpy as np
 import pytest
 
 from conftest import shared_path
-from wham_blender import bvh, cmu_retarget as cr, skeleton
+from wham_blender.io import bvh
+from wham_blender.body import kinematics
+from wham_blender.training import retarget as cr
+from wham_blender.body import skeleton
 from wham_blender.errors import InputError
 
 
@@ -106,22 +109,22 @@ def test_contact_label_formula():
         speeds = np.array([0.0, 0.5, 1.0, 2.0]) * v_t * 30.0 / fps  # per-frame at this rate
         sites = np.zeros((5, 4, 3))
         sites[1:, :, 2] = np.cumsum(np.repeat(speeds[:, None], 4, axis=1), axis=0)
-        labels = cr.contact_labels(sites, fps)
+        labels = kinematics.contact_labels(sites, fps)
         expect = 1 / (1 + np.exp(alpha * (np.array([0.0, 0.5, 1.0, 2.0]) - 1.0)))
         assert np.allclose(labels[1:, 0], expect)
         assert np.allclose(labels[0], labels[1])
     with pytest.raises(InputError, match=r"\(F, 4, 3\)"):
-        cr.contact_labels(np.zeros((5, 3, 3)), 30.0)
+        kinematics.contact_labels(np.zeros((5, 3, 3)), 30.0)
     with pytest.raises(InputError, match="fps"):
-        cr.contact_labels(np.zeros((5, 4, 3)), 0.0)
+        kinematics.contact_labels(np.zeros((5, 4, 3)), 0.0)
 
 
 def test_coco_points_from_the_skeleton(walk):
     _, m = walk
     g = m.global_rot
-    coco = cr.coco_from_joints(m.joints, g)
+    coco = kinematics.coco_from_joints(m.joints, g)
     assert np.allclose(coco, m.coco)
-    for c, j in cr.COCO_BODY_JOINTS.items():
+    for c, j in kinematics.COCO_BODY_JOINTS.items():
         assert np.allclose(coco[:, c], m.joints[:, j])
     head = m.joints[:, 15]
     right_ax, up_ax, front_ax = (g[:, 15, :, k] for k in range(3))
@@ -132,7 +135,7 @@ def test_coco_points_from_the_skeleton(walk):
     eye_gap = np.linalg.norm(coco[:, 1] - coco[:, 2], axis=1)
     assert np.all(ear_gap > eye_gap) and np.all(np.einsum("fkc,fc->fk", rel, up_ax) > 0)
     # Batched call over any leading shape.
-    assert cr.coco_from_joints(m.joints[None, :3], g[None, :3]).shape == (1, 3, 17, 3)
+    assert kinematics.coco_from_joints(m.joints[None, :3], g[None, :3]).shape == (1, 3, 17, 3)
 
 
 def test_held_out_split():

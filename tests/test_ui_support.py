@@ -44,7 +44,7 @@ def write_clip(path, n_frames: int = N_FRAMES, width: int = WIDTH, height: int =
 
 def walk_results(video_path: str = "", n_frames: int = N_FRAMES, persons=(1,)):
     """A valid Results: each person walks along +x at 1 m/s, 4 m in front of a static camera."""
-    from wham_capture.wham_blender.results import PersonResult, Results
+    from wham_capture.wham_blender.io.results import PersonResult, Results
 
     f = np.arange(n_frames)
     eye = np.broadcast_to(np.eye(3, dtype=np.float32), (n_frames, 24, 3, 3)).copy()

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from wham_blender import vitpose as vp
-from wham_blender.checkpoint import CheckpointError
+from wham_blender.people import vitpose as vp
+from wham_blender.io.checkpoint import CheckpointError
 from wham_blender.errors import MissingAssetError
-from wham_blender.vit import ViTConfig
+from wham_blender.people.vit import ViTConfig
 
 TINY = ViTConfig(width=32, depth=2, heads=2)
 
@@ -140,7 +140,7 @@ def test_estimate_keypoints_runs_flip_test_end_to_end():
 
 
 def test_model_size_is_read_off_the_checkpoint(tmp_path):
-    from wham_blender.vit import vit_config_from_state
+    from wham_blender.people.vit import vit_config_from_state
 
     torch.save({"state_dict": vp.ViTPose(TINY).state_dict()}, tmp_path / "small.pth")
     model = vp.build_vitpose(tmp_path / "small.pth")

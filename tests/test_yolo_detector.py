@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 
 from wham_blender.errors import MissingAssetError
-from wham_blender.yolo_detector import DetectorUnavailableError, YoloPersonDetector, YoloSettings, yolo_available
+from wham_blender.people.yolo_detector import DetectorUnavailableError, YoloPersonDetector, YoloSettings, yolo_available
 
 
 def test_missing_weights_name_the_file(tmp_path):

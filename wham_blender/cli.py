@@ -94,7 +94,7 @@ def cmd_camera(args) -> str:
 
     tracks = None
     if args.tracks:
-        from .tracking import Tracks
+        from .people.tracking import Tracks
 
         tracks = Tracks.load(args.tracks)
     camera = run_camera(args.clip, tracks, _settings(args), _sink(args))
@@ -109,9 +109,9 @@ def _advice(info: dict) -> str:
 
 
 def cmd_solve(args) -> str:
-    from .camera_motion import CameraMotion
+    from .camera.motion import CameraMotion
     from .pipeline import run_solve
-    from .tracking import Tracks
+    from .people.tracking import Tracks
 
     results = run_solve(args.clip, Tracks.load(args.tracks), CameraMotion.load(args.camera_file),
                         _settings(args), _sink(args))
@@ -152,7 +152,7 @@ def load_extension_package(name: str = "wham_capture"):
 
 
 def cmd_bake(args) -> str:
-    from .results import load
+    from .io.results import load
 
     load(args.results)  # validate the file before starting Blender-side work
     if not (args.blend or args.fbx or args.glb):

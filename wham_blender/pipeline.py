@@ -16,7 +16,7 @@ import numpy as np
 
 from . import progress as progress_mod
 from .errors import InputError, MissingAssetError, WhamError
-from .results import PersonResult, Results, software_versions, to_jsonable
+from .io.results import PersonResult, Results, software_versions, to_jsonable
 
 CAMERA_MODES = ("auto", "static", "footage", "gyro", "colmap")
 # WHAM's native world is the first camera frame (OpenCV, y down); the results world is y-up.
@@ -92,7 +92,7 @@ class CaptureSettings:
 
     def official_models(self):
         """The user's official front-end files (see wham_blender/official_frontend.py)."""
-        from .official_frontend import OfficialModels
+        from .people.official import OfficialModels
 
         return OfficialModels(hmr2=self.hmr2_checkpoint, vitpose=self.vitpose_checkpoint, yolo=self.yolo_weights,
                               device=self.device)
@@ -144,14 +144,14 @@ def _check_clip(video_path) -> Path:
 def run_tracking(video_path, settings: CaptureSettings = CaptureSettings(), progress=None):
     """Stage 1: detect and track people, with 2D keypoints (cached per clip and settings)."""
     _check_clip(video_path)
-    from . import tracking
-    from .detection import DetectionSettings
-    from .official_frontend import refine_keypoints_with_vitpose, yolo_proposer
+    from .people import tracking
+    from .people.detection import DetectionSettings
+    from .people.official import refine_keypoints_with_vitpose, yolo_proposer
 
     models = settings.official_models()
     detector = yolo_proposer(models)
     if detector is None and settings.onnx_detector:
-        from .onnx_detector import OnnxPersonDetector
+        from .people.onnx_detector import OnnxPersonDetector
 
         detector = OnnxPersonDetector(settings.onnx_detector)
     detection = DetectionSettings(search_interval=settings.search_interval, hog_proposals=settings.hog_proposals)
@@ -166,7 +166,7 @@ def run_tracking(video_path, settings: CaptureSettings = CaptureSettings(), prog
 
 def camera_intrinsics(width: int, height: int, settings: CaptureSettings) -> np.ndarray:
     """K from the user's focal length / FOV, or WHAM's default √(W²+H²)."""
-    from .intrinsics import intrinsics_matrix
+    from .camera.intrinsics import intrinsics_matrix
 
     return intrinsics_matrix(width, height, focal_px=settings.focal_px, focal_mm=settings.focal_mm,
                              sensor_width_mm=settings.sensor_mm, fov_deg=settings.fov_deg)
@@ -175,8 +175,8 @@ def camera_intrinsics(width: int, height: int, settings: CaptureSettings) -> np.
 def run_camera(video_path, tracks=None, settings: CaptureSettings = CaptureSettings(), progress=None):
     """Stage 2: camera rotation per frame (static / footage / gyro / colmap)."""
     _check_clip(video_path)
-    from . import camera_motion
-    from .video import probe_video
+    from .camera import footage as camera_motion
+    from .io.video import probe_video
 
     info = probe_video(str(video_path))
     K = camera_intrinsics(info.width, info.height, settings)
@@ -186,7 +186,7 @@ def run_camera(video_path, tracks=None, settings: CaptureSettings = CaptureSetti
     if mode == "auto" and settings.gyro_path:
         mode = "gyro"
     if mode == "gyro":
-        from . import gyro
+        from .camera import gyro
 
         log = gyro.load_gyro_log(settings.gyro_path, units=settings.gyro_units or None)
         footage = None
@@ -218,7 +218,7 @@ def select_track_ids(tracks, person) -> list[int]:
 
 def open_model_available() -> bool:
     """True when the shipped open WHAM weights and their solver are present."""
-    return (importlib.util.find_spec(f"{__package__}.open_solver") is not None
+    return (importlib.util.find_spec(f"{__package__}.solvers.open_solver") is not None
             and (Path(__file__).parent / "models" / "open_wham.pt").is_file())
 
 
@@ -244,12 +244,12 @@ def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSet
     persons: dict[int, PersonResult] = {}
     wham = features = None
     if solver == "wham":  # load the checkpoint and body model once per capture
-        from .wham_solver import build_wham
+        from .solvers.wham_solver import build_wham
 
         sink.update("solve", 0, len(ids), "loading the WHAM checkpoint")
         wham = build_wham(settings.checkpoint, settings.smpl_dir, settings.device)
         if settings.hmr2_checkpoint:  # one streamed pass over the clip for every selected person
-            from .official_frontend import extract_features
+            from .people.official import extract_features
 
             features = extract_features(str(video_path), tracks.select(ids), settings.official_models(), progress,
                                         cache_dir=settings.cache_dir or None)
@@ -286,11 +286,11 @@ def _world_cam_position(camera) -> np.ndarray | None:
 def _solve_one(solver: str, track, camera, cam_R, fps: float, info) -> PersonResult:
     """An open solver on one track (the default model or the baseline)."""
     if solver == "open_wham":
-        from .open_solver import solve_track_open
+        from .solvers.open_solver import solve_track_open
 
         return solve_track_open(track, cam_R, camera.intrinsics, fps,
                                 cam_angvel=camera.cam_angvel, width=info.width, height=info.height)
-    from .baseline import solve_baseline
+    from .solvers.baseline import solve_baseline
 
     return solve_baseline(track, cam_R, camera.intrinsics, fps, cam_position=_world_cam_position(camera))
 
@@ -301,8 +301,8 @@ def _solve_wham(track, camera, cam_R, info, settings: CaptureSettings, wham, fea
     the initial pose. ``wham`` = build_wham(...)."""
     import torch
 
-    from .keypoints import network_inputs
-    from .wham_solver import WhamSettings, solve_track_wham
+    from .people.keypoints import network_inputs
+    from .solvers.wham_solver import WhamSettings, solve_track_wham
 
     net, model, loaded = wham
     inputs = network_inputs(track, info.width, info.height)
@@ -314,7 +314,7 @@ def _solve_wham(track, camera, cam_R, info, settings: CaptureSettings, wham, fea
         flipped = {"img_features": feats.flipped_features}
         source = "hmr2"  # first-frame SMPL of HMR2.0, as the demo
     else:
-        from .baseline import solve_baseline
+        from .solvers.baseline import solve_baseline
 
         init_pose = solve_baseline(track, cam_R, camera.intrinsics, info.fps).pose_cam[0]
         init_betas = np.zeros(10, np.float32)
@@ -368,7 +368,7 @@ def check_setup(settings: CaptureSettings = CaptureSettings()) -> list[SetupChec
                                  "" if found else "run scripts/setup.sh and point Preferences → Engine Python at .venv/bin/python"))
     if settings.smpl_dir:
         try:
-            from . import body_model
+            from .body import smpl as body_model
 
             path = body_model.find_smpl_model(settings.smpl_dir)
             body_model.load_regressors(settings.smpl_dir)

@@ -1,0 +1,637 @@
+"""Multi-person tracking: video → per-person tracks of COCO-17 keypoints and WHAM boxes.
+
+Stages (one call of :func:`track_people`):
+1. every frame is decoded upright (``video.iter_frames``) and searched for people
+   (``detection.FrameDetector``: BlazePose on the whole frame and on crops of HOG/plug-in
+   proposals and of the live tracks' predicted boxes);
+2. the pose boxes are associated over time with **ByteTrack** (Zhang et al., ECCV 2022:
+   Kalman-predicted boxes, a first IoU matching of confident detections, a second matching of
+   weak ones to the remaining tracks, a lost-track buffer). ``supervision`` 0.31 no longer ships
+   ByteTrack and the ``trackers`` package needs numpy ≥ 2, so the association is implemented here
+   on OpenCV's Kalman filter and SciPy's Hungarian solver;
+3. tracklets that end and later restart with the same clothing colours (torso hue/saturation
+   histogram) and a similar size are relinked, so exits and re-entries keep their id;
+4. WHAM's rules: only frames with ≥ 6 joints scoring > 0.3 are kept, tracks with fewer than 30
+   such frames are dropped, and the bbox is the keypoint rule with the fps-dependent median
+   filter (``keypoints.track_boxes``). Ids are then renumbered 0, 1, … by first appearance.
+
+Results are cached per (clip content hash, settings, detector) in ``cache_dir``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import progress as progress_mod
+from .detection import DetectionSettings, FrameDetector, box_iou
+from ..errors import InputError, ResultsFormatError
+from .keypoints import is_valid_detection, track_boxes
+from ..io.atomic import write_npz
+from ..io.video import VideoInfo, file_sha256, iter_frames, probe_video
+
+TRACKS_FORMAT = "wham-capture-tracks/1"
+CACHE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class TrackingSettings:
+    """Tracking thresholds (ByteTrack's defaults, WHAM's track rules).
+
+    Attributes:
+        start, stop, stride: frame range to process (``stop=None``: to the end).
+        high_score: detections scoring at least this (mean COCO keypoint score) take part in
+            ByteTrack's first association and may start tracks.
+        low_score: weaker detections (down to this) only extend existing tracks.
+        new_track_score: a new track needs a detection scoring at least this.
+        match_iou: minimum IoU of the first association (ByteTrack ``match_thresh`` 0.8 = 1 − IoU).
+        low_match_iou: minimum IoU of the second association (ByteTrack: 0.5).
+        unconfirmed_match_iou: minimum IoU for a just-born track's second frame (ByteTrack: 0.3).
+        lost_seconds: how long a lost track waits to be found again (ByteTrack: 30 frames at 30 fps).
+        min_track_frames: WHAM drops tracks with fewer valid frames than this.
+        relink_seconds: longest gap across which an ended and a new tracklet may be relinked.
+        relink_distance: largest Bhattacharyya distance of their torso colour histograms.
+        relink_size_ratio: largest ratio of their mean box sizes.
+        follow_lost_seconds: how long a lost track's follower keeps looking for its person.
+        detection: how people are found in each frame.
+    """
+
+    start: int = 0
+    stop: int | None = None
+    stride: int = 1
+    high_score: float = 0.5
+    low_score: float = 0.1
+    new_track_score: float = 0.6
+    match_iou: float = 0.2
+    low_match_iou: float = 0.5
+    unconfirmed_match_iou: float = 0.3
+    lost_seconds: float = 1.0
+    min_track_frames: int = 30
+    relink_seconds: float = 10.0
+    relink_distance: float = 0.35
+    relink_size_ratio: float = 1.5
+    follow_lost_seconds: float = 0.5
+    detection: DetectionSettings = field(default_factory=DetectionSettings)
+
+    def __post_init__(self):
+        if int(self.stride) < 1 or int(self.start) < 0:
+            raise InputError(f"need start >= 0 and stride >= 1 (got start={self.start}, "
+                             f"stride={self.stride})")
+        if self.stop is not None and int(self.stop) <= int(self.start):
+            raise InputError(f"stop ({self.stop}) must be after start ({self.start})")
+        if int(self.min_track_frames) < 1 or self.lost_seconds <= 0:
+            raise InputError("min_track_frames must be >= 1 and lost_seconds > 0")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "TrackingSettings":
+        """Inverse of :meth:`to_dict`; keys that are not settings (e.g. notes added by later
+        stages to ``Tracks.settings``) are ignored."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        detection_names = {f.name for f in dataclasses.fields(DetectionSettings)}
+        kept = {k: v for k, v in values.items() if k in names and k != "detection"}
+        detection = {k: v for k, v in dict(values.get("detection", {})).items()
+                     if k in detection_names}
+        return cls(**kept, detection=DetectionSettings(**detection))
+
+
+@dataclass
+class Track:
+    """One person over the frames where they were validly detected.
+
+    Attributes:
+        track_id: id, unique within its ``Tracks``.
+        frame_ids: (F,) int64 video frame indices, increasing (gaps are not interpolated).
+        keypoints: (F, 17, 3) float32 COCO ``(x px, y px, score)`` in the upright frame.
+        bbox: (F, 3) float32 ``(cx, cy, s)``, WHAM's smoothed keypoint box (s = size / 200).
+        landmarks_world: (F, 33, 4) float32 BlazePose world landmarks (metres, origin between
+            the hips, MediaPipe's axes: x to the image right, y down, z away from the camera)
+            + visibility, or None.
+        landmarks_2d: (F, 33, 3) float32 BlazePose image landmarks (px, visibility), or None.
+    """
+
+    track_id: int
+    frame_ids: np.ndarray
+    keypoints: np.ndarray
+    bbox: np.ndarray
+    landmarks_world: np.ndarray | None = None
+    landmarks_2d: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.frame_ids)
+
+    def subset(self, keep: np.ndarray, fps: float, track_id: int | None = None) -> "Track":
+        """The frames where ``keep`` (F,) bool is True, with the bbox recomputed."""
+        return _make_track(self.track_id if track_id is None else track_id, self.frame_ids[keep],
+                           self.keypoints[keep], fps, _take(self.landmarks_world, keep),
+                           _take(self.landmarks_2d, keep))
+
+
+@dataclass
+class Tracks:
+    """All tracks of one clip, with the clip's metadata and the settings that made them."""
+
+    video: VideoInfo
+    tracks: dict[int, Track]
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def fps(self) -> float:
+        """Rate of the processed frames (the clip's fps divided by the stride)."""
+        return self.video.fps / max(1, int(self.settings.get("stride", 1)))
+
+    def subject_id(self) -> int:
+        """Default subject: the track with the largest sum of box sizes (long and large wins).
+
+        Raises:
+            InputError: there is no track.
+        """
+        if not self.tracks:
+            raise NoPeopleError(f"no person was tracked in {self.video.path}")
+        return max(self.tracks, key=lambda i: (float(self.tracks[i].bbox[:, 2].sum()), -i))
+
+    def select(self, ids) -> "Tracks":
+        """A copy holding only ``ids`` (an int, an iterable of ints, or ``"all"``).
+
+        Raises:
+            InputError: an id is not a track of this clip.
+        """
+        if isinstance(ids, str) and ids == "all":
+            ids = list(self.tracks)
+        elif isinstance(ids, (int, np.integer)):
+            ids = [int(ids)]
+        ids = [int(i) for i in ids]
+        missing = [i for i in ids if i not in self.tracks]
+        if missing:
+            raise InputError(f"no track with id {missing}; tracks are {sorted(self.tracks)}")
+        return Tracks(self.video, {i: self.tracks[i] for i in ids}, dict(self.settings))
+
+    def save(self, path) -> None:
+        """Write an ``.npz`` (no pickles): metadata as JSON strings, arrays per ``track_<id>/``."""
+        arrays = {"format": np.array(TRACKS_FORMAT),
+                  "video": np.array(json.dumps(self.video.to_dict())),
+                  "video_timestamps": np.asarray(self.video.timestamps, np.float64),
+                  "settings": np.array(json.dumps(self.settings)),
+                  "track_ids": np.array(sorted(self.tracks), np.int64)}
+        for tid, track in self.tracks.items():
+            for name in ("frame_ids", "keypoints", "bbox", "landmarks_world", "landmarks_2d"):
+                value = getattr(track, name)
+                if value is not None:
+                    arrays[f"track_{tid}/{name}"] = value
+        write_npz(path, arrays, compressed=True)
+
+    @classmethod
+    def load(cls, path) -> "Tracks":
+        """Read a file written by :meth:`save`.
+
+        Raises:
+            ResultsFormatError: the file is not a tracks file.
+        """
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                if "format" not in data or str(data["format"]) != TRACKS_FORMAT:
+                    raise ResultsFormatError(f"{path} is not a WHAM Capture tracks file")
+                meta = json.loads(str(data["video"]))
+                video = VideoInfo(**meta, timestamps=data["video_timestamps"])
+                tracks = {int(t): _load_track(data, int(t)) for t in data["track_ids"]}
+                return cls(video, tracks, json.loads(str(data["settings"])))
+        except ResultsFormatError:
+            raise
+        except (OSError, ValueError, KeyError, TypeError, EOFError) as exc:
+            raise ResultsFormatError(f"cannot read tracks file {path}: {exc}") from exc
+
+
+class NoPeopleError(InputError):
+    """No tracked person to choose from."""
+
+
+def track_people(video_path, settings: TrackingSettings | None = None, progress=None,
+                 cache_dir=None, detector=None) -> Tracks:
+    """Detect and track everyone in a clip.
+
+    Args:
+        video_path: the clip.
+        settings: thresholds and frame range (defaults: ``TrackingSettings()``).
+        progress: optional ``progress.Progress`` sink (stage ``"track people"``); cancellable.
+        cache_dir: folder for cached results; a second call with the same clip content,
+            settings and detector returns the cached tracks without decoding the clip.
+        detector: optional proposal detector replacing HOG (an object with
+            ``detect(rgb) -> (boxes (N, 4) xyxy, scores (N,))`` and a ``cache_key`` str, e.g.
+            ``onnx_detector.OnnxPersonDetector``).
+    Returns:
+        ``Tracks`` with ids 0, 1, … in order of first appearance.
+    Raises:
+        VideoError / VideoNotFoundError: the clip is unusable.
+        CancelledError: the progress sink was cancelled.
+    """
+    settings = settings or TrackingSettings()
+    if not isinstance(settings, TrackingSettings):
+        raise InputError(f"settings must be TrackingSettings, got {type(settings).__name__}")
+    sink = progress_mod.ensure(progress)
+    info = probe_video(video_path)
+    if info.variable_frame_rate:
+        sink.update("track people", 0, 1, f"variable frame rate clip (mean {info.fps:.2f} fps): "
+                    "frames are treated as evenly spaced, as WHAM does")
+    cache_file = _cache_file(cache_dir, info, settings, detector)
+    if cache_file is not None and os.path.exists(cache_file):
+        cached = Tracks.load(cache_file)
+        sink.update("track people", 1, 1, "loaded from cache")
+        return Tracks(info, cached.tracks, cached.settings)
+    result = _run_tracking(info, settings, sink, detector)
+    if cache_file is not None:
+        result.save(cache_file)
+    return result
+
+
+def merge_tracks(tracks: Tracks, keep_id: int, other_id: int) -> Tracks:
+    """Join ``other_id`` into ``keep_id`` (e.g. one person split by a long occlusion).
+
+    Raises:
+        InputError: unknown ids, the same id twice, or the two tracks share frames.
+    """
+    if keep_id == other_id:
+        raise InputError("cannot merge a track with itself")
+    a, b = tracks.select([keep_id, other_id]).tracks.values()
+    shared = np.intersect1d(a.frame_ids, b.frame_ids)
+    if len(shared):
+        raise InputError(f"tracks {keep_id} and {other_id} share {len(shared)} frames (first "
+                         f"{int(shared[0])}); split them first")
+    order = np.argsort(np.concatenate([a.frame_ids, b.frame_ids]), kind="stable")
+    joined = _make_track(keep_id, np.concatenate([a.frame_ids, b.frame_ids])[order],
+                         np.concatenate([a.keypoints, b.keypoints])[order], tracks.fps,
+                         _concat(a.landmarks_world, b.landmarks_world, order),
+                         _concat(a.landmarks_2d, b.landmarks_2d, order))
+    rest = {i: t for i, t in tracks.tracks.items() if i not in (keep_id, other_id)}
+    return Tracks(tracks.video, {**rest, keep_id: joined}, dict(tracks.settings))
+
+
+def split_track(tracks: Tracks, track_id: int, frame: int) -> Tracks:
+    """Cut a track at video frame ``frame``: earlier frames keep the id, the rest get a new one
+    (the largest id + 1). Both halves get their bbox recomputed.
+
+    Raises:
+        InputError: unknown id, or ``frame`` leaves one side empty.
+    """
+    track = tracks.select(track_id).tracks[track_id]
+    later = track.frame_ids >= int(frame)
+    if later.all() or not later.any():
+        raise InputError(f"frame {frame} is not inside track {track_id} "
+                         f"(frames {int(track.frame_ids[0])}–{int(track.frame_ids[-1])})")
+    new_id = max(tracks.tracks) + 1
+    parts = dict(tracks.tracks)
+    parts[track_id] = track.subset(~later, tracks.fps)
+    parts[new_id] = track.subset(later, tracks.fps, track_id=new_id)
+    return Tracks(tracks.video, parts, dict(tracks.settings))
+
+
+# --------------------------------------------------------------------------------------------
+# ByteTrack association
+# --------------------------------------------------------------------------------------------
+
+class _KalmanBox:
+    """Constant-velocity Kalman filter on (cx, cy, aspect, height), ByteTrack's noise model."""
+
+    POS_STD, VEL_STD = 1.0 / 20, 1.0 / 160
+
+    def __init__(self, box: np.ndarray):
+        import cv2
+
+        self.kf = cv2.KalmanFilter(8, 4, 0, cv2.CV_64F)
+        self.kf.transitionMatrix = np.eye(8) + np.eye(8, k=4)
+        self.kf.measurementMatrix = np.eye(4, 8)
+        z = _xyxy_to_xyah(box)
+        self.kf.statePost = np.concatenate([z, np.zeros(4)])[:, None]
+        h = z[3]
+        std = [2 * self.POS_STD * h, 2 * self.POS_STD * h, 1e-2, 2 * self.POS_STD * h,
+               10 * self.VEL_STD * h, 10 * self.VEL_STD * h, 1e-5, 10 * self.VEL_STD * h]
+        self.kf.errorCovPost = np.diag(np.square(std))
+
+    def predict(self, freeze_size: bool = False) -> np.ndarray:
+        """Advance one frame; ``freeze_size`` stops the height from drifting (lost tracks)."""
+        if freeze_size:
+            self.kf.statePost[7, 0] = 0.0
+        h = float(self.kf.statePost[3, 0])
+        std = [self.POS_STD * h, self.POS_STD * h, 1e-2, self.POS_STD * h,
+               self.VEL_STD * h, self.VEL_STD * h, 1e-5, self.VEL_STD * h]
+        self.kf.processNoiseCov = np.diag(np.square(std))
+        self.kf.predict()
+        self.kf.statePost = self.kf.statePre.copy()
+        self.kf.errorCovPost = self.kf.errorCovPre.copy()
+        return self.box()
+
+    def update(self, box: np.ndarray) -> None:
+        z = _xyxy_to_xyah(box)
+        h = float(z[3])
+        self.kf.measurementNoiseCov = np.diag(np.square([self.POS_STD * h, self.POS_STD * h,
+                                                         1e-1, self.POS_STD * h]))
+        self.kf.statePre = self.kf.statePost.copy()
+        self.kf.errorCovPre = self.kf.errorCovPost.copy()
+        self.kf.correct(z[:, None])
+
+    def box(self) -> np.ndarray:
+        cx, cy, a, h = self.kf.statePost[:4, 0]
+        w = a * h
+        return np.array([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], np.float32)
+
+
+@dataclass
+class _Tracklet:
+    track_id: int
+    kalman: _KalmanBox
+    last_frame: int
+    confirmed: bool = False
+    lost: bool = False
+
+    @property
+    def box(self) -> np.ndarray:
+        return self.kalman.box()
+
+
+class ByteTracker:
+    """ByteTrack's association on boxes (``update`` once per processed frame, in order)."""
+
+    def __init__(self, settings: TrackingSettings, fps: float):
+        self.settings = settings
+        self.max_lost = max(1, int(round(settings.lost_seconds * fps)))
+        self.tracklets: list[_Tracklet] = []
+        self._next_id = 0
+        self._frame = -1
+
+    def predicted_boxes(self, max_lost_frames: int | None = None) -> dict[int, np.ndarray]:
+        """``{track id: (4,) xyxy}`` predicted for this frame (call after :meth:`predict`) for
+        the tracks seen within ``max_lost_frames`` frames (just-born ones included: they need a
+        second detection to be confirmed)."""
+        limit = self.max_lost if max_lost_frames is None else max_lost_frames
+        return {t.track_id: t.box for t in self.tracklets if (self._frame - t.last_frame) <= limit}
+
+    def predict(self) -> None:
+        """Advance every track's Kalman state by one frame."""
+        self._frame += 1
+        for tracklet in self.tracklets:
+            tracklet.kalman.predict(freeze_size=tracklet.lost)
+
+    def update(self, boxes: np.ndarray, scores: np.ndarray) -> np.ndarray:
+        """Associate this frame's detections (after :meth:`predict`).
+
+        Args:
+            boxes: (N, 4) xyxy; scores: (N,).
+        Returns:
+            (N,) int64 track id per detection, −1 for detections left unassigned.
+        """
+        s = self.settings
+        boxes = np.asarray(boxes, np.float32).reshape(-1, 4)
+        scores = np.asarray(scores, np.float32).reshape(-1)
+        ids = np.full(len(boxes), -1, np.int64)
+        high = np.flatnonzero(scores >= s.high_score)
+        low = np.flatnonzero((scores >= s.low_score) & (scores < s.high_score))
+        confirmed = [t for t in self.tracklets if t.confirmed]
+        pending = [t for t in self.tracklets if not t.confirmed]
+        # Step 1: confident detections against every confirmed track, lost ones included.
+        left_tracks, left_high = self._associate(confirmed, boxes, high, s.match_iou, ids)
+        # Step 2: weak detections against the confirmed tracks still seen last frame.
+        active = [t for t in left_tracks if not t.lost]
+        still, _ = self._associate(active, boxes, low, s.low_match_iou, ids)
+        for tracklet in still:
+            tracklet.lost = True
+        # Step 3: just-born tracks need a second confident detection to be confirmed.
+        unmatched_pending, left_high = self._associate(pending, boxes, left_high,
+                                                       s.unconfirmed_match_iou, ids)
+        for tracklet in pending:
+            if tracklet not in unmatched_pending:
+                tracklet.confirmed = True
+        # Step 4: new tracks from the remaining confident detections.
+        born = [self._start(boxes[d], d, ids) for d in left_high if scores[d] >= s.new_track_score]
+        dead = set(map(id, unmatched_pending)) | {
+            id(t) for t in self.tracklets if t.lost and self._frame - t.last_frame > self.max_lost}
+        self.tracklets = [t for t in self.tracklets if id(t) not in dead] + born
+        return ids
+
+    def _associate(self, tracklets, boxes, candidates, min_iou, ids):
+        """Hungarian matching on 1 − IoU; return the unmatched tracklets and detections."""
+        from scipy.optimize import linear_sum_assignment
+
+        candidates = np.asarray(candidates, np.int64)
+        if not tracklets or not len(candidates):
+            return list(tracklets), candidates
+        iou = box_iou(np.stack([t.box for t in tracklets]), boxes[candidates])
+        rows, cols = linear_sum_assignment(1.0 - iou)
+        matched_t, matched_d = set(), set()
+        for r, c in zip(rows, cols):
+            if iou[r, c] >= min_iou:
+                tracklet, det = tracklets[r], int(candidates[c])
+                tracklet.kalman.update(boxes[det])
+                tracklet.last_frame, tracklet.lost = self._frame, False
+                ids[det] = tracklet.track_id
+                matched_t.add(r)
+                matched_d.add(c)
+        left_t = [t for i, t in enumerate(tracklets) if i not in matched_t]
+        left_d = np.array([d for j, d in enumerate(candidates) if j not in matched_d], np.int64)
+        return left_t, left_d
+
+    def _start(self, box, det, ids) -> _Tracklet:
+        tracklet = _Tracklet(self._next_id, _KalmanBox(box), self._frame,
+                             confirmed=self._frame == 0)
+        ids[det] = tracklet.track_id
+        self._next_id += 1
+        return tracklet
+
+
+# --------------------------------------------------------------------------------------------
+# The tracking run
+# --------------------------------------------------------------------------------------------
+
+@dataclass
+class _Collected:
+    """Per raw track id, the valid frames gathered during the run."""
+
+    frames: list = field(default_factory=list)
+    keypoints: list = field(default_factory=list)
+    world: list = field(default_factory=list)
+    image: list = field(default_factory=list)
+    colour: np.ndarray | None = None
+    colour_count: int = 0
+
+
+def _run_tracking(info: VideoInfo, settings: TrackingSettings, sink, detector) -> Tracks:
+    fps = info.fps / settings.stride
+    tracker = ByteTracker(settings, fps)
+    collected: dict[int, _Collected] = {}
+    stop = info.n_frames if settings.stop is None else min(settings.stop, info.n_frames)
+    total = max(1, len(range(settings.start, stop, settings.stride)))
+    with FrameDetector(settings.detection, proposer=detector) as finder:
+        for done, (index, rgb) in enumerate(iter_frames(info.path, settings.start, stop,
+                                                        settings.stride)):
+            tracker.predict()
+            follow = tracker.predicted_boxes(int(round(settings.follow_lost_seconds * fps)))
+            people = finder.detect(rgb, follow)
+            ids = tracker.update(np.array([p.box for p in people]).reshape(-1, 4),
+                                 np.array([p.score for p in people], np.float32))
+            finder.adopt(rgb, people, ids)
+            for person, tid in zip(people, ids):
+                if tid >= 0 and is_valid_detection(person.keypoints):
+                    _collect(collected.setdefault(int(tid), _Collected()), index, person, rgb)
+            sink.update("track people", done + 1, total)
+    relinked = _relink(collected, settings, fps)
+    tracks = [_make_track(0, np.array(c.frames, np.int64), np.stack(c.keypoints), fps,
+                          np.stack(c.world), np.stack(c.image))
+              for c in relinked if len(c.frames) >= settings.min_track_frames]
+    tracks.sort(key=lambda t: int(t.frame_ids[0]))
+    for new_id, track in enumerate(tracks):
+        track.track_id = new_id
+    return Tracks(info, {t.track_id: t for t in tracks}, settings.to_dict())
+
+
+def _collect(store: _Collected, index: int, person, rgb: np.ndarray) -> None:
+    store.frames.append(index)
+    store.keypoints.append(person.keypoints)
+    store.world.append(person.landmarks_world)
+    store.image.append(person.landmarks_2d)
+    hist = _torso_histogram(rgb, person.keypoints)
+    if hist is not None:
+        n = store.colour_count
+        store.colour = hist if store.colour is None else (store.colour * n + hist) / (n + 1)
+        store.colour_count = n + 1
+
+
+def _torso_histogram(rgb: np.ndarray, keypoints: np.ndarray) -> np.ndarray | None:
+    """Normalised hue–saturation histogram (16×8) of the torso, or None if the shoulders are unseen.
+
+    The torso spans the shoulders horizontally and reaches down to the hips, or, when the hips
+    are not seen (a head-and-shoulders view), one shoulder width below the shoulders.
+    """
+    import cv2
+
+    shoulders, hips = keypoints[[5, 6]], keypoints[[11, 12]]
+    if (shoulders[:, 2] <= 0.3).any():
+        return None
+    x0, x1 = np.sort(shoulders[:, 0])
+    top = float(shoulders[:, 1].mean())
+    bottom = float(hips[:, 1].mean()) if (hips[:, 2] > 0.3).all() else top + (x1 - x0)
+    h, w = rgb.shape[:2]
+    x0, x1 = int(max(0, x0)), int(min(w, x1))
+    y0, y1 = int(max(0, top)), int(min(h, bottom))
+    if x1 - x0 < 4 or y1 - y0 < 4:
+        return None
+    hsv = cv2.cvtColor(np.ascontiguousarray(rgb[y0:y1, x0:x1]), cv2.COLOR_RGB2HSV)
+    hist = cv2.calcHist([hsv], [0, 1], None, [16, 8], [0, 180, 0, 256]).astype(np.float32)
+    return hist / max(float(hist.sum()), 1e-6)
+
+
+def _relink(collected: dict[int, _Collected], settings: TrackingSettings, fps: float):
+    """Join tracklets that end and later restart with the same look (exits and re-entries).
+
+    Greedy in order of colour distance; a tracklet is joined at most once at each end.
+    Returns a list of ``_Collected`` (joined ones concatenated in time).
+    """
+    import cv2
+
+    items = [c for c in collected.values() if c.frames]
+    max_gap = settings.relink_seconds * fps * settings.stride
+    pairs = []
+    for i, a in enumerate(items):
+        for j, b in enumerate(items):
+            gap = b.frames[0] - a.frames[-1]
+            if i == j or gap <= 0 or gap > max_gap or a.colour is None or b.colour is None:
+                continue
+            size_a, size_b = _mean_size(a), _mean_size(b)
+            if max(size_a, size_b) > settings.relink_size_ratio * min(size_a, size_b):
+                continue
+            dist = cv2.compareHist(a.colour, b.colour, cv2.HISTCMP_BHATTACHARYYA)
+            if dist <= settings.relink_distance:
+                pairs.append((dist, i, j))
+    successor, has_predecessor = {}, set()
+    for _, i, j in sorted(pairs):
+        if i not in successor and j not in has_predecessor and not _would_loop(successor, i, j):
+            successor[i] = j
+            has_predecessor.add(j)
+    chains = []
+    for i in range(len(items)):
+        if i in has_predecessor:
+            continue
+        chain = [items[i]]
+        while i in successor:
+            i = successor[i]
+            chain.append(items[i])
+        chains.append(_concat_collected(chain))
+    return chains
+
+
+def _would_loop(successor: dict, i: int, j: int) -> bool:
+    while j in successor:
+        j = successor[j]
+        if j == i:
+            return True
+    return False
+
+
+def _mean_size(c: _Collected) -> float:
+    kp = np.stack(c.keypoints)
+    good = kp[..., 2] > 0.3
+    span = [np.ptp(k[g, :2], axis=0).max() for k, g in zip(kp, good) if g.sum() >= 2]
+    return float(np.mean(span)) if span else 1.0
+
+
+def _concat_collected(chain: list[_Collected]) -> _Collected:
+    if len(chain) == 1:
+        return chain[0]
+    out = _Collected()
+    for part in chain:
+        out.frames += part.frames
+        out.keypoints += part.keypoints
+        out.world += part.world
+        out.image += part.image
+    return out
+
+
+def _make_track(track_id, frame_ids, keypoints, fps, world=None, image=None) -> Track:
+    keypoints = np.asarray(keypoints, np.float32)
+    return Track(track_id=int(track_id), frame_ids=np.asarray(frame_ids, np.int64),
+                 keypoints=keypoints, bbox=track_boxes(keypoints, fps),
+                 landmarks_world=None if world is None else np.asarray(world, np.float32),
+                 landmarks_2d=None if image is None else np.asarray(image, np.float32))
+
+
+def _take(array, keep):
+    return None if array is None else array[keep]
+
+
+def _concat(a, b, order):
+    if a is None or b is None:
+        return None
+    return np.concatenate([a, b])[order]
+
+
+def _load_track(data, tid: int) -> Track:
+    def get(name):
+        key = f"track_{tid}/{name}"
+        return data[key] if key in data else None
+
+    missing = [n for n in ("frame_ids", "keypoints", "bbox") if get(n) is None]
+    if missing:
+        raise ResultsFormatError(f"track {tid} lacks {', '.join(missing)}")
+    return Track(tid, get("frame_ids").astype(np.int64), get("keypoints").astype(np.float32),
+                 get("bbox").astype(np.float32), get("landmarks_world"), get("landmarks_2d"))
+
+
+def _xyxy_to_xyah(box) -> np.ndarray:
+    x0, y0, x1, y1 = np.asarray(box, np.float64)
+    h = max(y1 - y0, 1e-3)
+    return np.array([(x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / h, h])
+
+
+def _cache_file(cache_dir, info: VideoInfo, settings: TrackingSettings, detector) -> str | None:
+    """``cache_dir/tracks-<hash>.npz`` keyed by clip content, settings and detector, or None."""
+    if cache_dir is None:
+        return None
+    import hashlib
+
+    key = json.dumps({"clip": file_sha256(info.path), "settings": settings.to_dict(),
+                      "detector": getattr(detector, "cache_key", type(detector).__name__),
+                      "version": CACHE_VERSION}, sort_keys=True)
+    digest = hashlib.sha256(key.encode()).hexdigest()[:32]
+    return os.path.join(os.fspath(cache_dir), f"tracks-{digest}.npz")
