@@ -25,8 +25,9 @@ sys.path[:0] = [str(REPO), str(REPO / "tests")]
 
 from test_camera_synthetic import make_clip, rotation_errors_deg, write_video  # noqa: E402
 from wham_blender.camera import footage as camera_motion, gyro  # noqa: E402
-from wham_blender.camera.motion import CameraMotionError  # noqa: E402
+
 from wham_blender.camera.gyro import GyroLog  # noqa: E402
+from wham_blender.errors import CaptureError
 
 
 def row(name, size, n, seconds, truth, est, extra=""):
@@ -84,7 +85,7 @@ def bench_colmap(n, tmp):
     t = time.perf_counter()
     try:
         motion = camera_motion.estimate_camera(video, intrinsics=clip.K, tracks=clip.boxes, method="colmap")
-    except CameraMotionError as exc:
+    except CaptureError as exc:
         print(f"| colmap | 640×360 | {n} | – | – | – | – | failed: {exc} |")
         return
     dt = time.perf_counter() - t

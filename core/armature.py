@@ -32,10 +32,6 @@ _MIN_BONE_LENGTH = 0.02               # Blender deletes zero-length bones; keep 
 _TAIL_CHILD = {0: 3, 9: 12}
 
 
-class SmplModelError(MissingAssetError):
-    """The SMPL model folder given for the rest pose holds no usable model file."""
-
-
 @dataclass(frozen=True)
 class SmplModel:
     """The parts of an SMPL model the bake uses (the real loader may provide more)."""
@@ -76,7 +72,7 @@ class RestSkeleton:
 
 
 def load_smpl_model(smpl_dir: str) -> SmplModel:
-    """Load the SMPL model from a folder (or file); raise SmplModelError naming what is missing."""
+    """Load the SMPL model from a folder (or file); raise MissingAssetError naming what is missing."""
     path = Path(smpl_dir).expanduser()
     try:
         from ..wham_blender import body_model  # written by the body-model engineer
@@ -102,7 +98,7 @@ def _load_smpl_npz(path: Path) -> SmplModel:
                 return SmplModel(data["v_template"].astype(np.float64), data["shapedirs"].astype(np.float64),
                                  data["J_regressor"].astype(np.float64), data["weights"].astype(np.float64),
                                  data["f"].astype(np.int64), str(candidate))
-    raise SmplModelError(f"no SMPL model (.npz with v_template, shapedirs, J_regressor, weights, f) "
+    raise MissingAssetError(f"no SMPL model (.npz with v_template, shapedirs, J_regressor, weights, f) "
                          f"found at {path}: put the SMPL neutral model there or clear the SMPL folder setting")
 
 
@@ -225,7 +221,7 @@ def validate_smpl_dir(smpl_dir: str) -> SmplModel | None:
         return None
     path = Path(smpl_dir).expanduser()
     if not path.exists():
-        raise SmplModelError(f"SMPL model folder not found: {path}")
+        raise MissingAssetError(f"SMPL model folder not found: {path}")
     model = load_smpl_model(smpl_dir)
     if model.J_regressor.shape[0] != 24 or model.weights.shape[1] != 24:
         raise InputError(f"SMPL model {model.path}: expected 24 joints, got {model.J_regressor.shape[0]}")

@@ -24,10 +24,6 @@ ROOT_MODES = ("pelvis", "root_bone")
 CONTACT_PROPS = tuple(f"contact_{n}" for n in skeleton.CONTACT_NAMES)
 
 
-class BakeSettingsError(InputError):
-    """A bake setting is out of range (unknown root mode, person id, frame)."""
-
-
 @dataclass(frozen=True)
 class BakeSettings:
     """What to bake. Defaults give the full scene with the default skeleton and mesh."""
@@ -61,7 +57,7 @@ def bake_results(results_or_path, settings: BakeSettings = BakeSettings(), conte
     """Bake a Results (or a results/WHAM/GVHMR file path) into ``context.scene``.
 
     Raises:
-        ResultsFormatError, BakeSettingsError, MissingAssetError: before the scene is touched.
+        InputError, InputError, MissingAssetError: before the scene is touched.
     """
     progress = progress_mod.ensure(progress)
     results = load_any(results_or_path, settings)
@@ -190,13 +186,13 @@ def _is_results(value) -> bool:
 def select_persons(results, settings: BakeSettings) -> dict:
     """The persons to bake, validated against the settings."""
     if settings.root_mode not in ROOT_MODES:
-        raise BakeSettingsError(f"root_mode must be one of {', '.join(ROOT_MODES)}, got {settings.root_mode!r}")
+        raise InputError(f"root_mode must be one of {', '.join(ROOT_MODES)}, got {settings.root_mode!r}")
     if not isinstance(settings.frame_start, int) or not -1048574 <= settings.frame_start <= 1048574:
-        raise BakeSettingsError(f"frame_start must be an integer scene frame, got {settings.frame_start!r}")
+        raise InputError(f"frame_start must be an integer scene frame, got {settings.frame_start!r}")
     ids = sorted(results.persons) if settings.person_ids is None else list(settings.person_ids)
     missing = [i for i in ids if i not in results.persons]
     if missing:
-        raise BakeSettingsError(f"person id(s) {missing} not in the results (it has {sorted(results.persons)})")
+        raise InputError(f"person id(s) {missing} not in the results (it has {sorted(results.persons)})")
     return {i: results.persons[i] for i in ids if results.persons[i].n_frames > 0}
 
 

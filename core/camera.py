@@ -23,10 +23,6 @@ from . import bake, coords
 SENSOR_MM = 36.0
 
 
-class ClipMissingError(MissingAssetError):
-    """The clip to show behind the camera does not exist."""
-
-
 def camera_centres(results, ground: float) -> np.ndarray:
     """Camera centre per video frame (T, 3) in Blender world coordinates (floor at z = 0)."""
     T = results.n_frames
@@ -80,7 +76,7 @@ def resolve_clip(results, clip_path: str) -> Path | None:
         return None
     path = Path(path).expanduser()
     if not path.is_file():
-        raise ClipMissingError(f"clip for the camera background not found: {path} "
+        raise MissingAssetError(f"clip for the camera background not found: {path} "
                                f"(set the clip path, or bake without the camera background)")
     return path
 

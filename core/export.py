@@ -16,19 +16,8 @@ from pathlib import Path
 
 import bpy
 
-from ..wham_blender.errors import InputError, WhamError
+from ..wham_blender.errors import ExportError, InputError
 
-
-class ExportError(WhamError):
-    """An export could not be written."""
-
-
-class UnknownPresetError(InputError):
-    """The FBX preset name is not one of FBX_PRESETS."""
-
-
-class ExportPathError(ExportError):
-    """The output path cannot be written (missing folder, no permission, is a folder)."""
 
 
 @dataclass(frozen=True)
@@ -92,20 +81,20 @@ FBX_PRESETS = {
 
 def check_preset(preset: str) -> FbxPreset:
     if preset not in FBX_PRESETS:
-        raise UnknownPresetError(f"unknown FBX preset {preset!r}: choose one of {', '.join(FBX_PRESETS)}")
+        raise InputError(f"unknown FBX preset {preset!r}: choose one of {', '.join(FBX_PRESETS)}")
     return FBX_PRESETS[preset]
 
 
 def check_writable(path) -> Path:
-    """Raise ExportPathError unless ``path`` can be created or replaced."""
+    """Raise ExportError unless ``path`` can be created or replaced."""
     path = Path(path).expanduser()
     if path.is_dir():
-        raise ExportPathError(f"cannot write {path}: it is a folder")
+        raise ExportError(f"cannot write {path}: it is a folder")
     folder = path.parent
     if not folder.is_dir():
-        raise ExportPathError(f"cannot write {path}: folder {folder} does not exist")
+        raise ExportError(f"cannot write {path}: folder {folder} does not exist")
     if not os.access(folder, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
-        raise ExportPathError(f"cannot write {path}: permission denied")
+        raise ExportError(f"cannot write {path}: permission denied")
     return path
 
 
@@ -213,7 +202,7 @@ def export_fbx(filepath, capture, preset: str = "generic", armature_names=None) 
     """Write the capture (or the named armatures of it) to an FBX file with ``preset``.
 
     Raises:
-        UnknownPresetError, ExportPathError, ExportError; the Unreal preset takes one skeleton
+        InputError, ExportError, ExportError; the Unreal preset takes one skeleton
         per file (InputError when several are given — use ``export_fbx_files``).
     """
     settings = check_preset(preset)

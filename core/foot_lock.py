@@ -31,10 +31,6 @@ CORRECTION_KEY = "wham_root_correction"   # armature property: [frame, dx, dy, d
 MODES = ("ik", "root")
 
 
-class FootLockError(InputError):
-    """Foot lock cannot run on this object (not a baked capture armature, no footprints)."""
-
-
 @dataclass(frozen=True)
 class Footprint:
     foot: str
@@ -47,7 +43,7 @@ def footprints_of(arm) -> list[Footprint]:
     """The armature's footprints as they are now in the scene (after any user edits)."""
     group = bpy.data.objects.get(arm.get("wham_footprints", ""))
     if group is None:
-        raise FootLockError(f"{arm.name} has no footprints: bake it with contacts on")
+        raise InputError(f"{arm.name} has no footprints: bake it with contacts on")
     prints = []
     for fp in group.children:
         if "foot" not in fp.keys() or fp["foot"] not in ANKLES:
@@ -61,9 +57,9 @@ def footprints_of(arm) -> list[Footprint]:
 def apply_foot_lock(arm, mode: str = "ik", blend_frames: int = 3) -> int:
     """Pin planted feet; returns the number of footprints used. Re-running replaces the last run."""
     if arm is None or arm.type != "ARMATURE" or "wham_person" not in arm.keys():
-        raise FootLockError("foot lock needs a baked capture armature")
+        raise InputError("foot lock needs a baked capture armature")
     if mode not in MODES:
-        raise FootLockError(f"foot lock mode must be one of {', '.join(MODES)}, got {mode!r}")
+        raise InputError(f"foot lock mode must be one of {', '.join(MODES)}, got {mode!r}")
     bpy.context.view_layer.update()
     prints = footprints_of(arm)
     remove_foot_lock(arm)
@@ -191,7 +187,7 @@ def _root_curves(arm):
     path = f'pose.bones["{_root_bone(arm)}"].location'
     curves = [bag.fcurves.find(path, index=i) for i in range(3)]
     if any(c is None for c in curves):
-        raise FootLockError(f"{arm.name} has no location keys on its {_root_bone(arm)} bone")
+        raise InputError(f"{arm.name} has no location keys on its {_root_bone(arm)} bone")
     return curves
 
 

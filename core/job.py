@@ -33,7 +33,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
-from ..wham_blender.errors import CancelledError, MissingAssetError, WhamError
+from ..wham_blender.errors import BusyError, CancelledError, CaptureError, MissingAssetError, WhamError
 from ..wham_blender.progress import Progress
 
 EXTENSION_ROOT = Path(__file__).resolve().parent.parent
@@ -42,14 +42,6 @@ KILL_AFTER_S = 1.0  # a terminated engine process that has not exited by then is
 # A cancelled worker thread that has not stopped by then is abandoned: the step ends at once as
 # cancelled, and whatever the thread still returns is thrown away (threads cannot be killed).
 CANCEL_GRACE_S = 1.0
-
-
-class JobBusyError(WhamError):
-    """Another capture step is still running."""
-
-
-class EngineProcessError(WhamError):
-    """The external engine process failed; the message is its one-line reason."""
 
 
 @dataclass(frozen=True)
@@ -235,7 +227,7 @@ class SubprocessJob(Job):
             self._remove_output()
             line = self.error_line or self.last_line
             reason = line.removeprefix("error: ") or f"exit status {self.process.returncode}"
-            raise EngineProcessError(reason)
+            raise CaptureError(reason)
         return self.load()
 
     def _read_line(self, line: str) -> None:
@@ -293,10 +285,10 @@ _active: Job | None = None
 
 
 def begin(job: Job) -> Job:
-    """Register and start ``job``; JobBusyError when another one still runs."""
+    """Register and start ``job``; BusyError when another one still runs."""
     global _active
     if _active is not None and not _active.finished and not _active.abandoned:
-        raise JobBusyError(f"'{_active.label}' is still running: wait for it or press Cancel")
+        raise BusyError(f"'{_active.label}' is still running: wait for it or press Cancel")
     _active = job
     return job.start()
 

@@ -85,8 +85,8 @@ def test_ik_pins_single_support_feet_and_follows_footprint_edits():
 
 def test_foot_lock_refuses_objects_that_are_not_captures():
     bpy.ops.object.armature_add()
-    with pytest.raises(foot_lock.FootLockError):
+    with pytest.raises(foot_lock.InputError):
         foot_lock.apply_foot_lock(bpy.context.object, "ik")
     arm = bake()
-    with pytest.raises(foot_lock.FootLockError, match="mode"):
+    with pytest.raises(foot_lock.InputError, match="mode"):
         foot_lock.apply_foot_lock(arm, "magic")

@@ -230,7 +230,7 @@ def test_bad_results_file_raises_and_touches_nothing(tmp_path):
     bad = tmp_path / "bad.npz"
     np.savez(bad, something=np.zeros(3))
     before = _scene_state()
-    with pytest.raises(errors.ResultsFormatError):
+    with pytest.raises(errors.InputError):
         bake_file.bake_results(str(bad))
     assert _scene_state() == before
 

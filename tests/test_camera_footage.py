@@ -10,8 +10,8 @@ from test_camera_synthetic import make_clip, rotation_errors_deg, write_video
 from wham_blender.camera import footage as camera_motion, masks
 from wham_blender.camera.motion import CameraMotion, angvel_from_rotations
 from wham_blender.camera.footage import estimate_camera
-from wham_blender.errors import InputError, MissingAssetError, ResultsFormatError
-from wham_blender.camera.intrinsics import IntrinsicsError, intrinsics_matrix
+from wham_blender.errors import InputError, MissingAssetError
+from wham_blender.camera.intrinsics import intrinsics_matrix
 
 
 @pytest.fixture(scope="module")
@@ -137,7 +137,7 @@ def test_save_and_load_round_trip(tmp_path, long_clip):
 def test_loading_a_wrong_file_is_a_clear_error(tmp_path):
     bad = tmp_path / "bad.npz"
     np.savez(bad, cam_R=np.zeros((2, 3, 3)))
-    with pytest.raises(ResultsFormatError, match="meta"):
+    with pytest.raises(InputError, match="meta"):
         CameraMotion.load(bad)
     with pytest.raises(MissingAssetError):
         CameraMotion.load(tmp_path / "absent.npz")
@@ -169,9 +169,9 @@ def test_intrinsics_variants():
     assert np.isclose(intrinsics_matrix(1000, 500, fov_deg=90)[0, 0], 500)
     for kwargs in ({"focal_px": -1}, {"focal_mm": 24}, {"fov_deg": 180}, {"focal_px": 900, "fov_deg": 60},
                    {"sensor_width_mm": 36}):
-        with pytest.raises(IntrinsicsError):
+        with pytest.raises(InputError):
             intrinsics_matrix(1280, 720, **kwargs)
-    with pytest.raises(IntrinsicsError):
+    with pytest.raises(InputError):
         intrinsics_matrix(0, 720)
 
 

@@ -9,8 +9,9 @@ import pytest
 
 from test_camera_synthetic import rotation_errors_deg
 from wham_blender.io import results
-from wham_blender.camera.motion import CameraMotionError
+
 from wham_blender.camera.footage import estimate_camera
+from wham_blender.errors import CaptureError
 
 SAMPLES = Path(__file__).resolve().parents[1] / "samples"
 
@@ -42,7 +43,7 @@ def test_sample_clip_rotation_accuracy(sample):
 def test_masking_everything_is_an_error_not_a_static_camera(sample):
     clip, _, K, _ = sample
     everything = {f: [(-10.0, -10.0, 700.0, 400.0)] for f in range(40)}
-    with pytest.raises(CameraMotionError, match="could not be tracked"):
+    with pytest.raises(CaptureError, match="could not be tracked"):
         estimate_camera(clip, intrinsics=K, tracks=everything, stop=40)
 
 

@@ -110,11 +110,11 @@ def test_export_errors_leave_files_and_scene_alone(tmp_path):
     selected = [o.name for o in bpy.context.view_layer.objects if o.select_get()]
     export.export_fbx(str(tmp_path / "ok.fbx"), cap, "generic")
     assert [o.name for o in bpy.context.view_layer.objects if o.select_get()] == selected
-    with pytest.raises(export.UnknownPresetError, match="unknown FBX preset"):
+    with pytest.raises(export.InputError, match="unknown FBX preset"):
         export.export_fbx(str(existing), cap, "maya")
-    with pytest.raises(export.ExportPathError, match="does not exist"):
+    with pytest.raises(export.ExportError, match="does not exist"):
         export.export_glb(str(tmp_path / "missing" / "x.glb"), cap)
-    with pytest.raises(export.ExportPathError, match="folder"):
+    with pytest.raises(export.ExportError, match="folder"):
         export.export_fbx(str(tmp_path), cap)
     with pytest.raises(errors.WhamError):
         bake_file.bake_file(str(tmp_path / "nothing.npz"), fbx=str(existing))
@@ -126,9 +126,9 @@ def test_export_errors_leave_files_and_scene_alone(tmp_path):
 def test_bake_file_checks_preset_and_paths_before_baking(tmp_path):
     res = walk_results()
     path = res.save(tmp_path / "walk.npz")
-    with pytest.raises(export.UnknownPresetError):
+    with pytest.raises(export.InputError):
         bake_file.bake_file(str(path), fbx=str(tmp_path / "x.fbx"), preset="maya")
-    with pytest.raises(export.ExportPathError):
+    with pytest.raises(export.ExportError):
         bake_file.bake_file(str(path), glb=str(tmp_path / "no" / "x.glb"))
     assert len(bpy.data.objects) == 0 and not list(tmp_path.glob("x.*"))
 

@@ -17,7 +17,7 @@ import conftest
 from test_bake_data import walk_results, write_clip
 from wham_blender.io import foreign_results
 from wham_blender.body import skeleton
-from wham_blender.errors import InputError, ResultsFormatError
+from wham_blender.errors import InputError
 
 
 def _axis_angle(pose):
@@ -114,10 +114,10 @@ def test_malformed_wham_file_names_the_missing_key(tmp_path, joblib):
     layout = wham_layout(walk_results())
     del layout[1]["trans_world"]
     joblib.dump(layout, tmp_path / "wham_output.pkl")
-    with pytest.raises(ResultsFormatError, match="trans_world"):
+    with pytest.raises(InputError, match="trans_world"):
         foreign_results.load_wham_output(tmp_path / "wham_output.pkl", width=320, height=240)
     (tmp_path / "junk.pkl").write_bytes(b"not a pickle")
-    with pytest.raises(ResultsFormatError):
+    with pytest.raises(InputError):
         foreign_results.load_wham_output(tmp_path / "junk.pkl", width=320, height=240)
 
 
@@ -165,7 +165,7 @@ def test_gvhmr_file_with_objects_is_refused(tmp_path):
         foreign_results.load_foreign(tmp_path / "hmr4d_results.pt")
     assert not exploit.marker.exists()
     torch.save({"K_fullimg": torch.eye(3)}, tmp_path / "other.pt")
-    with pytest.raises(ResultsFormatError, match="smpl_params_global"):
+    with pytest.raises(InputError, match="smpl_params_global"):
         foreign_results.load_foreign(tmp_path / "other.pt")
 
 

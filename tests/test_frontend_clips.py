@@ -9,6 +9,7 @@ from __future__ import annotations
 from fractions import Fraction
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -68,13 +69,14 @@ def write_audio_only(path, seconds: float = 0.5) -> Path:
 
 
 def write_zero_frame_clip(path) -> Path:
-    """An MP4 with a video stream header but not a single frame."""
+    """An MP4 container without a single frame (OpenCV's writer closed before any frame).
+
+    (PyAV writes no file at all when no packet is muxed, so it cannot make this case.)
+    """
     path = Path(path)
-    with av.open(str(path), "w") as out:
-        stream = out.add_stream("mpeg4", rate=30)
-        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
-        for packet in stream.encode():
-            out.mux(packet)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30, (64, 48))
+    writer.release()
+    assert path.is_file(), "OpenCV wrote no container"
     return path
 
 

@@ -12,9 +12,9 @@ onnx = pytest.importorskip("onnx")
 pytest.importorskip("onnxruntime")
 from onnx import TensorProto, helper, numpy_helper  # noqa: E402
 
-from wham_blender.people.detection import DetectionSettings, DetectorUnavailableError  # noqa: E402
+from wham_blender.people.detection import DetectionSettings  # noqa: E402
 from wham_blender.errors import InputError, MissingAssetError  # noqa: E402
-from wham_blender.people.onnx_detector import OnnxModelError, OnnxPersonDetector, letterbox  # noqa: E402
+from wham_blender.people.onnx_detector import OnnxPersonDetector, letterbox  # noqa: E402
 from wham_blender.people.tracking import TrackingSettings, track_people  # noqa: E402
 
 
@@ -101,12 +101,12 @@ def test_dynamic_input_uses_the_given_size(tmp_path):
 
 
 def test_missing_and_broken_models_give_named_errors(tmp_path):
-    with pytest.raises(DetectorUnavailableError, match="not found") as err:
+    with pytest.raises(MissingAssetError, match="not found") as err:
         OnnxPersonDetector(tmp_path / "yolov8x.onnx")
     assert isinstance(err.value, MissingAssetError)
     junk = tmp_path / "junk.onnx"
     junk.write_bytes(b"\x00" * 64)
-    with pytest.raises(OnnxModelError, match="cannot load"):
+    with pytest.raises(InputError, match="cannot load"):
         OnnxPersonDetector(junk)
     with pytest.raises(InputError, match="output_format"):
         OnnxPersonDetector(constant_detector(tmp_path / "ok.onnx", np.zeros((1, 5), np.float32)),
@@ -115,7 +115,7 @@ def test_missing_and_broken_models_give_named_errors(tmp_path):
 
 def test_wrong_output_shape_is_refused(tmp_path):
     model = constant_detector(tmp_path / "bad.onnx", np.zeros((1, 2, 3, 4), np.float32))
-    with pytest.raises(OnnxModelError, match="output"):
+    with pytest.raises(InputError, match="output"):
         OnnxPersonDetector(model).detect(np.zeros((320, 320, 3), np.uint8))
 
 

@@ -8,11 +8,11 @@ import pytest
 
 from test_frontend_clips import paste_people, rendered_walker, textured_background, write_clip
 from wham_blender.people.detection import DetectionSettings
-from wham_blender.errors import CancelledError
+from wham_blender.errors import CancelledError, InputError, MissingAssetError
 from wham_blender.people.keypoints import track_boxes
 from wham_blender.progress import Progress
 from wham_blender.people.tracking import Tracks, TrackingSettings, track_people
-from wham_blender.io.video import VideoError, VideoNotFoundError
+
 
 pytest.importorskip("mediapipe")
 
@@ -196,7 +196,7 @@ def test_cancel_stops_and_caches_nothing(tmp_path, walk_clip):
 
 def test_missing_clip_is_a_clear_error_and_writes_nothing(tmp_path):
     cache = tmp_path / "cache"
-    with pytest.raises(VideoNotFoundError, match="not found"):
+    with pytest.raises(MissingAssetError, match="not found"):
         track_people(tmp_path / "missing.mp4", cache_dir=cache)
     assert not cache.exists()
 
@@ -211,5 +211,5 @@ def test_variable_frame_rate_is_reported(tmp_path, walk_frames):
 
 
 def test_a_range_past_the_end_is_a_clear_error(walk_clip):
-    with pytest.raises(VideoError, match="frame range"):
+    with pytest.raises(InputError, match="frame range"):
         track_people(walk_clip, TrackingSettings(start=1000))

@@ -5,10 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wham_blender.errors import InputError, ResultsFormatError
+from wham_blender.errors import CaptureError, InputError
 from wham_blender.people.keypoints import track_boxes
-from wham_blender.people.tracking import (ByteTracker, NoPeopleError, Track, Tracks, TrackingSettings,
-                                   merge_tracks, split_track)
+from wham_blender.people.tracking import ByteTracker, Track, Tracks, TrackingSettings, merge_tracks, split_track
 from wham_blender.io.video import VideoInfo
 
 
@@ -129,18 +128,18 @@ def test_tracks_without_landmarks_round_trip(tmp_path):
 def test_loading_something_else_is_a_format_error(tmp_path):
     other = tmp_path / "other.npz"
     np.savez(other, a=np.zeros(3))
-    with pytest.raises(ResultsFormatError, match="not a WHAM Capture tracks file"):
+    with pytest.raises(InputError, match="not a WHAM Capture tracks file"):
         Tracks.load(other)
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"not a zip")
-    with pytest.raises(ResultsFormatError):
+    with pytest.raises(InputError):
         Tracks.load(junk)
 
 
 def test_subject_is_the_longest_largest_track(tracks):
     assert tracks.subject_id() == 1
     assert tracks.select([0, 2]).subject_id() == 0
-    with pytest.raises(NoPeopleError):
+    with pytest.raises(CaptureError):
         Tracks(_video(), {}).subject_id()
 
 
@@ -248,7 +247,7 @@ def test_a_tracks_file_with_a_missing_array_is_a_format_error(tmp_path, tracks):
     with np.load(path, allow_pickle=False) as raw:
         arrays = {k: raw[k] for k in raw.files if k != "track_2/bbox"}
     np.savez(tmp_path / "broken.npz", **arrays)
-    with pytest.raises(ResultsFormatError, match="track 2 lacks bbox"):
+    with pytest.raises(InputError, match="track 2 lacks bbox"):
         Tracks.load(tmp_path / "broken.npz")
 
 

@@ -10,8 +10,7 @@ import pytest
 from test_frontend_clips import (pattern_frames, write_audio_only, write_clip,
                                  write_zero_frame_clip)
 from wham_blender.errors import InputError, MissingAssetError
-from wham_blender.io.video import (VideoError, VideoNotFoundError, file_sha256, iter_frames,
-                                probe_video)
+from wham_blender.io.video import file_sha256, iter_frames, probe_video
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +71,7 @@ def test_range_and_stride_pick_the_right_frames(plain_clip, upright):
 @pytest.mark.parametrize("kwargs", [dict(start=-1), dict(stride=0), dict(start=5, stop=5),
                                     dict(start="a")])
 def test_bad_frame_ranges_are_refused(plain_clip, kwargs):
-    with pytest.raises(VideoError, match="frame range"):
+    with pytest.raises(InputError, match="frame range"):
         iter_frames(plain_clip, **kwargs)
 
 
@@ -87,30 +86,29 @@ def test_variable_frame_rate_is_detected(tmp_path):
 
 def test_missing_file(tmp_path):
     missing = tmp_path / "nope.mp4"
-    with pytest.raises(VideoNotFoundError, match="not found") as err:
+    with pytest.raises(MissingAssetError, match="not found") as err:
         probe_video(missing)
-    assert isinstance(err.value, MissingAssetError) and isinstance(err.value, InputError)
-    with pytest.raises(VideoNotFoundError):
+    with pytest.raises(MissingAssetError):
         iter_frames(missing)
-    with pytest.raises(VideoNotFoundError):
+    with pytest.raises(MissingAssetError):
         file_sha256(missing)
 
 
 def test_directory_and_empty_file(tmp_path):
-    with pytest.raises(VideoError, match="not a file"):
+    with pytest.raises(InputError, match="not a file"):
         probe_video(tmp_path)
     empty = tmp_path / "empty.mp4"
     empty.write_bytes(b"")
-    with pytest.raises(VideoError, match="empty"):
+    with pytest.raises(InputError, match="empty"):
         probe_video(empty)
 
 
 def test_corrupt_file(tmp_path):
     junk = tmp_path / "junk.mp4"
     junk.write_bytes(np.random.default_rng(0).integers(0, 256, 20000, dtype=np.uint8).tobytes())
-    with pytest.raises(VideoError, match="cannot open"):
+    with pytest.raises(InputError, match="cannot open"):
         probe_video(junk)
-    with pytest.raises(VideoError, match="cannot open"):
+    with pytest.raises(InputError, match="cannot open"):
         iter_frames(junk)
 
 
@@ -118,19 +116,19 @@ def test_truncated_file(tmp_path, plain_clip):
     data = plain_clip.read_bytes()
     cut = tmp_path / "cut.mp4"
     cut.write_bytes(data[: len(data) // 2])  # PyAV writes the index (moov) last: it is gone
-    with pytest.raises(VideoError):
+    with pytest.raises(InputError):
         probe_video(cut)
 
 
 def test_audio_only_file(tmp_path):
     audio = write_audio_only(tmp_path / "voice.m4a")
-    with pytest.raises(VideoError, match="no video stream"):
+    with pytest.raises(InputError, match="no video stream"):
         probe_video(audio)
 
 
 def test_zero_frame_file(tmp_path):
     clip = write_zero_frame_clip(tmp_path / "none.mp4")
-    with pytest.raises(VideoError):
+    with pytest.raises(InputError):
         probe_video(clip)
 
 

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from wham_blender.camera import gyro
-from wham_blender.camera.gyro import GyroFormatError, load_gyro_log
+from wham_blender.camera.gyro import load_gyro_log
+from wham_blender.errors import InputError
 
 RNG = np.random.default_rng(5)
 T = np.round(np.arange(0, 2.0, 0.005), 6)           # 400 samples at 200 Hz
@@ -94,46 +95,46 @@ def _rows(n=50):
 def test_non_monotonic_time_names_the_line(tmp_path):
     rows = _rows()
     rows[20] = "0.100,0.1,0.2,0.3"           # file line 22 goes back in time
-    with pytest.raises(GyroFormatError, match=r"line 22: time 0\.100000 s is not after"):
+    with pytest.raises(InputError, match=r"line 22: time 0\.100000 s is not after"):
         load_gyro_log(_plain(tmp_path, rows))
 
 
 def test_nan_names_the_line(tmp_path):
     rows = _rows()
     rows[7] = "0.140,0.1,nan,0.3"
-    with pytest.raises(GyroFormatError, match=r"line 9: column 'gy' is nan"):
+    with pytest.raises(InputError, match=r"line 9: column 'gy' is nan"):
         load_gyro_log(_plain(tmp_path, rows))
 
 
 def test_text_value_names_the_line(tmp_path):
     rows = _rows()
     rows[3] = "0.060,0.1,abc,0.3"
-    with pytest.raises(GyroFormatError, match=r"line 5: column 'gy' value 'abc' is not a number"):
+    with pytest.raises(InputError, match=r"line 5: column 'gy' value 'abc' is not a number"):
         load_gyro_log(_plain(tmp_path, rows))
 
 
 def test_too_short_log(tmp_path):
-    with pytest.raises(GyroFormatError, match="too short"):
+    with pytest.raises(InputError, match="too short"):
         load_gyro_log(_plain(tmp_path, _rows(5)))
 
 
 def test_unknown_columns(tmp_path):
     (tmp_path / "g.csv").write_text("a,b,c\n1,2,3\n")
-    with pytest.raises(GyroFormatError, match=r"line 1: unknown columns a,b,c"):
+    with pytest.raises(InputError, match=r"line 1: unknown columns a,b,c"):
         load_gyro_log(tmp_path / "g.csv")
 
 
 def test_gcsv_bad_orientation_and_header(tmp_path):
-    with pytest.raises(GyroFormatError, match="orientation"):
+    with pytest.raises(InputError, match="orientation"):
         load_gyro_log(write_gcsv(tmp_path / "a.gcsv", orientation="XYY"))
     bad = tmp_path / "b.gcsv"
     bad.write_text("GYROFLOW IMU LOG\nversion,1.3\nt,x,y,z\n0,1,2,3\n")
-    with pytest.raises(GyroFormatError, match=r"line 3: the header must start with t,gx,gy,gz"):
+    with pytest.raises(InputError, match=r"line 3: the header must start with t,gx,gy,gz"):
         load_gyro_log(bad)
 
 
 def test_bad_units_and_missing_file(tmp_path):
-    with pytest.raises(GyroFormatError, match="units"):
+    with pytest.raises(InputError, match="units"):
         load_gyro_log(_plain(tmp_path, _rows()), units="rpm")
     with pytest.raises(FileNotFoundError):
         load_gyro_log(tmp_path / "absent.csv")
@@ -142,5 +143,5 @@ def test_bad_units_and_missing_file(tmp_path):
 def test_binary_file_without_telemetry(tmp_path):
     path = tmp_path / "clip.mp4"
     path.write_bytes(bytes(range(256)) * 40)
-    with pytest.raises(GyroFormatError, match="telemetry"):
+    with pytest.raises(InputError, match="telemetry"):
         load_gyro_log(path)

@@ -16,7 +16,7 @@ from wham_blender.camera import footage as camera_motion
 from wham_blender.camera.motion import static_motion
 from wham_blender.camera import gyro
 from wham_blender.errors import InputError
-from wham_blender.camera.gyro import GyroLog, GyroSyncError
+from wham_blender.camera.gyro import GyroLog
 
 FPS = 30.0
 OFFSET = 0.37
@@ -74,7 +74,7 @@ def test_orientation_string_round_trip_and_mapping():
 
 
 def test_bad_orientation_is_rejected():
-    with pytest.raises(gyro.GyroFormatError, match="orientation"):
+    with pytest.raises(gyro.InputError, match="orientation"):
         gyro.orientation_matrix("XXZ")
 
 
@@ -125,21 +125,21 @@ def test_gyro_angvel_matches_footage_angvel(scene):
 
 def test_unknown_offset_without_footage_is_an_error(scene):
     times, _, _, _, log = scene
-    with pytest.raises(GyroSyncError, match="offset"):
+    with pytest.raises(InputError, match="offset"):
         gyro.camera_from_gyro(log, times, FPS)
 
 
 def test_log_not_covering_the_clip_is_an_error(scene):
     times, _, _, _, log = scene
     short = GyroLog(t=log.t[:100], rate=log.rate[:100], orientation=ORIENTATION)
-    with pytest.raises(GyroSyncError, match="covers"):
+    with pytest.raises(InputError, match="covers"):
         gyro.camera_from_gyro(short, times, FPS, offset=OFFSET)
 
 
 def test_static_footage_cannot_be_synced(scene):
     times, _, clip, _, log = scene
     still = static_motion(len(times), FPS, clip.K)
-    with pytest.raises(GyroSyncError, match="no rotation"):
+    with pytest.raises(InputError, match="no rotation"):
         gyro.camera_from_gyro(log, times, FPS, footage_motion=still)
 
 

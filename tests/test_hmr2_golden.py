@@ -14,8 +14,8 @@ import torch
 
 from conftest import SHARED, shared_path
 from wham_blender.people import hmr2
-from wham_blender.io.checkpoint import CheckpointError
-from wham_blender.errors import MissingAssetError
+
+from wham_blender.errors import InputError, MissingAssetError
 from wham_blender.training.weight_generator import generate_tensor, key_seed, uniform01
 
 GOLDEN = sorted((SHARED / "golden" / "hmr2").glob("hmr2_golden_*.npz"))
@@ -119,7 +119,7 @@ def test_lightning_checkpoint_loads_strictly_and_ignores_other_modules(tmp_path)
         torch.testing.assert_close(target.encode(x), source.encode(x))
     del state["smpl_head.deccam.weight"]
     torch.save({"state_dict": state}, tmp_path / "partial.ckpt")
-    with pytest.raises(CheckpointError, match="deccam"):
+    with pytest.raises(InputError, match="deccam"):
         hmr2.load_hmr2_checkpoint(tmp_path / "partial.ckpt", target)
     with pytest.raises(MissingAssetError, match="hmr2a.ckpt"):
         hmr2.load_hmr2_checkpoint(tmp_path / "absent.ckpt", target)

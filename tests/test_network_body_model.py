@@ -13,9 +13,8 @@ import torch
 
 from conftest import shared_path
 from wham_blender.body.lbs import BodyModel
-from wham_blender.body.smpl import (BodyModelError, SMPLData, UnsafePickleError,
-                                     find_smpl_model, load_regressors, load_smpl, rest_joints)
-from wham_blender.errors import MissingAssetError
+from wham_blender.body.smpl import SMPLData, find_smpl_model, load_regressors, load_smpl, rest_joints
+from wham_blender.errors import InputError, MissingAssetError, UnsafeFileError
 from wham_blender.body.rotations_torch import axis_angle_to_matrix
 
 
@@ -63,7 +62,7 @@ def test_pickle_with_os_system_is_refused_and_never_runs(tmp_path, raw_npz, prot
     model = _tiny_model_dict(raw_npz) | {"bs_style": _Exploit(marker)}
     path = tmp_path / "SMPL_NEUTRAL.pkl"
     path.write_bytes(pickle.dumps(model, protocol=protocol))
-    with pytest.raises(UnsafePickleError, match=r"(posix|os)\.system"):
+    with pytest.raises(UnsafeFileError, match=r"(posix|os)\.system"):
         load_smpl(path)
     assert not marker.exists()
 
@@ -75,7 +74,7 @@ def test_pickle_with_other_callables_is_refused(tmp_path, target):
     payload = b"\x80\x02c" + module.encode() + b"\n" + name.encode() + b"\nX\x01\x00\x00\x001\x85R."
     path = tmp_path / "evil.pkl"
     path.write_bytes(payload)
-    with pytest.raises(UnsafePickleError, match=name):
+    with pytest.raises(UnsafeFileError, match=name):
         load_smpl(path)
 
 
@@ -113,19 +112,19 @@ def test_truncated_or_wrong_model_files_give_clear_errors(tmp_path, raw_npz):
     good = shared_path("golden", "smpl_synthetic.pkl").read_bytes()
     truncated = tmp_path / "SMPL_NEUTRAL.pkl"
     truncated.write_bytes(good[: len(good) // 3])
-    with pytest.raises(BodyModelError, match="not a readable SMPL pickle"):
+    with pytest.raises(InputError, match="not a readable SMPL pickle"):
         load_smpl(truncated)
     partial = tmp_path / "partial.npz"
     np.savez(partial, **{k: v for k, v in raw_npz.items() if k != "weights"})
-    with pytest.raises(BodyModelError, match="'weights' is missing"):
+    with pytest.raises(InputError, match="'weights' is missing"):
         load_smpl(partial)
     bad_shape = tmp_path / "bad.npz"
     np.savez(bad_shape, **(raw_npz | {"posedirs": raw_npz["posedirs"][:, :, :100]}))
-    with pytest.raises(BodyModelError, match="posedirs"):
+    with pytest.raises(InputError, match="posedirs"):
         load_smpl(bad_shape)
     pickled_npz = tmp_path / "objects.npz"
     np.savez(pickled_npz, **(raw_npz | {"f": np.array([{"a": 1}], dtype=object)}))
-    with pytest.raises(BodyModelError, match="pickled objects"):
+    with pytest.raises(InputError, match="pickled objects"):
         load_smpl(pickled_npz)
     with pytest.raises(MissingAssetError):
         load_smpl(tmp_path / "absent.pkl")
@@ -142,10 +141,10 @@ def test_find_smpl_model_and_regressors(tmp_path, raw_npz):
     with pytest.raises(MissingAssetError, match="J_regressor_feet.npy"):
         load_regressors(tmp_path)
     np.save(tmp_path / "J_regressor_feet.npy", raw_npz["J_regressor_feet"][:3])
-    with pytest.raises(BodyModelError, match="3 rows, expected 4"):
+    with pytest.raises(InputError, match="3 rows, expected 4"):
         load_regressors(tmp_path)
     np.save(tmp_path / "J_regressor_feet.npy", np.array([{"x": 1}], dtype=object), allow_pickle=True)
-    with pytest.raises(BodyModelError, match="plain numeric"):
+    with pytest.raises(InputError, match="plain numeric"):
         load_regressors(tmp_path)
     np.save(tmp_path / "J_regressor_feet.npy", raw_npz["J_regressor_feet"])
     np.save(tmp_path / "J_regressor_h36m.npy", raw_npz["J_regressor_h36m"])

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from wham_blender.io.checkpoint import CheckpointError, load_checkpoint
-from wham_blender.errors import MissingAssetError
+from wham_blender.io.checkpoint import load_checkpoint
+from wham_blender.errors import InputError, MissingAssetError
 from wham_blender.solvers.network import Network
 from wham_blender.training.weight_generator import generate_state_dict
 
@@ -55,7 +55,7 @@ def test_missing_unexpected_and_misshaped_keys_are_listed(tmp_path, weights):
     torch.save(_official(broken), path)
     net = Network()
     before = {k: v.clone() for k, v in net.state_dict().items()}
-    with pytest.raises(CheckpointError) as err:
+    with pytest.raises(InputError) as err:
         load_checkpoint(path, net)
     msg = str(err.value)
     assert "missing keys (1): integrator.layer2.bias" in msg
@@ -67,7 +67,7 @@ def test_missing_unexpected_and_misshaped_keys_are_listed(tmp_path, weights):
 def test_other_models_checkpoint_is_rejected_with_key_listing(tmp_path):
     path = tmp_path / "hmr2a.ckpt"
     torch.save({"state_dict": {"backbone.patch_embed.proj.weight": torch.zeros(2, 2)}}, path)
-    with pytest.raises(CheckpointError, match="expected the official layout with a 'model' entry, got state_dict"):
+    with pytest.raises(InputError, match="expected the official layout with a 'model' entry, got state_dict"):
         load_checkpoint(path, Network())
 
 
@@ -75,7 +75,7 @@ def test_truncated_and_absent_files(tmp_path, official_file):
     data = official_file.read_bytes()
     cut = tmp_path / "cut.pth.tar"
     cut.write_bytes(data[: len(data) // 2])
-    with pytest.raises(CheckpointError, match="not a readable PyTorch checkpoint"):
+    with pytest.raises(InputError, match="not a readable PyTorch checkpoint"):
         load_checkpoint(cut, Network())
     with pytest.raises(MissingAssetError, match="wham_vit_bedlam_w_3dpw.pth.tar"):
         load_checkpoint(tmp_path / "nothing.pth.tar", Network())
@@ -94,7 +94,7 @@ def test_pickled_code_is_refused_and_never_runs(tmp_path, weights):
     small = {"mask_embedding": weights["mask_embedding"]}
     path = tmp_path / "evil.pth.tar"
     torch.save({"model": small, "epoch": _Exploit(marker)}, path)
-    with pytest.raises(CheckpointError, match="refused to load"):
+    with pytest.raises(InputError, match="refused to load"):
         load_checkpoint(path, Network())
     assert not marker.exists()
 

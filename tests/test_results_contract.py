@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from wham_blender.io import results as R
-from wham_blender.errors import ResultsFormatError
+from wham_blender.errors import InputError
 
 
 def _results(T=12, F=7, start=2) -> R.Results:
@@ -61,7 +61,7 @@ def test_invalid_results_name_the_key_and_leave_existing_file(tmp_path, mutate, 
     before = path.read_bytes()
     bad = _results()
     mutate(bad)
-    with pytest.raises(ResultsFormatError, match=key.replace(".", r"\.")):
+    with pytest.raises(InputError, match=key.replace(".", r"\.")):
         bad.save(path)
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["r.npz"]  # no temporary file left behind
@@ -69,12 +69,12 @@ def test_invalid_results_name_the_key_and_leave_existing_file(tmp_path, mutate, 
 
 def test_load_rejects_foreign_and_damaged_files(tmp_path):
     np.savez(tmp_path / "other.npz", x=np.zeros(3))
-    with pytest.raises(ResultsFormatError, match="'meta' is missing"):
+    with pytest.raises(InputError, match="'meta' is missing"):
         R.load(tmp_path / "other.npz")
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
-    with pytest.raises(ResultsFormatError, match="not a results file"):
+    with pytest.raises(InputError, match="not a results file"):
         R.load(tmp_path / "junk.npz")
-    with pytest.raises(ResultsFormatError, match="not found"):
+    with pytest.raises(InputError, match="not found"):
         R.load(tmp_path / "missing.npz")
     # A file whose arrays were edited by hand is caught on load, naming the key.
     path = _results().save(tmp_path / "r.npz")
@@ -82,7 +82,7 @@ def test_load_rejects_foreign_and_damaged_files(tmp_path):
         arrays = dict(data)
     arrays["person.3.trans_world"] = arrays["person.3.trans_world"][:, :2]
     np.savez(tmp_path / "edited.npz", **arrays)
-    with pytest.raises(ResultsFormatError, match=r"person\.3\.trans_world"):
+    with pytest.raises(InputError, match=r"person\.3\.trans_world"):
         R.load(tmp_path / "edited.npz")
 
 
@@ -94,5 +94,5 @@ def test_newer_schema_is_refused(tmp_path):
     meta["schema_version"] = R.SCHEMA_VERSION + 1
     arrays["meta"] = np.array(json.dumps(meta))
     np.savez(tmp_path / "future.npz", **arrays)
-    with pytest.raises(ResultsFormatError, match="schema_version"):
+    with pytest.raises(InputError, match="schema_version"):
         R.load(tmp_path / "future.npz")

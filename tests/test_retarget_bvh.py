@@ -90,7 +90,7 @@ def test_position_channels_are_scaled_and_end_sites_kept(tmp_path):
 ])
 def test_malformed_motion_names_the_line(tmp_path, rows, n, needle):
     path = write_tiny(tmp_path, rows, n=n)
-    with pytest.raises(bvh.BvhFormatError) as err:
+    with pytest.raises(bvh.InputError) as err:
         bvh.read_bvh(path)
     assert needle in str(err.value) and str(path) in str(err.value)
 

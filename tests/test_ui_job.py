@@ -50,7 +50,7 @@ def test_cancel_stops_a_thread_job_within_a_second():
     job = jobs.begin(jobs.ThreadJob("Slow", _counting(1000, delay=0.05)))
     try:
         time.sleep(0.3)
-        with pytest.raises(jobs.JobBusyError, match="still running"):
+        with pytest.raises(jobs.BusyError, match="still running"):
             jobs.begin(jobs.ThreadJob("Other", _counting(1)))
         started = time.monotonic()
         assert jobs.cancel_active()

@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from wham_blender.people import vitpose as vp
-from wham_blender.io.checkpoint import CheckpointError
-from wham_blender.errors import MissingAssetError
+
+from wham_blender.errors import InputError, MissingAssetError
 from wham_blender.people.vit import ViTConfig
 
 TINY = ViTConfig(width=32, depth=2, heads=2)
@@ -62,11 +62,11 @@ def test_bad_checkpoints_are_refused_with_the_reason(tmp_path):
         vp.load_vitpose_checkpoint(tmp_path / "absent.pth", model)
     partial = {k: v for k, v in model.state_dict().items() if not k.startswith("keypoint_head.final_layer")}
     torch.save({"state_dict": partial}, tmp_path / "partial.pth")
-    with pytest.raises(CheckpointError, match="final_layer"):
+    with pytest.raises(InputError, match="final_layer"):
         vp.load_vitpose_checkpoint(tmp_path / "partial.pth", model)
     _write_checkpoint(tmp_path / "full.pth", model)
     (tmp_path / "truncated.pth").write_bytes((tmp_path / "full.pth").read_bytes()[:2000])
-    with pytest.raises(CheckpointError, match="not a loadable"):
+    with pytest.raises(InputError, match="not a loadable"):
         vp.load_vitpose_checkpoint(tmp_path / "truncated.pth", model)
 
     class Exploit:
@@ -75,7 +75,7 @@ def test_bad_checkpoints_are_refused_with_the_reason(tmp_path):
 
     with open(tmp_path / "evil.pth", "wb") as fh:
         pickle.dump({"state_dict": Exploit()}, fh)
-    with pytest.raises(CheckpointError):
+    with pytest.raises(InputError):
         vp.load_vitpose_checkpoint(tmp_path / "evil.pth", model)
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 
 from wham_blender.errors import MissingAssetError
-from wham_blender.people.yolo_detector import DetectorUnavailableError, YoloPersonDetector, YoloSettings, yolo_available
+from wham_blender.people.yolo_detector import YoloPersonDetector, YoloSettings, yolo_available
 
 
 def test_missing_weights_name_the_file(tmp_path):
@@ -16,5 +16,5 @@ def test_missing_weights_name_the_file(tmp_path):
 def test_missing_package_gives_the_fix(tmp_path):
     weights = tmp_path / "yolov8x.pt"
     weights.write_bytes(b"user weights")
-    with pytest.raises(DetectorUnavailableError, match="pip install ultralytics"):
+    with pytest.raises(MissingAssetError, match="pip install ultralytics"):
         YoloPersonDetector(YoloSettings(weights=str(weights)))

@@ -11,7 +11,7 @@ Files (the user supplies them; none ships with the extension):
 Pickles are read by a restricted unpickler: it only admits numpy array/dtype reconstruction,
 scipy sparse matrices and inert stand-ins for chumpy objects (their stored value ``x`` is kept;
 no chumpy code runs). Any other global, e.g. ``os.system``, is refused with
-:class:`UnsafePickleError` before anything is called.
+:class:`UnsafeFileError` before anything is called.
 
 Conventions: vertices and joints in metres in SMPL's canonical frame (y up, +x = body left,
 +z = body front). ``posedirs`` uses the smplx layout (207, V·3): row = pose-feature index
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError, MissingAssetError
+from ..errors import InputError, MissingAssetError, UnsafeFileError
 from .skeleton import PARENTS
 
 SMPL_MODEL_NAMES = ("SMPL_NEUTRAL.pkl", "basicModel_neutral_lbs_10_207_0_v1.0.0.pkl",
@@ -36,14 +36,6 @@ REQUIRED_REGRESSORS = ("J_regressor_wham", "J_regressor_feet")
 OPTIONAL_REGRESSORS = ("J_regressor_h36m", "J_regressor_extra")
 HIP_ROWS = (11, 12)  # COCO left/right hip rows of J_regressor_wham: their midpoint is the body offset
 NUM_BETAS = 10
-
-
-class BodyModelError(InputError):
-    """A body-model file exists but is not a usable SMPL model or regressor."""
-
-
-class UnsafePickleError(BodyModelError):
-    """A pickle references something other than array data; it was not loaded."""
 
 
 @dataclass
@@ -86,7 +78,7 @@ class _ChumpyStandIn:
     def to_array(self, name: str) -> np.ndarray:
         if isinstance(self.state, dict) and isinstance(self.state.get("x"), np.ndarray):
             return self.state["x"]
-        raise BodyModelError(f"SMPL field '{name}' is a chumpy expression without a stored value; "
+        raise InputError(f"SMPL field '{name}' is a chumpy expression without a stored value; "
                              "convert the model to .npz with the official tools")
 
 
@@ -111,7 +103,7 @@ class _SparseStandIn:
             cls = scipy.sparse.csr_matrix if self.fmt == "csr" else scipy.sparse.csc_matrix
             return np.asarray(cls(parts, shape=shape).toarray())
         except (KeyError, TypeError, ValueError) as exc:
-            raise BodyModelError(f"SMPL field '{name}': malformed sparse matrix ({exc})") from exc
+            raise InputError(f"SMPL field '{name}': malformed sparse matrix ({exc})") from exc
 
 
 class _CsrStandIn(_SparseStandIn):
@@ -166,7 +158,7 @@ class _RestrictedUnpickler(pickle.Unpickler):
             return _CsrStandIn if name == "csr_matrix" else _SparseStandIn
         if module == "chumpy" or module.startswith("chumpy."):
             return _ChumpyStandIn
-        raise UnsafePickleError(f"the pickle references '{module}.{name}', which is not array data; "
+        raise UnsafeFileError(f"the pickle references '{module}.{name}', which is not array data; "
                                 "refusing to load it (a pickle can run code; only numpy/scipy "
                                 "arrays and chumpy values are admitted)")
 
@@ -177,11 +169,11 @@ def safe_load_pickle(path: str | Path) -> object:
     data = path.read_bytes()
     try:
         return _RestrictedUnpickler(io.BytesIO(data), encoding="latin1").load()
-    except UnsafePickleError as exc:
-        raise UnsafePickleError(f"{path}: {exc}") from None
+    except UnsafeFileError as exc:
+        raise UnsafeFileError(f"{path}: {exc}") from None
     except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError,
             IndexError, KeyError, ImportError) as exc:
-        raise BodyModelError(f"{path} is not a readable SMPL pickle: {exc}") from exc
+        raise InputError(f"{path} is not a readable SMPL pickle: {exc}") from exc
 
 
 def _plain(value, name: str):
@@ -201,14 +193,14 @@ def _plain(value, name: str):
 
 def _field(raw: dict, name: str, path: Path) -> np.ndarray:
     if name not in raw:
-        raise BodyModelError(f"{path}: SMPL field '{name}' is missing "
+        raise InputError(f"{path}: SMPL field '{name}' is missing "
                              f"(found: {', '.join(sorted(map(str, raw)))})")
     value = raw[name]
     if hasattr(value, "toarray"):  # a real scipy sparse matrix (npz never holds one; kept for safety)
         value = value.toarray()
     arr = np.asarray(value)
     if arr.dtype == object:
-        raise BodyModelError(f"{path}: SMPL field '{name}' is not numeric data")
+        raise InputError(f"{path}: SMPL field '{name}' is not numeric data")
     return arr
 
 
@@ -216,33 +208,33 @@ def _to_smpl_data(raw: dict, path: Path) -> SMPLData:
     """Validate the raw SMPL fields and convert them to :class:`SMPLData`."""
     v_template = _field(raw, "v_template", path).astype(np.float32)
     if v_template.ndim != 2 or v_template.shape[1] != 3:
-        raise BodyModelError(f"{path}: v_template has shape {v_template.shape}, expected (V, 3)")
+        raise InputError(f"{path}: v_template has shape {v_template.shape}, expected (V, 3)")
     n_v = v_template.shape[0]
     shapedirs = _field(raw, "shapedirs", path).astype(np.float32)
     if shapedirs.ndim != 3 or shapedirs.shape[:2] != (n_v, 3) or shapedirs.shape[2] < NUM_BETAS:
-        raise BodyModelError(f"{path}: shapedirs has shape {shapedirs.shape}, expected ({n_v}, 3, B≥{NUM_BETAS})")
+        raise InputError(f"{path}: shapedirs has shape {shapedirs.shape}, expected ({n_v}, 3, B≥{NUM_BETAS})")
     posedirs = _field(raw, "posedirs", path).astype(np.float32)
     n_pose = 9 * (len(PARENTS) - 1)
     if posedirs.shape == (n_v, 3, n_pose):
         posedirs = np.ascontiguousarray(posedirs.reshape(n_v * 3, n_pose).T)
     elif posedirs.shape != (n_pose, n_v * 3):
-        raise BodyModelError(f"{path}: posedirs has shape {posedirs.shape}, expected ({n_v}, 3, {n_pose})")
+        raise InputError(f"{path}: posedirs has shape {posedirs.shape}, expected ({n_v}, 3, {n_pose})")
     j_reg = _field(raw, "J_regressor", path).astype(np.float32)
     if j_reg.shape != (len(PARENTS), n_v):
-        raise BodyModelError(f"{path}: J_regressor has shape {j_reg.shape}, expected ({len(PARENTS)}, {n_v})")
+        raise InputError(f"{path}: J_regressor has shape {j_reg.shape}, expected ({len(PARENTS)}, {n_v})")
     weights = _field(raw, "weights", path).astype(np.float32)
     if weights.shape != (n_v, len(PARENTS)):
-        raise BodyModelError(f"{path}: weights has shape {weights.shape}, expected ({n_v}, {len(PARENTS)})")
+        raise InputError(f"{path}: weights has shape {weights.shape}, expected ({n_v}, {len(PARENTS)})")
     faces = _field(raw, "f", path).astype(np.int64)
     if faces.ndim != 2 or faces.shape[1] != 3 or faces.min(initial=0) < 0 or faces.max(initial=0) >= n_v:
-        raise BodyModelError(f"{path}: faces 'f' must be (Fc, 3) vertex indices below {n_v}")
+        raise InputError(f"{path}: faces 'f' must be (Fc, 3) vertex indices below {n_v}")
     kintree = _field(raw, "kintree_table", path).astype(np.int64)
     if kintree.shape != (2, len(PARENTS)):
-        raise BodyModelError(f"{path}: kintree_table has shape {kintree.shape}, expected (2, {len(PARENTS)})")
+        raise InputError(f"{path}: kintree_table has shape {kintree.shape}, expected (2, {len(PARENTS)})")
     parents = kintree[0].copy()
     parents[0] = -1
     if tuple(parents) != PARENTS:
-        raise BodyModelError(f"{path}: the kinematic tree is not SMPL's 24-joint tree")
+        raise InputError(f"{path}: the kinematic tree is not SMPL's 24-joint tree")
     regressors = {name: np.asarray(raw[name], dtype=np.float32) for name in (*REQUIRED_REGRESSORS, *OPTIONAL_REGRESSORS)
                   if name in raw}
     for name, reg in regressors.items():
@@ -251,7 +243,7 @@ def _to_smpl_data(raw: dict, path: Path) -> SMPLData:
                     weights=weights, faces=faces, parents=parents, regressors=regressors, source=str(path))
     for name in ("v_template", "shapedirs", "posedirs", "J_regressor", "weights"):
         if not np.all(np.isfinite(getattr(data, name))):
-            raise BodyModelError(f"{path}: SMPL field '{name}' holds NaN or infinite values")
+            raise InputError(f"{path}: SMPL field '{name}' holds NaN or infinite values")
     return data
 
 
@@ -265,18 +257,18 @@ def load_smpl(path: str | Path) -> SMPLData:
             with np.load(path, allow_pickle=False) as npz:
                 raw = {name: npz[name] for name in npz.files}
         except ValueError as exc:
-            raise BodyModelError(f"{path}: holds pickled objects, which are not loaded from .npz ({exc})") from exc
+            raise InputError(f"{path}: holds pickled objects, which are not loaded from .npz ({exc})") from exc
         except (OSError, EOFError) as exc:
-            raise BodyModelError(f"{path} is not a readable .npz file: {exc}") from exc
+            raise InputError(f"{path} is not a readable .npz file: {exc}") from exc
     elif path.suffix.lower() == ".pkl":
         raw = safe_load_pickle(path)
         if not isinstance(raw, dict):
-            raise BodyModelError(f"{path}: expected a dict of SMPL fields, got {type(raw).__name__}")
+            raise InputError(f"{path}: expected a dict of SMPL fields, got {type(raw).__name__}")
         raw = {k: _plain(v, str(k)) for k, v in raw.items() if k in
                ("v_template", "shapedirs", "posedirs", "J_regressor", "weights", "f", "kintree_table",
                 *REQUIRED_REGRESSORS, *OPTIONAL_REGRESSORS)}
     else:
-        raise BodyModelError(f"{path}: unsupported SMPL model format (use the official .pkl or an .npz)")
+        raise InputError(f"{path}: unsupported SMPL model format (use the official .pkl or an .npz)")
     return _to_smpl_data(raw, path)
 
 
@@ -296,12 +288,12 @@ def find_smpl_model(folder: str | Path) -> Path:
 
 def _check_regressor(name: str, reg: np.ndarray, n_vertices: int | None, path) -> None:
     if reg.ndim != 2 or (n_vertices is not None and reg.shape[1] != n_vertices):
-        raise BodyModelError(f"{path}: {name} has shape {reg.shape}, expected (J, {n_vertices or 'V'})")
+        raise InputError(f"{path}: {name} has shape {reg.shape}, expected (J, {n_vertices or 'V'})")
     expected_rows = {"J_regressor_wham": 31, "J_regressor_feet": 4, "J_regressor_h36m": 17}.get(name)
     if expected_rows is not None and reg.shape[0] != expected_rows:
-        raise BodyModelError(f"{path}: {name} has {reg.shape[0]} rows, expected {expected_rows}")
+        raise InputError(f"{path}: {name} has {reg.shape[0]} rows, expected {expected_rows}")
     if not np.all(np.isfinite(reg)):
-        raise BodyModelError(f"{path}: {name} holds NaN or infinite values")
+        raise InputError(f"{path}: {name} holds NaN or infinite values")
 
 
 def load_regressors(folder: str | Path, n_vertices: int | None = None) -> dict:
@@ -323,7 +315,7 @@ def load_regressors(folder: str | Path, n_vertices: int | None = None) -> dict:
         try:
             reg = np.load(path, allow_pickle=False)
         except (ValueError, OSError, EOFError) as exc:
-            raise BodyModelError(f"{path} is not a plain numeric .npy array: {exc}") from exc
+            raise InputError(f"{path} is not a plain numeric .npy array: {exc}") from exc
         reg = np.asarray(reg, dtype=np.float32)
         _check_regressor(name, reg, n_vertices, path)
         out[name] = reg

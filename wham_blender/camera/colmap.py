@@ -18,7 +18,8 @@ from typing import Iterable
 import numpy as np
 
 from .masks import ignore_mask
-from .motion import CameraMotion, CameraMotionError, ColmapSettings, angvel_from_rotations
+from .motion import CameraMotion, ColmapSettings, angvel_from_rotations
+from ..errors import CaptureError
 
 
 def reconstruct_camera(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, K: np.ndarray, fps: float,
@@ -48,7 +49,7 @@ def reconstruct_camera(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, 
             indices.append(index)
             progress.update("camera: frames", count + 1, n_frames)
         if len(names) < 3:
-            raise CameraMotionError("the colmap method needs at least 3 frames")
+            raise CaptureError("the colmap method needs at least 3 frames")
         Ks = np.asarray(K, np.float64).copy()
         Ks[:2] *= scale
         database = root / "database.db"
@@ -81,7 +82,7 @@ def reconstruct_camera(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, 
         models = pycolmap.incremental_mapping(database, images, root / "sparse", options)
         progress.update("camera: mapping", 3, 3)
         if not models:
-            raise CameraMotionError("pycolmap could not reconstruct this clip (too little parallax or "
+            raise CaptureError("pycolmap could not reconstruct this clip (too little parallax or "
                                     "texture); use the 'footage' method for a camera that only turns")
         model = max(models.values(), key=lambda m: m.num_reg_images())
         poses = {}
@@ -98,7 +99,7 @@ def _to_motion(poses: dict, all_indices: list[int], K, fps, sampled: list[int]) 
 
     got = sorted(poses)
     if len(got) < 2:
-        raise CameraMotionError(f"pycolmap registered only {len(got)} frame(s) of {len(sampled)}")
+        raise CaptureError(f"pycolmap registered only {len(got)} frame(s) of {len(sampled)}")
     R = np.stack([poses[i][0] for i in got])                          # cam_from_world rotations
     C = np.stack([-poses[i][0].T @ poses[i][1] for i in got])          # camera centres (model world)
     times = np.asarray(all_indices, np.float64)

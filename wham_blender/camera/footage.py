@@ -34,12 +34,12 @@ from typing import Iterable, Iterator
 import numpy as np
 
 from .. import progress as progress_mod
-from ..errors import InputError
+from ..errors import CaptureError, InputError
 from ..io.video import iter_frames, probe_video
 from .intrinsics import check_intrinsics, default_focal_px, intrinsics_matrix
 from .masks import PersonSegmenter, ignore_mask, person_boxes_by_frame, resize_mask
 from ..body.rotations import rotation_angles_deg
-from .motion import METHODS, CameraMotion, CameraMotionError, ColmapSettings, angvel_from_rotations, static_motion
+from .motion import METHODS, CameraMotion, ColmapSettings, angvel_from_rotations, static_motion
 
 # --------------------------------------------------------------------------------------------
 # Settings
@@ -179,11 +179,11 @@ def track_rotations(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, K: 
         if segmenter is not None:
             segmenter.close()
     if count == 0:
-        raise CameraMotionError("the clip has no frames in the requested range")
+        raise CaptureError("the clip has no frames in the requested range")
     cam_R = np.stack(rotations)
     lost = len(tracker.info["lost_frames"])
     if count > 1 and lost > settings.max_lost_share * (count - 1):
-        raise CameraMotionError(f"the background could not be tracked in {lost} of {count - 1} frames "
+        raise CaptureError(f"the background could not be tracked in {lost} of {count - 1} frames "
                                 f"(too little texture, or people/masks cover the frame); use a gyro log, "
                                 f"or method 'static' for a camera on a tripod")
     info = dict(tracker.info, method="footage", n_frames=count, start=start,

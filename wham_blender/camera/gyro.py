@@ -23,19 +23,15 @@ import numpy as np
 from .motion import CameraMotion, angvel_from_rotations
 from ..body.rotations import quaternion_multiply
 from ..errors import InputError
-from ..io.gyro_formats import GyroFormatError, check_orientation, read_log
+from ..io.gyro_formats import check_orientation, read_log
 from .intrinsics import check_intrinsics
 
-__all__ = ["GyroFormatError", "GyroLog", "GyroSyncError", "SyncSettings", "load_gyro_log",
+__all__ = ["InputError", "GyroLog", "InputError", "SyncSettings", "load_gyro_log",
            "camera_from_gyro", "orientation_matrix", "orientation_string", "sync_offset",
            "GYROFLOW_TO_OPENCV"]
 
 # Columns: Gyroflow's x (up), y (left), z (backward) written in OpenCV camera axes.
 GYROFLOW_TO_OPENCV = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-
-
-class GyroSyncError(InputError):
-    """The gyro log cannot be placed on the video's clock (no overlap, no motion to sync on)."""
 
 
 @dataclass
@@ -78,7 +74,7 @@ def load_gyro_log(path, units: str | None = None) -> GyroLog:
     """Read a gyro log (.gcsv, Sensor Logger CSV, plain CSV, or a camera file with telemetry).
 
     ``units`` ('rad/s' or 'deg/s') overrides the rate unit of CSV logs whose header does not say.
-    Errors (:class:`GyroFormatError`) name the file and line.
+    Errors (:class:`InputError`) name the file and line.
     """
     t, rate, orientation, fmt, info = read_log(path, units)
     return GyroLog(t=t, rate=rate, orientation=orientation, source_format=fmt, path=str(path), info=info)
@@ -163,9 +159,9 @@ def sync_offset(log: GyroLog, frame_times: np.ndarray, footage: CameraMotion,
     frame_times = np.asarray(frame_times, np.float64)
     target = footage_interval_angles(footage)
     if len(target) < 10:
-        raise GyroSyncError("automatic gyro sync needs at least 11 frames of footage motion")
+        raise InputError("automatic gyro sync needs at least 11 frames of footage motion")
     if target.std() < 1e-5:
-        raise GyroSyncError("the footage shows (almost) no rotation, so the gyro cannot be synced "
+        raise InputError("the footage shows (almost) no rotation, so the gyro cannot be synced "
                             "to it automatically; give the offset by hand (--gyro-offset)")
     cum = _cumulative_integral(log.t, log.rate)
     window = settings.window_s if window_s is None else window_s
@@ -225,7 +221,7 @@ def estimate_orientation(log: GyroLog, frame_times: np.ndarray, footage: CameraM
     f = Rotation.from_matrix(R[:-1] @ np.swapaxes(R[1:], 1, 2)).as_rotvec()  # camera frame
     keep = np.linalg.norm(f, axis=1) > 1e-5
     if keep.sum() < 5:
-        raise GyroSyncError("too little footage rotation to estimate the IMU orientation")
+        raise InputError("too little footage rotation to estimate the IMU orientation")
     fit, _ = Rotation.align_vectors(f[keep], g[keep])
     M = fit.as_matrix()
     best, best_err = None, np.inf
@@ -316,13 +312,13 @@ def camera_from_gyro(log: GyroLog, video_info_or_timestamps, fps: float, orienta
         offset, score = sync_offset(log, times, footage_motion, sync, window_s=window)
         info.update(sync="footage", sync_correlation=round(score, 4))
         if score < sync.min_correlation:
-            raise GyroSyncError(f"automatic gyro sync failed (best correlation {score:.2f} < "
+            raise InputError(f"automatic gyro sync failed (best correlation {score:.2f} < "
                                 f"{sync.min_correlation}); check that the log belongs to this clip "
                                 f"or give the offset by hand")
     elif log.embedded:
         offset, info["sync"] = 0.0, "embedded"
     else:
-        raise GyroSyncError("the gyro log's time offset is unknown: give it (seconds, gyro minus "
+        raise InputError("the gyro log's time offset is unknown: give it (seconds, gyro minus "
                             "video) or pass the footage's camera motion for automatic sync")
     info["offset_s"] = offset
     _check_coverage(log, times + offset)
@@ -383,6 +379,6 @@ def _check_coverage(log: GyroLog, needed: np.ndarray) -> None:
     covered = max(0.0, min(hi, log.t[-1]) - max(lo, log.t[0]))
     span = max(hi - lo, 1e-9)
     if covered < 0.95 * span:
-        raise GyroSyncError(f"the gyro log covers {log.t[0]:.2f}–{log.t[-1]:.2f} s of its clock but "
+        raise InputError(f"the gyro log covers {log.t[0]:.2f}–{log.t[-1]:.2f} s of its clock but "
                             f"the clip needs {lo:.2f}–{hi:.2f} s (offset included); the log is too "
                             f"short or the offset is wrong")

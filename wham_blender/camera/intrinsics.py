@@ -21,10 +21,6 @@ import numpy as np
 from ..errors import InputError
 
 
-class IntrinsicsError(InputError):
-    """The focal length or frame size given for the intrinsics is unusable."""
-
-
 def default_focal_px(width: int, height: int) -> float:
     """WHAM's default focal length in pixels: the frame diagonal sqrt(W² + H²)."""
     return float(math.hypot(width, height))
@@ -38,21 +34,21 @@ def focal_px_from(width: int, height: int, focal_px: float | None = None,
     given = [name for name, value in (("focal_px", focal_px), ("focal_mm", focal_mm),
                                       ("fov_deg", fov_deg)) if value is not None]
     if len(given) > 1:
-        raise IntrinsicsError(f"give only one of focal_px, focal_mm (+ sensor_width_mm) or fov_deg, "
+        raise InputError(f"give only one of focal_px, focal_mm (+ sensor_width_mm) or fov_deg, "
                               f"got {', '.join(given)}")
     if sensor_width_mm is not None and focal_mm is None:
-        raise IntrinsicsError("sensor_width_mm is only used together with focal_mm")
+        raise InputError("sensor_width_mm is only used together with focal_mm")
     if focal_px is not None:
         return _positive("focal_px", focal_px)
     if focal_mm is not None:
         if sensor_width_mm is None:
-            raise IntrinsicsError("focal_mm needs sensor_width_mm (the sensor width the video covers, "
+            raise InputError("focal_mm needs sensor_width_mm (the sensor width the video covers, "
                                   "e.g. 36 for full frame) to convert to pixels")
         return _positive("focal_mm", focal_mm) * width / _positive("sensor_width_mm", sensor_width_mm)
     if fov_deg is not None:
         fov = float(fov_deg)
         if not 0.0 < fov < 180.0 or not math.isfinite(fov):
-            raise IntrinsicsError(f"fov_deg must lie strictly between 0 and 180 degrees, got {fov_deg}")
+            raise InputError(f"fov_deg must lie strictly between 0 and 180 degrees, got {fov_deg}")
         return 0.5 * width / math.tan(math.radians(fov) / 2.0)
     return default_focal_px(width, height)
 
@@ -79,14 +75,14 @@ def horizontal_fov_deg(K: np.ndarray, width: int) -> float:
 
 
 def check_intrinsics(K, width: int | None = None, height: int | None = None) -> np.ndarray:
-    """Return K as a (3, 3) float64 array or raise IntrinsicsError saying what is wrong."""
+    """Return K as a (3, 3) float64 array or raise InputError saying what is wrong."""
     arr = np.asarray(K, dtype=np.float64)
     if arr.shape != (3, 3):
-        raise IntrinsicsError(f"intrinsics must be a (3, 3) matrix, got shape {arr.shape}")
+        raise InputError(f"intrinsics must be a (3, 3) matrix, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)) or arr[0, 0] <= 0 or arr[1, 1] <= 0:
-        raise IntrinsicsError("intrinsics must be finite with positive focal lengths")
+        raise InputError("intrinsics must be finite with positive focal lengths")
     if not np.allclose(arr[2], [0.0, 0.0, 1.0]):
-        raise IntrinsicsError(f"intrinsics last row must be [0, 0, 1], got {arr[2].tolist()}")
+        raise InputError(f"intrinsics last row must be [0, 0, 1], got {arr[2].tolist()}")
     if width is not None and height is not None:
         _check_size(width, height)
     return arr
@@ -94,11 +90,11 @@ def check_intrinsics(K, width: int | None = None, height: int | None = None) -> 
 
 def _check_size(width, height) -> None:
     if not (int(width) > 0 and int(height) > 0):
-        raise IntrinsicsError(f"frame size must be positive, got {width}×{height}")
+        raise InputError(f"frame size must be positive, got {width}×{height}")
 
 
 def _positive(name: str, value) -> float:
     v = float(value)
     if not math.isfinite(v) or v <= 0:
-        raise IntrinsicsError(f"{name} must be a positive number, got {value}")
+        raise InputError(f"{name} must be a positive number, got {value}")
     return v

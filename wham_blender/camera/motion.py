@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..body.rotations import rotation_angles_deg
-from ..errors import InputError, MissingAssetError, ResultsFormatError, WhamError
+from ..errors import InputError, MissingAssetError
 from ..io.atomic import write_npz
 from ..io.results import to_jsonable
 
@@ -27,10 +27,6 @@ METHODS = ("auto", "static", "footage", "colmap")
 SOURCES = ("static", "footage", "gyro", "colmap")
 _IDENTITY_6D = np.array([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
 _FORMAT = "wham_capture.camera_motion"
-
-
-class CameraMotionError(WhamError):
-    """Camera motion could not be estimated from this clip (say why and what to try)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -71,26 +67,26 @@ class CameraMotion:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "CameraMotion":
-        """Read a file written by :meth:`save`; a wrong file raises ResultsFormatError."""
+        """Read a file written by :meth:`save`; a wrong file raises InputError."""
         path = Path(path)
         if not path.is_file():
             raise MissingAssetError(f"camera motion file not found: {path}")
         try:
             data = np.load(path, allow_pickle=False)
         except (OSError, ValueError) as exc:
-            raise ResultsFormatError(f"{path} is not a camera motion file (.npz): {exc}") from exc
+            raise InputError(f"{path} is not a camera motion file (.npz): {exc}") from exc
         with data:
             if "meta" not in data.files:
-                raise ResultsFormatError(f"{path}: key 'meta' is missing (not a camera motion file)")
+                raise InputError(f"{path}: key 'meta' is missing (not a camera motion file)")
             try:
                 meta = json.loads(str(data["meta"]))
             except ValueError as exc:
-                raise ResultsFormatError(f"{path}: key 'meta' is not valid JSON: {exc}") from exc
+                raise InputError(f"{path}: key 'meta' is not valid JSON: {exc}") from exc
             if not isinstance(meta, dict) or meta.get("format") != _FORMAT:
-                raise ResultsFormatError(f"{path}: 'meta.format' is {meta.get('format')!r}, expected '{_FORMAT}'")
+                raise InputError(f"{path}: 'meta.format' is {meta.get('format')!r}, expected '{_FORMAT}'")
             for key in ("cam_R", "cam_angvel", "intrinsics"):
                 if key not in data.files:
-                    raise ResultsFormatError(f"{path}: key '{key}' is missing")
+                    raise InputError(f"{path}: key '{key}' is missing")
             motion = cls(cam_R=data["cam_R"], cam_angvel=data["cam_angvel"], source=meta["source"],
                          intrinsics=data["intrinsics"], fps=float(meta["fps"]), info=meta.get("info", {}),
                          cam_position=data["cam_position"] if "cam_position" in data.files else None,
@@ -151,11 +147,11 @@ class ColmapSettings:
 def _check_motion(motion: CameraMotion, where) -> None:
     T = len(motion.cam_R)
     if np.shape(motion.cam_R) != (T, 3, 3) or np.shape(motion.cam_angvel) != (T, 6):
-        raise ResultsFormatError(f"{where}: cam_R {np.shape(motion.cam_R)} and cam_angvel "
+        raise InputError(f"{where}: cam_R {np.shape(motion.cam_R)} and cam_angvel "
                                  f"{np.shape(motion.cam_angvel)} must be (T, 3, 3) and (T, 6)")
     if np.shape(motion.intrinsics) != (3, 3):
-        raise ResultsFormatError(f"{where}: intrinsics must be (3, 3), got {np.shape(motion.intrinsics)}")
+        raise InputError(f"{where}: intrinsics must be (3, 3), got {np.shape(motion.intrinsics)}")
     if motion.cam_position is not None and np.shape(motion.cam_position) != (T, 3):
-        raise ResultsFormatError(f"{where}: cam_position must be ({T}, 3), got {np.shape(motion.cam_position)}")
+        raise InputError(f"{where}: cam_position must be ({T}, 3), got {np.shape(motion.cam_position)}")
     if motion.source not in SOURCES:
-        raise ResultsFormatError(f"{where}: source {motion.source!r} is not one of {', '.join(SOURCES)}")
+        raise InputError(f"{where}: source {motion.source!r} is not one of {', '.join(SOURCES)}")

@@ -24,10 +24,6 @@ _ROTATION_CHANNELS = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}
 _POSITION_CHANNELS = {"Xposition": 0, "Yposition": 1, "Zposition": 2}
 
 
-class BvhFormatError(InputError):
-    """A BVH file is malformed; the message names the file and line."""
-
-
 @dataclass(frozen=True)
 class BvhClip:
     """One parsed BVH file (file axes, metres).
@@ -87,10 +83,10 @@ class _Reader:
         self._i = 0
         self.path = path
 
-    def error(self, message: str, lineno: int | None = None) -> BvhFormatError:
+    def error(self, message: str, lineno: int | None = None) -> InputError:
         if lineno is None:
             lineno = self._toks[min(self._i, len(self._toks) - 1)][1] if self._toks else 1
-        return BvhFormatError(f"{self.path}, line {lineno}: {message}")
+        return InputError(f"{self.path}, line {lineno}: {message}")
 
     def next(self, what: str) -> tuple[str, int]:
         if self._i >= len(self._toks):
@@ -163,7 +159,7 @@ def read_bvh(path: str | Path, scale: float = 0.01) -> BvhClip:
 
     Raises:
         MissingAssetError: the file does not exist.
-        BvhFormatError: the file is malformed (the message gives the line number).
+        InputError: the file is malformed (the message gives the line number).
     """
     path = Path(path)
     if not path.is_file():
@@ -171,7 +167,7 @@ def read_bvh(path: str | Path, scale: float = 0.01) -> BvhClip:
     try:
         text = path.read_text(encoding="utf-8", errors="strict")
     except UnicodeDecodeError as exc:
-        raise BvhFormatError(f"{path}: not a text BVH file ({exc.reason} at byte {exc.start})") from exc
+        raise InputError(f"{path}: not a text BVH file ({exc.reason} at byte {exc.start})") from exc
     lines = text.splitlines()
     # The hierarchy and the MOTION header are tokenised; the frame rows (most of the file) are
     # parsed line by line in one numpy conversion.

@@ -4,7 +4,7 @@ Layout (spec §2.1): a dict with ``epoch``, ``model``, ``performance`` and ``opt
 are ``checkpoint['model']``, the plain ``Network.state_dict()`` of the official code, which also
 holds the SMPL wrapper's buffers under ``smpl.``. Those come from the user's body-model files
 here, so every ``smpl.*`` key is dropped; the remaining keys must equal the network's 83 tensors
-exactly (strict: missing, unexpected or mis-shaped keys raise :class:`CheckpointError` listing them).
+exactly (strict: missing, unexpected or mis-shaped keys raise :class:`InputError` listing them).
 
 The file is read with ``torch.load(weights_only=True)``: tensors, containers and plain numbers
 only (plus numpy scalar/array reconstruction, which is data). A checkpoint that tries to run
@@ -20,15 +20,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..errors import MissingAssetError, WhamError
+from ..errors import InputError, MissingAssetError
 from .video import file_sha256
 
 SMPL_PREFIX = "smpl."
 _MAX_LISTED = 12
-
-
-class CheckpointError(WhamError):
-    """A checkpoint file is unreadable, unsafe, or does not fit the network."""
 
 
 def _numpy_safe_globals() -> list:
@@ -59,10 +55,10 @@ def read_checkpoint(path: str | Path) -> dict:
             return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise CheckpointError(f"{path}: refused to load, the file needs more than plain tensors "
+        raise InputError(f"{path}: refused to load, the file needs more than plain tensors "
                               f"(it could run code): {first}") from None
     except (RuntimeError, EOFError, OSError, ValueError, zipfile.BadZipFile) as exc:
-        raise CheckpointError(f"{path} is not a readable PyTorch checkpoint (truncated or another "
+        raise InputError(f"{path} is not a readable PyTorch checkpoint (truncated or another "
                               f"format?): {exc}") from exc
 
 
@@ -72,7 +68,7 @@ def _state_dict_of(obj, path: Path) -> Mapping:
     if isinstance(obj, Mapping) and obj and all(isinstance(v, torch.Tensor) for v in obj.values()):
         return obj  # a bare state dict
     keys = ", ".join(map(str, list(obj)[:_MAX_LISTED])) if isinstance(obj, Mapping) else type(obj).__name__
-    raise CheckpointError(f"{path}: no network weights found; expected the official layout with a 'model' "
+    raise InputError(f"{path}: no network weights found; expected the official layout with a 'model' "
                           f"entry, got {keys}")
 
 
@@ -89,7 +85,7 @@ def load_checkpoint(path: str | Path, network: torch.nn.Module, body_model: torc
     Returns info: path, sha256 (when ``hash_file``), epoch, performance, n_tensors,
     dropped_smpl_keys and, when a ``body_model`` with WHAM's regressors is given and the
     checkpoint carries its own copies, ``regressors_match`` (bool) per regressor.
-    Raises CheckpointError listing missing / unexpected / mis-shaped keys; the network is left
+    Raises InputError listing missing / unexpected / mis-shaped keys; the network is left
     untouched on any error.
     """
     path = Path(path)
@@ -111,10 +107,10 @@ def load_checkpoint(path: str | Path, network: torch.nn.Module, body_model: torc
     if mis_shaped:
         problems.append(f"wrong shapes ({len(mis_shaped)}): {_listing(mis_shaped)}")
     if problems:
-        raise CheckpointError(f"{path} does not fit the WHAM network: " + "; ".join(problems))
+        raise InputError(f"{path} does not fit the WHAM network: " + "; ".join(problems))
     bad = [k for k, v in weights.items() if v.is_floating_point() and not torch.isfinite(v).all()]
     if bad:
-        raise CheckpointError(f"{path}: NaN or infinite values in {_listing(bad)}")
+        raise InputError(f"{path}: NaN or infinite values in {_listing(bad)}")
     network.load_state_dict({k: v.to(expected[k].dtype) for k, v in weights.items()}, strict=True)
     info = {"path": str(path), "n_tensors": len(weights), "dropped_smpl_keys": len(smpl_keys)}
     if isinstance(obj, Mapping):

@@ -42,21 +42,13 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from . import results as results_mod
 from ..body import skeleton
-from ..errors import InputError, MissingAssetError, ResultsFormatError
+from ..errors import InputError, MissingAssetError, UnsafeFileError
 
 WHAM_KEYS = ("pose", "trans", "pose_world", "trans_world", "betas", "frame_ids")
 GVHMR_KEYS = ("smpl_params_global", "smpl_params_incam")
 GVHMR_FPS = 30.0          # GVHMR's demo re-encodes every clip at 30 fps
 CONTACT_HEIGHT = 0.05     # m above the estimated floor
 CONTACT_SPEED = 0.35      # m/s
-
-
-class UnsafeFileError(ResultsFormatError):
-    """A foreign results file references code or Python objects; it was not loaded."""
-
-
-class ForeignFormatError(ResultsFormatError):
-    """A foreign results file does not have the layout of the tool it claims to come from."""
 
 
 # --- safe reading ------------------------------------------------------------------------------
@@ -121,7 +113,7 @@ class _SafeJoblibUnpickler(pickle._Unpickler):
         count = int(np.prod(shape, dtype=np.int64)) if shape else 1
         raw = self._stream.read(count * dtype.itemsize)
         if len(raw) != count * dtype.itemsize:
-            raise ForeignFormatError("the file ends inside an array (truncated joblib file)")
+            raise InputError("the file ends inside an array (truncated joblib file)")
         array = np.frombuffer(raw, dtype=dtype, count=count)
         if state.get("order") == "F":
             return array.reshape(shape[::-1]).transpose().copy()
@@ -158,7 +150,7 @@ def safe_load_pickle(path: str | Path):
         raise UnsafeFileError(f"{path}: {exc}") from None
     except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError,
             KeyError, zlib.error, OSError, lzma.LZMAError) as exc:
-        raise ForeignFormatError(f"{path} is not a readable joblib/pickle file: {exc}") from exc
+        raise InputError(f"{path} is not a readable joblib/pickle file: {exc}") from exc
 
 
 def safe_load_torch(path: str | Path):
@@ -174,7 +166,7 @@ def safe_load_torch(path: str | Path):
         raise UnsafeFileError(f"{path}: refusing to load (not plain tensors): "
                               f"{str(exc).splitlines()[0]}") from None
     except (RuntimeError, EOFError, ValueError, OSError) as exc:
-        raise ForeignFormatError(f"{path} is not a readable torch file: {exc}") from exc
+        raise InputError(f"{path} is not a readable torch file: {exc}") from exc
 
 
 # --- conversion --------------------------------------------------------------------------------
@@ -187,7 +179,7 @@ def load_foreign(path, video_path: str = "", smpl=None, fps: float | None = None
         return load_wham_output(path, video_path, smpl, fps, width, height)
     if suffix in (".pt", ".pth"):
         return load_gvhmr_results(path, video_path, smpl, fps)
-    raise ForeignFormatError(f"{path}: expected a WHAM .pkl or a GVHMR .pt file")
+    raise InputError(f"{path}: expected a WHAM .pkl or a GVHMR .pt file")
 
 
 def load_wham_output(path, video_path: str = "", smpl=None, fps: float | None = None,
@@ -199,13 +191,13 @@ def load_wham_output(path, video_path: str = "", smpl=None, fps: float | None = 
     """
     raw = safe_load_pickle(path)
     if not isinstance(raw, dict) or not raw:
-        raise ForeignFormatError(f"{path}: expected a dict of track id → results, got {type(raw).__name__}")
+        raise InputError(f"{path}: expected a dict of track id → results, got {type(raw).__name__}")
     fps, width, height, n_video = _clip_facts(path, video_path, fps, width, height)
     tracks = {}
     for tid, track in raw.items():
         missing = [k for k in WHAM_KEYS if not isinstance(track, dict) or k not in track]
         if missing:
-            raise ForeignFormatError(f"{path}: track {tid!r} lacks key(s) {', '.join(missing)} of wham_output.pkl")
+            raise InputError(f"{path}: track {tid!r} lacks key(s) {', '.join(missing)} of wham_output.pkl")
         tracks[int(tid)] = {k: np.asarray(track[k]) for k in WHAM_KEYS}
     n_frames = max(n_video, max(int(t["frame_ids"].max()) + 1 for t in tracks.values()))
     persons = {}
@@ -228,7 +220,7 @@ def load_gvhmr_results(path, video_path: str = "", smpl=None, fps: float | None 
     """Convert GVHMR's ``hmr4d_results.pt`` (one person, every frame, SMPL-X parameters)."""
     raw = safe_load_torch(path)
     if not isinstance(raw, dict) or any(k not in raw for k in GVHMR_KEYS):
-        raise ForeignFormatError(f"{path}: expected keys {', '.join(GVHMR_KEYS)} of hmr4d_results.pt")
+        raise InputError(f"{path}: expected keys {', '.join(GVHMR_KEYS)} of hmr4d_results.pt")
     glob, incam = (_numpy_dict(raw[k], k, path) for k in GVHMR_KEYS)
     n = len(glob["global_orient"])
     K = np.asarray(raw["K_fullimg"], dtype=np.float64) if "K_fullimg" in raw else None
@@ -273,20 +265,20 @@ def _wham_intrinsics(width: int, height: int) -> np.ndarray:
 
 def _numpy_dict(value, name, path) -> dict:
     if not isinstance(value, dict):
-        raise ForeignFormatError(f"{path}: {name} should be a dict of SMPL parameters")
+        raise InputError(f"{path}: {name} should be a dict of SMPL parameters")
     out = {k: (v.detach().cpu().numpy() if hasattr(v, "detach") else np.asarray(v)) for k, v in value.items()}
     missing = [k for k in ("global_orient", "body_pose", "betas", "transl") if k not in out]
     if missing:
-        raise ForeignFormatError(f"{path}: {name} lacks {', '.join(missing)}")
+        raise InputError(f"{path}: {name} lacks {', '.join(missing)}")
     return out
 
 
 def _array(value, shape, name, path) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
     if arr.ndim != len(shape) or any(w is not None and w != g for w, g in zip(shape, arr.shape)):
-        raise ForeignFormatError(f"{path}: {name} has shape {arr.shape}, expected {shape}")
+        raise InputError(f"{path}: {name} has shape {arr.shape}, expected {shape}")
     if not np.all(np.isfinite(arr)):
-        raise ForeignFormatError(f"{path}: {name} contains NaN or infinite values")
+        raise InputError(f"{path}: {name} contains NaN or infinite values")
     return arr
 
 

@@ -26,23 +26,19 @@ _DEG_HINT = re.compile(r"deg|dps|°")
 _RAD_HINT = re.compile(r"rad")
 
 
-class GyroFormatError(InputError):
-    """A gyro log cannot be read: unknown layout, bad value, time going backwards, too short."""
-
-
 def read_log(path, units: str | None = None):
     """Dispatch on the content of ``path``; returns (t, rate, orientation, format, info)."""
     path = Path(path)
     if not path.is_file():
         raise MissingAssetError(f"gyro log not found: {path}")
     if units is not None and units not in GYRO_UNITS:
-        raise GyroFormatError(f"gyro units must be one of {', '.join(GYRO_UNITS)}, got '{units}'")
+        raise InputError(f"gyro units must be one of {', '.join(GYRO_UNITS)}, got '{units}'")
     head = path.open("rb").read(64)
     if path.suffix.lower() not in TEXT_SUFFIXES and not _looks_like_text(head):
         return read_telemetry(path)
     lines = path.read_text(encoding="utf-8-sig", errors="replace").splitlines()
     if not lines:
-        raise GyroFormatError(f"{path}: the file is empty")
+        raise InputError(f"{path}: the file is empty")
     first = lines[0].strip().upper()
     if first in ("GYROFLOW IMU LOG", "CAMERA IMU LOG"):
         return read_gcsv(path, lines, units)
@@ -64,13 +60,13 @@ def read_gcsv(path: Path, lines: list[str], units: str | None):
         if len(cells) >= 2 and cells[0]:
             meta[cells[0].lower()] = ",".join(cells[1:])
         elif line.strip():
-            raise GyroFormatError(f"{path}, line {number}: expected 'key,value' metadata or the "
+            raise InputError(f"{path}, line {number}: expected 'key,value' metadata or the "
                                   f"'t,gx,gy,gz' header, got {line.strip()[:60]!r}")
     if header_line is None:
-        raise GyroFormatError(f"{path}: no 't,gx,gy,gz' header line after the metadata")
+        raise InputError(f"{path}: no 't,gx,gy,gz' header line after the metadata")
     columns = [c.strip().lower() for c in lines[header_line - 1].split(",")]
     if columns[:4] != ["t", "gx", "gy", "gz"]:
-        raise GyroFormatError(f"{path}, line {header_line}: the header must start with t,gx,gy,gz, "
+        raise InputError(f"{path}, line {header_line}: the header must start with t,gx,gy,gz, "
                               f"got {','.join(columns)}")
     tscale = _meta_number(path, meta, "tscale", 1.0)
     gscale = _meta_number(path, meta, "gscale", 1.0)
@@ -93,9 +89,9 @@ def _meta_number(path, meta, key, default):
     try:
         value = float(meta[key])
     except ValueError:
-        raise GyroFormatError(f"{path}: metadata '{key}' is not a number: {meta[key]!r}") from None
+        raise InputError(f"{path}: metadata '{key}' is not a number: {meta[key]!r}") from None
     if not math.isfinite(value) or value <= 0:
-        raise GyroFormatError(f"{path}: metadata '{key}' must be a positive number, got {meta[key]}")
+        raise InputError(f"{path}: metadata '{key}' must be a positive number, got {meta[key]}")
     return value
 
 
@@ -110,7 +106,7 @@ def read_csv_table(path: Path, lines: list[str], units: str | None):
     columns = [c.strip() for c in raw]
     if all(_is_number(c) for c in columns):
         if len(columns) != 4:
-            raise GyroFormatError(f"{path}, line 1: a CSV without header must have exactly 4 columns "
+            raise InputError(f"{path}, line 1: a CSV without header must have exactly 4 columns "
                                   f"(time, gx, gy, gz), found {len(columns)}")
         layout = _Layout("plain", [0, 1, 2, 3], 1.0, None, [])
         header_line = 0
@@ -131,7 +127,7 @@ def read_csv_table(path: Path, lines: list[str], units: str | None):
         rate = np.radians(rate)
     info["units"] = rate_units
     if t.size > 1 and layout.kind == "plain" and np.median(np.diff(t)) > 0.5:
-        raise GyroFormatError(f"{path}: samples are {np.median(np.diff(t)):.3g} time units apart; "
+        raise InputError(f"{path}: samples are {np.median(np.diff(t)):.3g} time units apart; "
                               f"if time is in ms/us/ns, name the column time_ms / time_us / time_ns")
     t = t - t[0] if layout.kind == "sensorlogger-android-epoch" else t
     _check_series(path, t, rate, numbers)
@@ -165,7 +161,7 @@ def _identify(path, columns: list[str]) -> _Layout:
         gx, gy, gz = (find(a) for a in "xyz")
         kind = "sensorlogger-android" if None not in (gx, gy, gz) else None
     if kind is None:
-        raise GyroFormatError(f"{path}, line 1: unknown columns {','.join(columns)}; expected a gyro "
+        raise InputError(f"{path}, line 1: unknown columns {','.join(columns)}; expected a gyro "
                               f"log with time and gx,gy,gz (plain), x,y,z (Sensor Logger Android) or "
                               f"GyroX..Z (iOS) columns")
     time_scale, ti = 1.0, None
@@ -181,7 +177,7 @@ def _identify(path, columns: list[str]) -> _Layout:
                 ti, time_scale = i, _TIME_SCALES[m.group(2) or ""]
                 break
     if ti is None:
-        raise GyroFormatError(f"{path}, line 1: no time column among {','.join(columns)} "
+        raise InputError(f"{path}, line 1: no time column among {','.join(columns)} "
                               f"(expected t, time, timestamp, SamplingTime or seconds_elapsed)")
     gyro_names = " ".join(low[i] for i in (gx, gy, gz))
     units = "deg/s" if _DEG_HINT.search(gyro_names) else ("rad/s" if _RAD_HINT.search(gyro_names) else None)
@@ -206,10 +202,10 @@ def read_telemetry(path: Path):
         parser = telemetry_parser.Parser(str(path))
         samples = parser.normalized_imu()
     except Exception as exc:  # the Rust parser raises plain Exceptions with its own message
-        raise GyroFormatError(f"{path}: no readable gyro telemetry ({exc})") from exc
+        raise InputError(f"{path}: no readable gyro telemetry ({exc})") from exc
     samples = [s for s in samples if s.get("gyro") is not None]
     if len(samples) < MIN_SAMPLES:
-        raise GyroFormatError(f"{path}: the file holds {len(samples)} gyro samples; this camera or "
+        raise InputError(f"{path}: the file holds {len(samples)} gyro samples; this camera or "
                               f"mode may not record motion data (need at least {MIN_SAMPLES})")
     t = np.array([s["timestamp_ms"] for s in samples], np.float64) * 1e-3
     rate = np.radians(np.array([s["gyro"] for s in samples], np.float64))
@@ -226,7 +222,7 @@ def check_orientation(orientation: str, where: str = "orientation") -> str:
     """Validate a Gyroflow orientation string such as ``YxZ`` (lowercase = inverted axis)."""
     if (not isinstance(orientation, str) or len(orientation) != 3
             or sorted(orientation.lower()) != ["x", "y", "z"]):
-        raise GyroFormatError(f"{where}: '{orientation}' is not an IMU orientation; use three letters "
+        raise InputError(f"{where}: '{orientation}' is not an IMU orientation; use three letters "
                               f"x, y, z each once, uppercase or lowercase (inverted), e.g. 'YxZ'")
     return orientation
 
@@ -239,40 +235,40 @@ def _numeric_rows(path, lines, header_line: int, columns, indices, delimiter=","
             continue
         cells = [c.strip() for c in line.split(delimiter)]
         if len(cells) < max(indices) + 1:
-            raise GyroFormatError(f"{path}, line {number}: {len(cells)} values, expected at least "
+            raise InputError(f"{path}, line {number}: {len(cells)} values, expected at least "
                                   f"{max(indices) + 1} ({','.join(columns)})")
         row = []
         for i in indices:
             try:
                 value = float(cells[i])
             except ValueError:
-                raise GyroFormatError(f"{path}, line {number}: column '{columns[i]}' value "
+                raise InputError(f"{path}, line {number}: column '{columns[i]}' value "
                                       f"{cells[i]!r} is not a number") from None
             if not math.isfinite(value):
-                raise GyroFormatError(f"{path}, line {number}: column '{columns[i]}' is {cells[i]} "
+                raise InputError(f"{path}, line {number}: column '{columns[i]}' is {cells[i]} "
                                       f"(NaN or infinite values are not allowed)")
             row.append(value)
         rows.append(row)
         numbers.append(number)
     if not rows:
-        raise GyroFormatError(f"{path}: the log has a header but no samples")
+        raise InputError(f"{path}: the log has a header but no samples")
     return np.array(rows, np.float64), np.array(numbers)
 
 
 def _check_series(path, t, rate, numbers, what="line"):
     if len(t) < MIN_SAMPLES or t[-1] - t[0] < MIN_DURATION_S:
-        raise GyroFormatError(f"{path}: the log is too short ({len(t)} samples over "
+        raise InputError(f"{path}: the log is too short ({len(t)} samples over "
                               f"{max(t[-1] - t[0], 0.0):.3f} s, ending at {what} {numbers[-1]}); "
                               f"need at least {MIN_SAMPLES} samples covering {MIN_DURATION_S} s")
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
         i = int(bad[0]) + 1
-        raise GyroFormatError(f"{path}, {what} {numbers[i]}: time {t[i]:.6f} s is not after the "
+        raise InputError(f"{path}, {what} {numbers[i]}: time {t[i]:.6f} s is not after the "
                               f"previous sample ({t[i - 1]:.6f} s at {what} {numbers[i - 1]}); "
                               f"time must increase strictly")
     if not np.all(np.isfinite(rate)):
         i = int(np.flatnonzero(~np.all(np.isfinite(rate), axis=1))[0])
-        raise GyroFormatError(f"{path}, {what} {numbers[i]}: gyro value is NaN or infinite")
+        raise InputError(f"{path}, {what} {numbers[i]}: gyro value is NaN or infinite")
 
 
 def _is_number(text: str) -> bool:

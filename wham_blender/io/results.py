@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ResultsFormatError
+from ..errors import InputError
 from .atomic import write_npz
 
 SCHEMA = "wham_capture.results"
@@ -186,21 +186,21 @@ def _check(key: str, value, spec, sizes: dict) -> np.ndarray:
     shape, dtype, _ = spec
     arr = np.asarray(value)
     if np.dtype(dtype).kind == "f" and arr.dtype.kind not in "f":
-        raise ResultsFormatError(f"results key '{key}': expected floating point data, got {arr.dtype}")
+        raise InputError(f"results key '{key}': expected floating point data, got {arr.dtype}")
     if np.dtype(dtype).kind == "i" and arr.dtype.kind not in "iu":
-        raise ResultsFormatError(f"results key '{key}': expected integers, got {arr.dtype}")
+        raise InputError(f"results key '{key}': expected integers, got {arr.dtype}")
     if arr.ndim != len(shape):
-        raise ResultsFormatError(f"results key '{key}': expected {len(shape)} dimensions "
+        raise InputError(f"results key '{key}': expected {len(shape)} dimensions "
                                  f"{_fmt(shape)}, got shape {arr.shape}")
     for axis, (want, got) in enumerate(zip(shape, arr.shape)):
         if isinstance(want, str):
             if sizes.setdefault(want, got) != got:
-                raise ResultsFormatError(f"results key '{key}': axis {axis} has {got} frames, "
+                raise InputError(f"results key '{key}': axis {axis} has {got} frames, "
                                          f"expected {sizes[want]} like the other '{want}' arrays")
         elif want != got:
-            raise ResultsFormatError(f"results key '{key}': expected shape {_fmt(shape)}, got {arr.shape}")
+            raise InputError(f"results key '{key}': expected shape {_fmt(shape)}, got {arr.shape}")
     if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
-        raise ResultsFormatError(f"results key '{key}': contains NaN or infinite values")
+        raise InputError(f"results key '{key}': contains NaN or infinite values")
     return arr
 
 
@@ -209,18 +209,18 @@ def _fmt(shape) -> str:
 
 
 def validate(results: Results) -> None:
-    """Raise ResultsFormatError naming the first key whose shape, dtype or value is wrong."""
+    """Raise InputError naming the first key whose shape, dtype or value is wrong."""
     if results.camera_source not in CAMERA_SOURCES:
-        raise ResultsFormatError(f"results key 'meta.camera_source': '{results.camera_source}' "
+        raise InputError(f"results key 'meta.camera_source': '{results.camera_source}' "
                                  f"is not one of {', '.join(CAMERA_SOURCES)}")
     if not results.fps > 0:
-        raise ResultsFormatError(f"results key 'meta.fps': must be positive, got {results.fps}")
+        raise InputError(f"results key 'meta.fps': must be positive, got {results.fps}")
     sizes = {"T": int(results.n_frames)}
     for name, spec in _VIDEO_FIELDS.items():
         value = getattr(results, name)
         if value is None:
             if spec[2]:
-                raise ResultsFormatError(f"results key 'video.{name}' is missing")
+                raise InputError(f"results key 'video.{name}' is missing")
             continue
         _check(f"video.{name}", value, spec, sizes)
     for tid, person in results.persons.items():
@@ -230,12 +230,12 @@ def validate(results: Results) -> None:
             key = f"person.{tid}.{name}"
             if value is None:
                 if spec[2]:
-                    raise ResultsFormatError(f"results key '{key}' is missing")
+                    raise InputError(f"results key '{key}' is missing")
                 continue
             _check(key, value, spec, psizes)
         ids = np.asarray(person.frame_ids)
         if len(ids) and (np.any(np.diff(ids) <= 0) or ids[0] < 0 or ids[-1] >= results.n_frames):
-            raise ResultsFormatError(f"results key 'person.{tid}.frame_ids': must increase strictly "
+            raise InputError(f"results key 'person.{tid}.frame_ids': must increase strictly "
                                      f"and lie in 0..{results.n_frames - 1}")
 
 
@@ -243,30 +243,30 @@ def load(path: str | os.PathLike) -> Results:
     """Read and validate a results file; errors name the offending key."""
     path = Path(path)
     if not path.is_file():
-        raise ResultsFormatError(f"results file not found: {path}")
+        raise InputError(f"results file not found: {path}")
     try:
         data = np.load(path, allow_pickle=False)
     except Exception as exc:  # zipfile/pickle errors all mean "not our format"
-        raise ResultsFormatError(f"{path} is not a results file (.npz): {exc}") from exc
+        raise InputError(f"{path} is not a results file (.npz): {exc}") from exc
     with data:
         if "meta" not in data.files:
-            raise ResultsFormatError(f"results key 'meta' is missing in {path}")
+            raise InputError(f"results key 'meta' is missing in {path}")
         try:
             meta = json.loads(str(data["meta"]))
         except (ValueError, TypeError) as exc:
-            raise ResultsFormatError(f"results key 'meta' is not valid JSON: {exc}") from exc
+            raise InputError(f"results key 'meta' is not valid JSON: {exc}") from exc
         if meta.get("schema") != SCHEMA:
-            raise ResultsFormatError(f"results key 'meta.schema': expected '{SCHEMA}', got {meta.get('schema')!r}")
+            raise InputError(f"results key 'meta.schema': expected '{SCHEMA}', got {meta.get('schema')!r}")
         if int(meta.get("schema_version", -1)) > SCHEMA_VERSION:
-            raise ResultsFormatError(f"results key 'meta.schema_version': file has version "
+            raise InputError(f"results key 'meta.schema_version': file has version "
                                      f"{meta.get('schema_version')}, this WHAM Capture reads up to {SCHEMA_VERSION}")
         for key in ("fps", "n_frames", "width", "height", "camera_source"):
             if key not in meta:
-                raise ResultsFormatError(f"results key 'meta.{key}' is missing")
+                raise InputError(f"results key 'meta.{key}' is missing")
         video = {name: data[f"video.{name}"] for name in _VIDEO_FIELDS if f"video.{name}" in data.files}
         for name, spec in _VIDEO_FIELDS.items():
             if spec[2] and name not in video:
-                raise ResultsFormatError(f"results key 'video.{name}' is missing")
+                raise InputError(f"results key 'video.{name}' is missing")
         persons = {}
         person_meta = meta.get("persons", {})
         for tid_str in person_meta:
@@ -276,7 +276,7 @@ def load(path: str | os.PathLike) -> Results:
                 if key in data.files:
                     fields[name] = data[key]
                 elif spec[2]:
-                    raise ResultsFormatError(f"results key '{key}' is missing")
+                    raise InputError(f"results key '{key}' is missing")
             pm = person_meta[tid_str]
             persons[int(tid_str)] = PersonResult(track_id=int(tid_str), model=pm.get("model", "unknown"),
                                                  weights_sha256=pm.get("weights_sha256", ""),

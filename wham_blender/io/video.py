@@ -28,14 +28,6 @@ from ..errors import InputError, MissingAssetError
 VFR_TOLERANCE = 0.10
 
 
-class VideoError(InputError):
-    """The clip cannot be used: unreadable, corrupt, without video or without frames."""
-
-
-class VideoNotFoundError(VideoError, MissingAssetError):
-    """The clip path does not exist."""
-
-
 @dataclass(frozen=True)
 class VideoInfo:
     """What the pipeline needs to know about a clip.
@@ -81,8 +73,8 @@ def probe_video(path) -> VideoInfo:
     """Read a clip's metadata without decoding its frames.
 
     Raises:
-        VideoNotFoundError: the file does not exist.
-        VideoError: the file is not a readable video, has no video stream or has no frames.
+        MissingAssetError: the file does not exist.
+        InputError: the file is not a readable video, has no video stream or has no frames.
     """
     path = _existing_path(path)
     packet_times, codec = _packet_timestamps(path)
@@ -92,7 +84,7 @@ def probe_video(path) -> VideoInfo:
         rotation = int(round(cap.get(_cv2().CAP_PROP_ORIENTATION_META) or 0)) % 360
         ok, first = cap.read()
         if not ok or first is None:
-            raise VideoError(f"{path}: the clip contains no decodable video frames")
+            raise InputError(f"{path}: the clip contains no decodable video frames")
         height, width = first.shape[:2]
         n_frames = int(cap.get(_cv2().CAP_PROP_FRAME_COUNT) or 0)
         if not codec:
@@ -102,7 +94,7 @@ def probe_video(path) -> VideoInfo:
     if packet_times is not None and len(packet_times):
         n_frames = len(packet_times)
     if n_frames <= 0:
-        raise VideoError(f"{path}: the clip reports no video frames")
+        raise InputError(f"{path}: the clip reports no video frames")
     timestamps, vfr, fps = _timing(packet_times, n_frames, fps, path)
     return VideoInfo(path=path, fps=fps, n_frames=n_frames, width=int(width), height=int(height),
                      rotation=rotation, timestamps=timestamps, variable_frame_rate=vfr, codec=codec)
@@ -117,8 +109,8 @@ def iter_frames(path, start: int = 0, stop: int | None = None,
     and the clip is opened when this is called, not at the first ``next()``.
 
     Raises:
-        VideoNotFoundError: the file does not exist.
-        VideoError: bad range arguments, or the file is not a readable video.
+        MissingAssetError: the file does not exist.
+        InputError: bad range arguments, or the file is not a readable video.
     """
     start, stop, stride = _check_range(start, stop, stride)
     cap = _open_capture(_existing_path(path))
@@ -149,10 +141,10 @@ def _check_range(start, stop, stride) -> tuple[int, int | None, int]:
         start, stride = int(start), int(stride)
         stop = None if stop is None else int(stop)
     except (TypeError, ValueError) as exc:
-        raise VideoError(f"frame range must be integers (start={start!r}, stop={stop!r}, "
+        raise InputError(f"frame range must be integers (start={start!r}, stop={stop!r}, "
                          f"stride={stride!r})") from exc
     if start < 0 or stride < 1 or (stop is not None and stop <= start):
-        raise VideoError(f"bad frame range start={start}, stop={stop}, stride={stride}: need "
+        raise InputError(f"bad frame range start={start}, stop={stop}, stride={stride}: need "
                          "start >= 0, stride >= 1 and stop > start")
     return start, stop, stride
 
@@ -161,9 +153,9 @@ def _existing_path(path) -> str:
     """Absolute path of an existing regular file, else a named error."""
     path = os.path.abspath(os.fspath(path))
     if not os.path.exists(path):
-        raise VideoNotFoundError(f"video file not found: {path}")
+        raise MissingAssetError(f"video file not found: {path}")
     if not os.path.isfile(path):
-        raise VideoError(f"{path} is not a file")
+        raise InputError(f"{path} is not a file")
     return path
 
 
@@ -173,14 +165,14 @@ def _cv2():
 
 
 def _open_capture(path: str):
-    """OpenCV capture with the rotation tag applied, or VideoError."""
+    """OpenCV capture with the rotation tag applied, or InputError."""
     cv2 = _cv2()
     if os.path.getsize(path) == 0:
-        raise VideoError(f"{path}: the file is empty")
+        raise InputError(f"{path}: the file is empty")
     cap = cv2.VideoCapture(path, cv2.CAP_FFMPEG)
     if not cap.isOpened():
         cap.release()
-        raise VideoError(f"{path}: OpenCV/FFmpeg cannot open it as a video "
+        raise InputError(f"{path}: OpenCV/FFmpeg cannot open it as a video "
                          "(corrupt, truncated, audio-only or an unsupported format)")
     cap.set(cv2.CAP_PROP_ORIENTATION_AUTO, 1)
     return cap
@@ -197,7 +189,7 @@ def _packet_timestamps(path: str) -> tuple[np.ndarray | None, str]:
     Returns ``(None, "")`` when PyAV is not installed. Demuxing reads packets only (no decoding).
 
     Raises:
-        VideoError: PyAV opens the file but finds no video stream (e.g. an audio-only file).
+        InputError: PyAV opens the file but finds no video stream (e.g. an audio-only file).
     """
     try:
         import av
@@ -210,7 +202,7 @@ def _packet_timestamps(path: str) -> tuple[np.ndarray | None, str]:
     with container:
         if not container.streams.video:
             kinds = ", ".join(sorted({s.type for s in container.streams})) or "none"
-            raise VideoError(f"{path}: no video stream (streams found: {kinds}); "
+            raise InputError(f"{path}: no video stream (streams found: {kinds}); "
                              "an audio-only file cannot be tracked")
         stream = container.streams.video[0]
         codec = stream.codec_context.name or ""
@@ -221,7 +213,7 @@ def _packet_timestamps(path: str) -> tuple[np.ndarray | None, str]:
                 if packet.size and packet.pts is not None:
                     pts.append(packet.pts)
         except av.error.FFmpegError as exc:
-            raise VideoError(f"{path}: the video stream is corrupt ({exc})") from exc
+            raise InputError(f"{path}: the video stream is corrupt ({exc})") from exc
     if not pts or base <= 0:
         return np.zeros(0), codec
     times = np.sort(np.asarray(pts, np.float64)) * base
@@ -240,5 +232,5 @@ def _timing(packet_times, n_frames: int, fps: float, path: str) -> tuple[np.ndar
                 fps = (len(packet_times) - 1) / float(packet_times[-1])
             return packet_times, vfr, float(fps)
     if fps <= 0:
-        raise VideoError(f"{path}: the clip has no usable frame rate")
+        raise InputError(f"{path}: the clip has no usable frame rate")
     return np.arange(n_frames, dtype=np.float64) / fps, False, float(fps)

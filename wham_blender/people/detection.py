@@ -31,10 +31,6 @@ PAINT_MARGIN = 0.12
 PAINT_GREY = (114, 114, 114)
 
 
-class DetectorUnavailableError(MissingAssetError):
-    """A detector's package or model file is not installed."""
-
-
 @dataclass(frozen=True)
 class DetectionSettings:
     """How people are found in a frame (defaults suit 30 fps footage of walking people).
@@ -169,7 +165,7 @@ class BlazePose:
         try:
             from mediapipe.python.solutions import pose as mp_pose
         except ImportError as exc:
-            raise DetectorUnavailableError(
+            raise MissingAssetError(
                 "MediaPipe is not installed: run `.venv/bin/pip install --no-deps "
                 "mediapipe==0.10.21` (see scripts/requirements.txt)") from exc
         # Only complexity 1 ships with the wheel; 0 and 2 would try to download a model.

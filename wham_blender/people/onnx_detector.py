@@ -23,15 +23,11 @@ import os
 
 import numpy as np
 
-from .detection import DetectorUnavailableError
-from ..errors import InputError
+
+from ..errors import InputError, MissingAssetError
 from ..io.video import file_sha256
 
 LETTERBOX_FILL = 114
-
-
-class OnnxModelError(InputError):
-    """The ONNX file loads but does not follow the detector contract."""
 
 
 class OnnxPersonDetector:
@@ -46,8 +42,8 @@ class OnnxPersonDetector:
         output_format: ``"auto"``, ``"yolo"`` or ``"boxes"``.
         threads: onnxruntime intra-op threads.
     Raises:
-        DetectorUnavailableError: onnxruntime or the model file is missing.
-        OnnxModelError: the model has not exactly one image-like input.
+        MissingAssetError: onnxruntime or the model file is missing.
+        InputError: the model has not exactly one image-like input.
     """
 
     def __init__(self, model_path, input_size=(640, 640), score_threshold: float = 0.5,
@@ -55,7 +51,7 @@ class OnnxPersonDetector:
                  threads: int = 2):
         model_path = os.path.abspath(os.fspath(model_path))
         if not os.path.isfile(model_path):
-            raise DetectorUnavailableError(
+            raise MissingAssetError(
                 f"ONNX detector model not found: {model_path} (export your detector to ONNX and "
                 "give its path; no model is bundled or downloaded)")
         if output_format not in ("auto", "yolo", "boxes"):
@@ -63,7 +59,7 @@ class OnnxPersonDetector:
         try:
             import onnxruntime as ort
         except ImportError as exc:
-            raise DetectorUnavailableError("onnxruntime is not installed: run `.venv/bin/pip "
+            raise MissingAssetError("onnxruntime is not installed: run `.venv/bin/pip "
                                            "install -c scripts/constraints.txt onnxruntime`") from exc
         options = ort.SessionOptions()
         options.intra_op_num_threads = int(threads)
@@ -71,10 +67,10 @@ class OnnxPersonDetector:
             self._session = ort.InferenceSession(model_path, options,
                                                  providers=["CPUExecutionProvider"])
         except Exception as exc:  # onnxruntime raises its own untyped errors for bad files
-            raise OnnxModelError(f"onnxruntime cannot load {model_path}: {exc}") from exc
+            raise InputError(f"onnxruntime cannot load {model_path}: {exc}") from exc
         inputs = self._session.get_inputs()
         if len(inputs) != 1 or len(inputs[0].shape) != 4:
-            raise OnnxModelError(f"{model_path}: expected one (1, 3, H, W) input, found "
+            raise InputError(f"{model_path}: expected one (1, 3, H, W) input, found "
                                  f"{[(i.name, i.shape) for i in inputs]}")
         self._input = inputs[0].name
         h, w = inputs[0].shape[2:]
@@ -101,13 +97,13 @@ class OnnxPersonDetector:
         """Candidate person boxes (M, 4) xyxy in input pixels and scores (M,)."""
         table = raw[0] if raw.ndim == 3 else raw
         if table.ndim != 2:
-            raise OnnxModelError(f"detector output must be 2-D or (1, ·, ·), got {raw.shape}")
+            raise InputError(f"detector output must be 2-D or (1, ·, ·), got {raw.shape}")
         fmt = self.output_format
         if fmt == "auto":
             fmt = "boxes" if table.shape[-1] in (5, 6) else "yolo"
         if fmt == "boxes":
             if table.shape[-1] not in (5, 6):
-                raise OnnxModelError(f"'boxes' output needs 5 or 6 columns, got {table.shape}")
+                raise InputError(f"'boxes' output needs 5 or 6 columns, got {table.shape}")
             keep = np.ones(len(table), bool) if table.shape[1] == 5 \
                 else np.round(table[:, 5]) == self.person_class
             boxes, scores = table[keep, :4], table[keep, 4]
@@ -115,7 +111,7 @@ class OnnxPersonDetector:
             if table.shape[0] > table.shape[1]:
                 table = table.T  # (A, 4 + C) → (4 + C, A)
             if table.shape[0] <= 4 + self.person_class:
-                raise OnnxModelError(f"YOLO output {raw.shape} has no class {self.person_class}")
+                raise InputError(f"YOLO output {raw.shape} has no class {self.person_class}")
             cx, cy, w, h = table[:4]
             scores = table[4 + self.person_class]
             boxes = np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], axis=1)

@@ -28,7 +28,7 @@ import numpy as np
 
 from .. import progress as progress_mod
 from .detection import DetectionSettings, FrameDetector, box_iou
-from ..errors import InputError, ResultsFormatError
+from ..errors import CaptureError, InputError
 from .keypoints import is_valid_detection, track_boxes
 from ..io.atomic import write_npz
 from ..io.video import VideoInfo, file_sha256, iter_frames, probe_video
@@ -152,7 +152,7 @@ class Tracks:
             InputError: there is no track.
         """
         if not self.tracks:
-            raise NoPeopleError(f"no person was tracked in {self.video.path}")
+            raise CaptureError(f"no person was tracked in {self.video.path}")
         return max(self.tracks, key=lambda i: (float(self.tracks[i].bbox[:, 2].sum()), -i))
 
     def select(self, ids) -> "Tracks":
@@ -190,24 +190,20 @@ class Tracks:
         """Read a file written by :meth:`save`.
 
         Raises:
-            ResultsFormatError: the file is not a tracks file.
+            InputError: the file is not a tracks file.
         """
         try:
             with np.load(path, allow_pickle=False) as data:
                 if "format" not in data or str(data["format"]) != TRACKS_FORMAT:
-                    raise ResultsFormatError(f"{path} is not a WHAM Capture tracks file")
+                    raise InputError(f"{path} is not a WHAM Capture tracks file")
                 meta = json.loads(str(data["video"]))
                 video = VideoInfo(**meta, timestamps=data["video_timestamps"])
                 tracks = {int(t): _load_track(data, int(t)) for t in data["track_ids"]}
                 return cls(video, tracks, json.loads(str(data["settings"])))
-        except ResultsFormatError:
+        except InputError:
             raise
         except (OSError, ValueError, KeyError, TypeError, EOFError) as exc:
-            raise ResultsFormatError(f"cannot read tracks file {path}: {exc}") from exc
-
-
-class NoPeopleError(InputError):
-    """No tracked person to choose from."""
+            raise InputError(f"cannot read tracks file {path}: {exc}") from exc
 
 
 def track_people(video_path, settings: TrackingSettings | None = None, progress=None,
@@ -226,7 +222,7 @@ def track_people(video_path, settings: TrackingSettings | None = None, progress=
     Returns:
         ``Tracks`` with ids 0, 1, … in order of first appearance.
     Raises:
-        VideoError / VideoNotFoundError: the clip is unusable.
+        InputError / MissingAssetError: the clip is unusable.
         CancelledError: the progress sink was cancelled.
     """
     settings = settings or TrackingSettings()
@@ -613,7 +609,7 @@ def _load_track(data, tid: int) -> Track:
 
     missing = [n for n in ("frame_ids", "keypoints", "bbox") if get(n) is None]
     if missing:
-        raise ResultsFormatError(f"track {tid} lacks {', '.join(missing)}")
+        raise InputError(f"track {tid} lacks {', '.join(missing)}")
     return Track(tid, get("frame_ids").astype(np.int64), get("keypoints").astype(np.float32),
                  get("bbox").astype(np.float32), get("landmarks_world"), get("landmarks_2d"))
 

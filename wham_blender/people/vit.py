@@ -14,6 +14,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 from torch import nn
+from ..errors import InputError
 
 
 @dataclass(frozen=True)
@@ -133,7 +134,7 @@ def read_model_state(path, what: str, hint: str) -> dict:
     Takes ``state_dict`` when present (Lightning / mmcv layouts) and strips a leading ``module.``.
     ``what`` names the model in errors, ``hint`` says which file to put where.
     """
-    from ..io.checkpoint import CheckpointError
+
     from ..errors import MissingAssetError
 
     path = Path(path)
@@ -142,23 +143,23 @@ def read_model_state(path, what: str, hint: str) -> dict:
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # truncated zip, foreign pickle, pickled code → refused by weights_only
-        raise CheckpointError(f"{path.name} is not a loadable {what} checkpoint: {exc}") from exc
+        raise InputError(f"{path.name} is not a loadable {what} checkpoint: {exc}") from exc
     state = blob.get("state_dict", blob) if isinstance(blob, dict) else None
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        raise CheckpointError(f"{path.name}: expected a dict of tensors or a dict with 'state_dict'")
+        raise InputError(f"{path.name}: expected a dict of tensors or a dict with 'state_dict'")
     return {k[len("module."):] if k.startswith("module.") else k: v for k, v in state.items()}
 
 
 def load_strict(model: nn.Module, state: dict, what: str, name: str) -> list[str]:
     """Load the model's keys strictly from ``state``; return the ignored extra keys."""
-    from ..io.checkpoint import CheckpointError
+
 
     wanted = model.state_dict()
     missing = sorted(set(wanted) - set(state))
     bad = sorted(k for k in wanted if k in state and tuple(state[k].shape) != tuple(wanted[k].shape))
     if missing or bad:
         more = "…" if len(missing) > 5 else ""
-        raise CheckpointError(f"{name} does not match {what}: missing {missing[:5]}{more} ({len(missing)}), "
+        raise InputError(f"{name} does not match {what}: missing {missing[:5]}{more} ({len(missing)}), "
                               f"wrong shape {bad[:5]}")
     model.load_state_dict({k: state[k] for k in wanted}, strict=True)
     return sorted(set(state) - set(wanted))

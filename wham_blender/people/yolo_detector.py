@@ -14,14 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import MissingAssetError, WhamError
+from ..errors import MissingAssetError
 from ..io.video import file_sha256
 
 PERSON_CLASS = 0  # COCO class id of "person"
-
-
-class DetectorUnavailableError(WhamError):
-    """The optional detector cannot run here (package or weights missing)."""
 
 
 @dataclass(frozen=True)
@@ -44,7 +40,7 @@ class YoloPersonDetector:
         if not path.is_file():
             raise MissingAssetError(f"YOLO weights not found: {path} (put your yolov8x.pt there; nothing is downloaded)")
         if not yolo_available():
-            raise DetectorUnavailableError(
+            raise MissingAssetError(
                 "the YOLO detector needs the 'ultralytics' package in the engine's Python "
                 "(pip install ultralytics torchvision); the built-in MediaPipe/HOG detector works without it")
         from ultralytics import YOLO

@@ -57,10 +57,6 @@ class OpenSolverSettings:
     threads: int = 1
 
 
-class OpenWeightsError(MissingAssetError):
-    """The open WHAM weights or their config are missing or unreadable."""
-
-
 _CACHE: dict = {}
 
 
@@ -73,11 +69,11 @@ def load_open_model(weights: str | Path | None = None, device: str = "cpu") -> t
     path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
     meta_path = path.with_suffix(".json")
     if not path.is_file():
-        raise OpenWeightsError(f"open WHAM weights not found: {path} (train them with "
+        raise MissingAssetError(f"open WHAM weights not found: {path} (train them with "
                                f"`python -m wham_blender.train_open --out DIR` and copy DIR/open_wham.pt "
                                f"and .json into wham_blender/models/)")
     if not meta_path.is_file():
-        raise OpenWeightsError(f"open WHAM config not found: {meta_path} (it is written next to the weights)")
+        raise MissingAssetError(f"open WHAM config not found: {meta_path} (it is written next to the weights)")
     key = (str(path.resolve()), path.stat().st_mtime_ns, device)
     if key in _CACHE:
         return _CACHE[key]
@@ -85,12 +81,12 @@ def load_open_model(weights: str | Path | None = None, device: str = "cpu") -> t
         meta = json.loads(meta_path.read_text())
         state = torch.load(path, map_location=device, weights_only=True)
     except (ValueError, RuntimeError, OSError) as exc:
-        raise OpenWeightsError(f"cannot read open WHAM weights {path}: {exc}") from exc
+        raise MissingAssetError(f"cannot read open WHAM weights {path}: {exc}") from exc
     model = OpenWham(OpenWhamConfig.from_dict(meta.get("network", {})))
     try:
         model.load_state_dict(state)
     except RuntimeError as exc:
-        raise OpenWeightsError(f"{path} does not match its config {meta_path.name}: {exc}") from exc
+        raise MissingAssetError(f"{path} does not match its config {meta_path.name}: {exc}") from exc
     model.to(device).eval()
     _CACHE.clear()
     _CACHE[key] = (model, meta, file_sha256(path))
@@ -201,7 +197,7 @@ def solve_track_open(track, cam_R, intrinsics, fps: float, cam_angvel=None, widt
     Returns:
         PersonResult (results contract; ``model="open_wham"``, default skeleton).
     Raises:
-        InputError: malformed track, camera or intrinsics. OpenWeightsError: missing weights.
+        InputError: malformed track, camera or intrinsics. MissingAssetError: missing weights.
     """
     sink = progress_mod.ensure(progress)
     if not (np.isfinite(fps) and fps > 0):
