@@ -33,6 +33,14 @@ def _device_items(self, context):
     return _DEVICE_ITEMS
 
 
+def _engine_inputs_changed(self, context):
+    """SMPL folder, checkpoint or device changed: every scene's solve (and later steps) may be stale."""
+    from .core.settings import refresh_scene_states
+
+    for scene in bpy.data.scenes:
+        refresh_scene_states(scene)
+
+
 class WHAM_AddonPreferences(AddonPreferences):
     """Paths and engine options of WHAM Capture."""
 
@@ -40,13 +48,15 @@ class WHAM_AddonPreferences(AddonPreferences):
 
     smpl_dir: StringProperty(name="SMPL Model Folder", subtype='DIR_PATH',
                              description="Folder with SMPL_NEUTRAL.pkl and WHAM's J_regressor_*.npy "
-                             "(optional: without it the default skeleton is used)")
+                             "(optional: without it the default skeleton is used)", update=_engine_inputs_changed)
     checkpoint: StringProperty(name="WHAM Checkpoint", subtype='FILE_PATH',
-                               description="Official WHAM weights (wham_vit_w_3dpw.pth.tar); optional")
+                               description="Official WHAM weights (wham_vit_w_3dpw.pth.tar); optional",
+                               update=_engine_inputs_changed)
     detector_dir: StringProperty(name="Detector Models", subtype='DIR_PATH',
                                  description="Optional folder with extra person-detector models")
     device: EnumProperty(name="Device", items=_device_items,
-                         description="Where the networks run (CUDA appears when torch sees a GPU)")
+                         description="Where the networks run (CUDA appears when torch sees a GPU)",
+                         update=_engine_inputs_changed)
     engine_mode: EnumProperty(name="Run Engine", items=ENGINE_ITEMS, default='AUTO')
     python_path: StringProperty(name="External Python", subtype='FILE_PATH',
                                 description="Python with the engine's packages, e.g. <extension>/.venv/bin/python")

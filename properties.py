@@ -11,6 +11,13 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        PointerProperty, StringProperty)
 from bpy.types import PropertyGroup
 
+
+def _inputs_changed(self, context):
+    """A step input changed: store each step's state (current / stale / not run) for the panels."""
+    from .core.settings import refresh_scene_states
+
+    refresh_scene_states(context.scene)
+
 CAMERA_ITEMS = (
     ("AUTO", "Auto", "Gyro log when one is given, otherwise estimated from the footage"),
     ("STATIC", "Static", "The camera did not move (tripod)"),
@@ -47,7 +54,7 @@ class WHAMCaptureTrack(PropertyGroup):
     n_frames: IntProperty(name="Frames", description="Number of frames the person was detected in")
     is_subject: BoolProperty(name="Subject", description="The tracker's choice of main person")
     use: BoolProperty(name="Use", description="Solve and bake this person when People is 'Selected'",
-                      default=False)
+                      default=False, update=_inputs_changed)
     thumbnail: StringProperty(name="Thumbnail", subtype='FILE_PATH',
                               description="Crop of the person at the middle of the track")
 
@@ -64,47 +71,47 @@ class WHAMCaptureSettings(PropertyGroup):
     """Everything the "Capture from Video" sidebar edits, plus step outputs and job status."""
 
     # Clip
-    clip_path: StringProperty(name="Clip", subtype='FILE_PATH', description="Video file to capture from")
+    clip_path: StringProperty(name="Clip", subtype='FILE_PATH', description="Video file to capture from", update=_inputs_changed)
     clip_fps: FloatProperty(name="FPS", precision=3)
     clip_width: IntProperty(name="Width")
     clip_height: IntProperty(name="Height")
     clip_frames: IntProperty(name="Frames")
     clip_rotation: IntProperty(name="Rotation", description="Clockwise rotation tag in degrees")
     clip_vfr: BoolProperty(name="Variable Frame Rate")
-    frame_start: IntProperty(name="Start", min=0, description="First video frame to use")
-    frame_stop: IntProperty(name="Stop", min=0, description="Stop before this video frame (0 = end of clip)")
-    stride: IntProperty(name="Stride", min=1, default=1, description="Use every N-th frame")
+    frame_start: IntProperty(name="Start", min=0, description="First video frame to use", update=_inputs_changed)
+    frame_stop: IntProperty(name="Stop", min=0, description="Stop before this video frame (0 = end of clip)", update=_inputs_changed)
+    stride: IntProperty(name="Stride", min=1, default=1, description="Use every N-th frame", update=_inputs_changed)
     # People
     tracks: CollectionProperty(type=WHAMCaptureTrack)
     tracks_index: IntProperty(name="Active Track")
-    person_mode: EnumProperty(name="People", items=PERSON_ITEMS, default='SUBJECT')
+    person_mode: EnumProperty(name="People", items=PERSON_ITEMS, default='SUBJECT', update=_inputs_changed)
     # Camera
-    camera_mode: EnumProperty(name="Camera", items=CAMERA_ITEMS, default='AUTO')
-    gyro_path: StringProperty(name="Gyro Log", subtype='FILE_PATH')
+    camera_mode: EnumProperty(name="Camera", items=CAMERA_ITEMS, default='AUTO', update=_inputs_changed)
+    gyro_path: StringProperty(name="Gyro Log", subtype='FILE_PATH', update=_inputs_changed)
     gyro_auto_offset: BoolProperty(name="Automatic Sync", default=True,
-                                   description="Find the gyro time offset by matching the footage's rotation")
+                                   description="Find the gyro time offset by matching the footage's rotation", update=_inputs_changed)
     gyro_offset: FloatProperty(name="Offset", unit='TIME_ABSOLUTE', precision=3,
-                               description="Seconds added to the gyro clock")
+                               description="Seconds added to the gyro clock", update=_inputs_changed)
     gyro_orientation: StringProperty(name="Axis Mapping", description="IMU-to-camera axes, Gyroflow style "
-                                     "(e.g. YxZ; lower case flips an axis); empty = from the log")
-    focal_mm: FloatProperty(name="Focal Length", min=0.0, unit='CAMERA', description="0 = WHAM's default guess")
-    sensor_mm: FloatProperty(name="Sensor Width", min=1.0, default=36.0, unit='CAMERA')
+                                     "(e.g. YxZ; lower case flips an axis); empty = from the log", update=_inputs_changed)
+    focal_mm: FloatProperty(name="Focal Length", min=0.0, unit='CAMERA', description="0 = WHAM's default guess", update=_inputs_changed)
+    sensor_mm: FloatProperty(name="Sensor Width", min=1.0, default=36.0, unit='CAMERA', update=_inputs_changed)
     # Solve
-    model: EnumProperty(name="Model", items=MODEL_ITEMS, default='DEFAULT')
+    model: EnumProperty(name="Model", items=MODEL_ITEMS, default='DEFAULT', update=_inputs_changed)
     flip_test: BoolProperty(name="Flip Test", default=True,
-                            description="Average with the mirrored clip (WHAM checkpoint only; twice the time)")
+                            description="Average with the mirrored clip (WHAM checkpoint only; twice the time)", update=_inputs_changed)
     # Bake
-    root_mode: EnumProperty(name="Root", items=ROOT_ITEMS, default='pelvis')
-    with_mesh: BoolProperty(name="Body Mesh", default=True)
+    root_mode: EnumProperty(name="Root", items=ROOT_ITEMS, default='pelvis', update=_inputs_changed)
+    with_mesh: BoolProperty(name="Body Mesh", default=True, update=_inputs_changed)
     with_contacts: BoolProperty(name="Contact Markers", default=False,
-                                description="Timeline markers where a foot touches the ground")
-    with_camera: BoolProperty(name="Camera", default=True, description="Animated camera with the clip as background")
-    with_trajectory: BoolProperty(name="Trajectory", default=True, description="The pelvis path as a curve")
+                                description="Timeline markers where a foot touches the ground", update=_inputs_changed)
+    with_camera: BoolProperty(name="Camera", default=True, description="Animated camera with the clip as background", update=_inputs_changed)
+    with_trajectory: BoolProperty(name="Trajectory", default=True, description="The pelvis path as a curve", update=_inputs_changed)
     interpolate_gaps: BoolProperty(name="Interpolate Gaps", default=False,
                                    description="Blend across frames where the person was not tracked "
-                                   "(off: hold the last pose and hide the body)")
+                                   "(off: hold the last pose and hide the body)", update=_inputs_changed)
     scene_frame_start: IntProperty(name="Scene Start", default=1, min=-1048574, max=1048574,
-                                   description="Scene frame of the clip's first frame")
+                                   description="Scene frame of the clip's first frame", update=_inputs_changed)
     # Export
     export_preset: EnumProperty(name="Preset", items=PRESET_ITEMS, default='generic')
     export_path: StringProperty(name="Export To", subtype='FILE_PATH',
@@ -118,6 +125,12 @@ class WHAMCaptureSettings(PropertyGroup):
     key_camera: StringProperty()
     key_solve: StringProperty()
     key_bake: StringProperty()
+    # What the panels show per step, stored by operators and on every input change ('NONE' / 'CURRENT' / 'STALE')
+    state_clip: StringProperty(default='NONE')
+    state_track: StringProperty(default='NONE')
+    state_camera: StringProperty(default='NONE')
+    state_solve: StringProperty(default='NONE')
+    state_bake: StringProperty(default='NONE')
     camera_source: StringProperty(name="Camera Source")
     baked_collection: StringProperty(name="Baked Collection")
     baked_armatures: StringProperty(name="Baked Armatures", description="Comma-separated object names")
@@ -140,13 +153,25 @@ class WHAMCaptureSettings(PropertyGroup):
 CLASSES = (WHAMCaptureTrack, WHAMSetupCheck, WHAMCaptureSettings)
 
 
+@bpy.app.handlers.persistent
+def _file_loaded(_dummy=None):
+    """A .blend was opened: store the step states its scenes' results have now."""
+    from .core.settings import refresh_scene_states
+
+    for scene in bpy.data.scenes:
+        refresh_scene_states(scene)
+
+
 def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     bpy.types.Scene.wham_capture = PointerProperty(type=WHAMCaptureSettings)
+    bpy.app.handlers.load_post.append(_file_loaded)
 
 
 def unregister():
+    if _file_loaded in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.remove(_file_loaded)
     del bpy.types.Scene.wham_capture
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

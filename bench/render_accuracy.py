@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from wham_blender import pipeline
+from wham_blender.settings import CaptureSettings
 
 from wham_blender.io import results
 from wham_blender.training.retarget import HELD_OUT, load_cmu_motion
@@ -29,7 +30,7 @@ COLUMNS = ("camera_median_deg", "camera_drift_deg", "kp2d_median_px", "MPJPE", "
 def evaluate(mp4: Path, truth_path: Path, out_dir: Path, known_focal: bool) -> dict:
     """Capture one rendered clip and score it; returns footage_metrics.footage_report plus timing."""
     truth = results.load(truth_path)
-    settings = pipeline.CaptureSettings(focal_px=float(truth.intrinsics[0, 0]) if known_focal else None)
+    settings = CaptureSettings(focal_px=float(truth.intrinsics[0, 0]) if known_focal else None)
     t0 = time.monotonic()
     solved = pipeline.capture(mp4, out_dir / f"{mp4.stem}_{'K' if known_focal else 'guess'}.npz", settings)
     report = fm.footage_report(solved, truth)

@@ -179,8 +179,7 @@ def load_any(results_or_path, settings: BakeSettings) -> results_mod.Results:
 
 
 def _is_results(value) -> bool:
-    # Duck-typed: the engine may be imported as ``wham_blender`` or as ``wham_capture.wham_blender``.
-    return hasattr(value, "persons") and hasattr(value, "cam_R")
+    return isinstance(value, results_mod.Results)
 
 
 def select_persons(results, settings: BakeSettings) -> dict:

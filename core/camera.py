@@ -16,6 +16,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
+from ..wham_blender.camera.intrinsics import focal_mm_for_sensor
 from ..wham_blender.errors import MissingAssetError
 from ..wham_blender.body.rotations import make_continuous, matrices_to_quaternions
 from . import bake, coords
@@ -61,7 +62,7 @@ def lens_settings(K: np.ndarray, width: int, height: int) -> dict:
         "sensor_fit": fit,
         "sensor_width": SENSOR_MM,
         "sensor_height": SENSOR_MM,
-        "lens": float(K[0, 0] * SENSOR_MM / longer),
+        "lens": focal_mm_for_sensor(K, longer, SENSOR_MM),
         # shift moves the frame, so content moves the other way: cx right of centre → shift left.
         "shift_x": float((width / 2.0 - K[0, 2]) / longer),
         # OpenCV v grows downwards, Blender's shift_y upwards.

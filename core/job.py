@@ -344,36 +344,20 @@ def resolve_engine(engine) -> str | None:
     return python
 
 
-def cli_options(settings, stage: str) -> list[str]:
-    """CLI flags of ``python -m wham_blender <stage>`` for a CaptureSettings."""
-    s = settings
-    args = ["--start", str(s.frame_start), "--stride", str(s.stride), "--progress", "json"]
-    if s.frame_stop is not None:
-        args += ["--stop", str(s.frame_stop)]
-    if s.cache_dir:
-        args += ["--cache", s.cache_dir]
-    if stage in ("track", "capture"):
-        for flag, value in (("--vitpose", s.vitpose_checkpoint), ("--yolo", s.yolo_weights)):
-            if value:
-                args += [flag, value]
-    if stage in ("camera", "capture"):
-        args += ["--camera", s.camera]
-        for flag, value in (("--gyro", s.gyro_path), ("--gyro-offset", s.gyro_offset),
-                            ("--gyro-orientation", s.gyro_orientation), ("--focal", s.focal_px),
-                            ("--focal-mm", s.focal_mm), ("--sensor-mm", s.sensor_mm), ("--fov", s.fov_deg)):
-            if value not in (None, ""):
-                args += [flag, str(value)]
-    if stage in ("solve", "capture"):
-        args += ["--person", s.person, "--device", s.device]
-        if s.smpl_dir:
-            args += ["--smpl", s.smpl_dir]
-        if s.checkpoint:
-            args += ["--checkpoint", s.checkpoint]
-        if s.flip_test is False:
-            args.append("--no-flip-test")
-        if s.hmr2_checkpoint:
-            args += ["--hmr2", s.hmr2_checkpoint]
-    return args
+def engine_argv(python: str, stage: str, clip: str, inputs: dict, output: str, settings) -> list[str]:
+    """``python -m wham_blender <stage> CLIP [input files] -o OUTPUT <flags>`` for a CaptureSettings.
+
+    The flags come from the engine's one flag table (``settings.to_argv``), so the subprocess
+    rebuilds exactly the same settings."""
+    from ..wham_blender.cli import INPUT_FLAGS
+    from ..wham_blender.settings import STAGE_NAMES, to_argv
+
+    argv = [python, "-m", "wham_blender", stage, clip, "-o", output]
+    for name, path in inputs.items():
+        if path:
+            argv += [INPUT_FLAGS[name][0], path]
+    stages = STAGE_NAMES if stage == "capture" else (stage,)
+    return argv + to_argv(settings, stages) + ["--progress", "json"]
 
 
 # --- the engine steps as jobs ---------------------------------------------------------------
@@ -399,59 +383,53 @@ def _thumbnails(clip: str, tracks, thumbs_dir: str) -> dict:
     return track_thumbnails(clip, tracks, thumbs_dir)
 
 
-def track_job(clip: str, settings, output: str, python: str | None, thumbs_dir: str = "") -> Job:
-    """Tracking → ``output`` (Tracks file) and thumbnails in ``thumbs_dir``; result is a TrackOutcome."""
-    if python:
-        argv = [python, "-m", "wham_blender", "track", clip, "-o", output] + cli_options(settings, "track")
+def stage_job(stage_name: str, clip: str, inputs: dict, settings, output: str, python: str | None,
+              thumbs_dir: str = "") -> Job:
+    """One stage of ``pipeline.STAGES`` → ``output``; ``inputs`` = {result name: file} of earlier stages.
 
-        def load():  # runs in the job's thread, after the engine process has finished
-            tracks = _engine("people.tracking").Tracks.load(output)
-            return TrackOutcome(tracks, _thumbnails(clip, tracks, thumbs_dir))
-        return SubprocessJob("Track", argv, load, output)
+    The result is the stage's object (a TrackOutcome with thumbnails for tracking)."""
+    pipeline = _engine("pipeline")
+    stage = pipeline.STAGE_BY_NAME[stage_name]
+    label = stage_name.capitalize()
+
+    def finish(result):  # runs in the job's thread
+        if stage_name == "track":
+            return TrackOutcome(result, _thumbnails(clip, result, thumbs_dir))
+        return result
+
+    if python:
+        argv = engine_argv(python, stage_name, clip, inputs, output, settings)
+        return SubprocessJob(label, argv, lambda: finish(stage.load(output)), output)
 
     def work(progress):
-        tracks = _engine("pipeline").run_tracking(clip, settings, progress)
+        done = {name: _load_result(pipeline, name, path) for name, path in inputs.items()}
+        result = pipeline.run_stages(clip, settings, progress, (stage,), done)[stage.result]
         progress.check_cancelled()
-        thumbnails = _thumbnails(clip, tracks, thumbs_dir)
+        outcome = finish(result)
         progress.check_cancelled()
-        tracks.save(output)
-        return TrackOutcome(tracks, thumbnails)
-    return ThreadJob("Track", work)
+        result.save(output)
+        return outcome
+    return ThreadJob(label, work)
+
+
+def _load_result(pipeline, name: str, path: str):
+    producer = next(s for s in pipeline.STAGES if s.result == name)
+    return producer.load(path) if path else None
+
+
+def track_job(clip: str, settings, output: str, python: str | None, thumbs_dir: str = "") -> Job:
+    """Tracking → ``output`` (Tracks file) and thumbnails in ``thumbs_dir``; result is a TrackOutcome."""
+    return stage_job("track", clip, {}, settings, output, python, thumbs_dir)
 
 
 def camera_job(clip: str, tracks_file: str, settings, output: str, python: str | None) -> Job:
     """Camera motion → ``output`` (CameraMotion file); result is the CameraMotion."""
-    if python:
-        argv = [python, "-m", "wham_blender", "camera", clip, "-o", output, "--tracks", tracks_file]
-        return SubprocessJob("Camera", argv + cli_options(settings, "camera"),
-                             lambda: _engine("camera.motion").CameraMotion.load(output), output)
-
-    def work(progress):
-        tracks = _engine("people.tracking").Tracks.load(tracks_file) if tracks_file else None
-        camera = _engine("pipeline").run_camera(clip, tracks, settings, progress)
-        progress.check_cancelled()
-        camera.save(output)
-        return camera
-    return ThreadJob("Camera", work)
+    return stage_job("camera", clip, {"tracks": tracks_file}, settings, output, python)
 
 
 def solve_job(clip: str, tracks_file: str, camera_file: str, settings, output: str, python: str | None) -> Job:
     """Solve → ``output`` (results file); result is the Results."""
-    results_mod = _engine("io.results")
-    if python:
-        argv = [python, "-m", "wham_blender", "solve", clip, "--tracks", tracks_file,
-                "--camera-file", camera_file, "-o", output]
-        return SubprocessJob("Solve", argv + cli_options(settings, "solve"),
-                             lambda: results_mod.load(output), output)
-
-    def work(progress):
-        tracks = _engine("people.tracking").Tracks.load(tracks_file)
-        camera = _engine("camera.motion").CameraMotion.load(camera_file)
-        results = _engine("pipeline").run_solve(clip, tracks, camera, settings, progress)
-        progress.check_cancelled()
-        results.save(output)
-        return results
-    return ThreadJob("Solve", work)
+    return stage_job("solve", clip, {"tracks": tracks_file, "camera": camera_file}, settings, output, python)
 
 
 @dataclass(frozen=True)
@@ -504,7 +482,7 @@ class SequenceJob(Job):
 
 
 def capture_job(clip: str, settings, files: CaptureFiles, python: str | None) -> Job:
-    """Track → camera → solve, each written to its file; the result is a CaptureOutcome."""
+    """Every stage of ``pipeline.STAGES``, each written to its file; the result is a CaptureOutcome."""
     if python:
         steps = [track_job(clip, settings, files.tracks, python, files.thumbnails),
                  camera_job(clip, files.tracks, settings, files.camera, python),
@@ -513,17 +491,13 @@ def capture_job(clip: str, settings, files: CaptureFiles, python: str | None) ->
                                                                          outs[0].thumbnails))
 
     def work(progress):
-        pipeline = _engine("pipeline")
-        tracks = pipeline.run_tracking(clip, settings, progress)
-        camera = pipeline.run_camera(clip, tracks, settings, progress)
-        results = pipeline.run_solve(clip, tracks, camera, settings, progress)
+        out = _engine("pipeline").run_stages(clip, settings, progress)
         progress.check_cancelled()
-        thumbnails = _thumbnails(clip, tracks, files.thumbnails)
+        thumbnails = _thumbnails(clip, out["tracks"], files.thumbnails)
         progress.check_cancelled()
-        tracks.save(files.tracks)
-        camera.save(files.camera)
-        results.save(files.results)
-        return CaptureOutcome(tracks, camera, results, thumbnails)
+        for name, path in (("tracks", files.tracks), ("camera", files.camera), ("results", files.results)):
+            out[name].save(path)
+        return CaptureOutcome(out["tracks"], out["camera"], out["results"], thumbnails)
     return ThreadJob("Capture", work)
 
 

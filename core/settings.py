@@ -13,8 +13,9 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..wham_blender.errors import InputError
-from ..wham_blender.pipeline import CaptureSettings, models_in_folder
+from ..wham_blender.errors import InputError, WhamError
+from ..wham_blender.io.cache import content_key
+from ..wham_blender.settings import CaptureSettings, models_in_folder
 
 STEPS = ("clip", "track", "camera", "solve", "bake")
 ROOT_PACKAGE = __package__.rpartition(".")[0]
@@ -149,9 +150,8 @@ def step_keys(props, prefs, clip_path: str | None = None) -> dict[str, str]:
     engine = engine_options(prefs) if prefs is not None else EngineOptions()
     clip = _abspath(clip_path if clip_path is not None else props.clip_path)
     try:
-        stat = os.stat(clip)
-        clip_id = f"{clip}|{stat.st_size}|{stat.st_mtime_ns}"
-    except OSError:
+        clip_id = content_key(clip)  # memoised per file version: a clip is hashed once per session
+    except (WhamError, OSError):
         clip_id = f"{clip}|missing"
     parts = {
         "clip": (clip_id,),
@@ -191,5 +191,28 @@ def _result_exists(props, step: str) -> bool:
 
 
 def mark_done(props, keys: dict[str, str], step: str) -> None:
-    """Record that ``step`` ran with ``keys[step]``."""
+    """Record that ``step`` ran with ``keys[step]`` and store every step's state for the panels."""
     setattr(props, f"key_{step}", keys[step])
+    store_step_states(props, keys)
+
+
+def store_step_states(props, keys: dict[str, str]) -> None:
+    """Write ``state_<step>`` for every step: what the panels draw (they compute nothing)."""
+    for step in STEPS:
+        state = step_state(props, keys, step)
+        if getattr(props, f"state_{step}") != state:
+            setattr(props, f"state_{step}", state)
+
+
+def refresh_states(props) -> None:
+    """Recompute and store the step states of one ``Scene.wham_capture``."""
+    from ..preferences import get_preferences
+
+    store_step_states(props, step_keys(props, get_preferences()))
+
+
+def refresh_scene_states(scene) -> None:
+    """Recompute the step states of ``scene`` (after an input changed, a file loaded, a bake undone)."""
+    props = getattr(scene, "wham_capture", None)
+    if props is not None:
+        refresh_states(props)

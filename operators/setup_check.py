@@ -11,7 +11,8 @@ from ..core import job as jobs
 from ..core.settings import engine_options
 from ..preferences import get_preferences
 from ..wham_blender.errors import WhamError
-from ..wham_blender.pipeline import CaptureSettings, SetupCheck, check_setup
+from ..wham_blender.pipeline import SetupCheck, check_setup
+from ..wham_blender.settings import CaptureSettings
 from .base import capture_props
 
 

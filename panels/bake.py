@@ -1,10 +1,10 @@
 """VIEW3D_PT_wham_bake: root mode, mesh, contact markers, camera; preview render."""
 from bpy.types import Panel
 
-from .common import WHAMCapturePanel, draw_step_state, panel_state
+from .common import WHAMCapturePanel, draw_step_state
 
 
-def draw_bake(layout, props, keys) -> None:
+def draw_bake(layout, props) -> None:
     layout.prop(props, "root_mode")
     col = layout.column(align=True)
     col.prop(props, "with_mesh")
@@ -14,7 +14,7 @@ def draw_bake(layout, props, keys) -> None:
     col.prop(props, "interpolate_gaps")
     layout.prop(props, "scene_frame_start")
     layout.operator("wham.bake", icon='ACTION')
-    draw_step_state(layout, props, keys, "bake")
+    draw_step_state(layout, props, "bake")
     if props.baked_armatures:
         layout.label(text=f"{props.baked_collection}: frames {props.baked_frame_start}–{props.baked_frame_end}")
         row = layout.row()
@@ -27,5 +27,5 @@ class VIEW3D_PT_wham_bake(WHAMCapturePanel, Panel):
     bl_parent_id = "VIEW3D_PT_wham_capture"
 
     def draw(self, context):
-        props, _, keys = panel_state(context)
-        draw_bake(self.layout, props, keys)
+        props = context.scene.wham_capture
+        draw_bake(self.layout, props)

@@ -1,10 +1,10 @@
 """VIEW3D_PT_wham_camera: static / from footage / gyro file (offset, axis mapping), lens."""
 from bpy.types import Panel
 
-from .common import WHAMCapturePanel, draw_step_state, panel_state
+from .common import WHAMCapturePanel, draw_step_state
 
 
-def draw_camera(layout, props, keys) -> None:
+def draw_camera(layout, props) -> None:
     layout.prop(props, "camera_mode", text="")
     if props.camera_mode in {'GYRO', 'AUTO'}:
         row = layout.row(align=True)
@@ -23,7 +23,7 @@ def draw_camera(layout, props, keys) -> None:
     sub.enabled = props.focal_mm > 0
     sub.prop(props, "sensor_mm")
     layout.operator("wham.estimate_camera", icon='CAMERA_DATA')
-    draw_step_state(layout, props, keys, "camera")
+    draw_step_state(layout, props, "camera")
     if props.camera_source:
         layout.label(text=f"Source: {props.camera_source}")
 
@@ -33,5 +33,5 @@ class VIEW3D_PT_wham_camera(WHAMCapturePanel, Panel):
     bl_parent_id = "VIEW3D_PT_wham_capture"
 
     def draw(self, context):
-        props, _, keys = panel_state(context)
-        draw_camera(self.layout, props, keys)
+        props = context.scene.wham_capture
+        draw_camera(self.layout, props)

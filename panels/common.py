@@ -1,7 +1,5 @@
 """Shared by the sidebar panels: the mixin with space/region/category, and the step badge."""
 from ..core.job import format_seconds
-from ..core.settings import step_keys, step_state
-from ..preferences import get_preferences
 
 CATEGORY = "Capture from Video"
 STATE_TEXT = {'NONE': ("not run", 'RADIOBUT_OFF'), 'CURRENT': ("current", 'CHECKMARK'),
@@ -20,15 +18,9 @@ class WHAMCapturePanel:
         return context.scene is not None and hasattr(context.scene, "wham_capture")
 
 
-def panel_state(context):
-    """(props, prefs, step keys) for a draw call."""
-    props, prefs = context.scene.wham_capture, get_preferences(context)
-    return props, prefs, step_keys(props, prefs)
-
-
-def draw_step_state(layout, props, keys, step: str) -> None:
-    """One line saying whether this step's result is current, stale or missing."""
-    text, icon = STATE_TEXT[step_state(props, keys, step)]
+def draw_step_state(layout, props, step: str) -> None:
+    """One line saying whether this step's result is current, stale or missing (as operators stored it)."""
+    text, icon = STATE_TEXT.get(getattr(props, f"state_{step}"), STATE_TEXT['NONE'])
     layout.label(text=f"Result: {text}", icon=icon)
 
 

@@ -1,7 +1,7 @@
 """VIEW3D_PT_wham_export: FBX (preset) and GLB export of the baked capture."""
 from bpy.types import Panel
 
-from .common import WHAMCapturePanel, panel_state
+from .common import WHAMCapturePanel
 
 
 def draw_export(layout, props) -> None:
@@ -18,5 +18,5 @@ class VIEW3D_PT_wham_export(WHAMCapturePanel, Panel):
     bl_parent_id = "VIEW3D_PT_wham_capture"
 
     def draw(self, context):
-        props, _, _ = panel_state(context)
+        props = context.scene.wham_capture
         draw_export(self.layout, props)

@@ -3,7 +3,7 @@ import os
 
 from bpy.types import Panel, UIList
 
-from .common import WHAMCapturePanel, draw_step_state, panel_state
+from .common import WHAMCapturePanel, draw_step_state
 from .thumbnails import thumbnail_icon
 
 
@@ -21,9 +21,9 @@ class WHAM_UL_tracks(UIList):
         row.label(text=f"{item.frame_first}–{item.frame_last} ({item.n_frames})")
 
 
-def draw_people(layout, props, keys) -> None:
+def draw_people(layout, props) -> None:
     layout.operator("wham.track", icon='VIEWZOOM')
-    draw_step_state(layout, props, keys, "track")
+    draw_step_state(layout, props, "track")
     layout.prop(props, "person_mode", expand=True)
     layout.template_list("WHAM_UL_tracks", "", props, "tracks", props, "tracks_index", rows=3)
     row = layout.row(align=True)
@@ -41,5 +41,5 @@ class VIEW3D_PT_wham_people(WHAMCapturePanel, Panel):
     bl_parent_id = "VIEW3D_PT_wham_capture"
 
     def draw(self, context):
-        props, _, keys = panel_state(context)
-        draw_people(self.layout, props, keys)
+        props = context.scene.wham_capture
+        draw_people(self.layout, props)

@@ -1,10 +1,11 @@
 """VIEW3D_PT_wham_solve: model (open default or WHAM checkpoint), flip test, device."""
 from bpy.types import Panel
 
-from .common import WHAMCapturePanel, draw_step_state, panel_state
+from ..preferences import get_preferences
+from .common import WHAMCapturePanel, draw_step_state
 
 
-def draw_solve(layout, props, prefs, keys) -> None:
+def draw_solve(layout, props, prefs) -> None:
     layout.prop(props, "model", text="")
     if props.model == 'CHECKPOINT':
         if prefs is not None and prefs.checkpoint:
@@ -15,7 +16,7 @@ def draw_solve(layout, props, prefs, keys) -> None:
     if prefs is not None:
         layout.prop(prefs, "device")
     layout.operator("wham.solve", icon='ARMATURE_DATA')
-    draw_step_state(layout, props, keys, "solve")
+    draw_step_state(layout, props, "solve")
 
 
 class VIEW3D_PT_wham_solve(WHAMCapturePanel, Panel):
@@ -23,5 +24,5 @@ class VIEW3D_PT_wham_solve(WHAMCapturePanel, Panel):
     bl_parent_id = "VIEW3D_PT_wham_capture"
 
     def draw(self, context):
-        props, prefs, keys = panel_state(context)
-        draw_solve(self.layout, props, prefs, keys)
+        props, prefs = context.scene.wham_capture, get_preferences(context)
+        draw_solve(self.layout, props, prefs)

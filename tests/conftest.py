@@ -32,9 +32,9 @@ def shared_path(*parts: str) -> Path:
 
 def load_extension(name: str = "wham_capture"):
     """Import the repository root as a package called ``name`` and return it."""
-    from wham_blender.cli import load_extension_package
+    from wham_blender.headless import load_extension as load
 
-    return load_extension_package(name)
+    return load(name)
 
 
 @pytest.fixture

@@ -20,6 +20,8 @@ from wham_blender.body import skeleton
 from wham_blender.errors import CancelledError, InputError
 from wham_blender.progress import Progress
 from wham_blender.people.tracking import Track
+from wham_blender import settings as settings_mod
+from wham_blender.settings import CaptureSettings
 
 K = np.array([[1000.0, 0.0, 640.0], [0.0, 1000.0, 360.0], [0.0, 0.0, 1.0]])
 LEVEL = np.diag([1.0, -1.0, -1.0])  # world-to-camera of a level camera looking along world −z
@@ -291,7 +293,7 @@ def test_capture_path_uses_the_default_solver_and_records_it(motion, tmp_path):
     from wham_blender import pipeline
 
     tracks, camera, cam_R, truth = _stage_inputs(motion, tmp_path)
-    settings = pipeline.CaptureSettings()
+    settings = CaptureSettings()
     assert not settings.checkpoint
     out = pipeline.run_solve(tmp_path / "clip.mp4", tracks, camera, settings)
     solver = pipeline.default_solver()
@@ -308,11 +310,11 @@ def test_the_open_model_can_be_chosen_explicitly_and_is_recorded(motion, tmp_pat
     from wham_blender.errors import InputError
 
     with pytest.raises(InputError, match="solver 'smpl'"):
-        pipeline.CaptureSettings(solver="smpl").validated()
-    if not pipeline.open_model_available():
+        CaptureSettings(solver="smpl").validated()
+    if not settings_mod.open_model_available():
         pytest.skip("the open WHAM weights are not in this checkout")
     tracks, camera, _, _ = _stage_inputs(motion, tmp_path)
-    settings = pipeline.CaptureSettings(solver="open_wham").validated()
+    settings = CaptureSettings(solver="open_wham").validated()
     out = pipeline.run_solve(tmp_path / "clip.mp4", tracks, camera, settings)
     person = results.load(out.save(tmp_path / "r.npz")).persons[3]
     assert out.info["solver"] == "open_wham" and out.info["settings"]["solver"] == "open_wham"
@@ -328,7 +330,7 @@ def test_choosing_the_open_model_without_its_weights_names_the_file(tmp_path):
     from conftest import REPO
 
     shutil.copytree(REPO / "wham_blender", tmp_path / "wham_blender", ignore=shutil.ignore_patterns("*.pt", "__pycache__"))
-    code = ("from wham_blender.pipeline import CaptureSettings\n"
+    code = ("from wham_blender.settings import CaptureSettings\n"
             "CaptureSettings(solver='open_wham').validated()")
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0

@@ -18,7 +18,8 @@ torch = pytest.importorskip("torch")
 
 from bench import footage_metrics as fm  # noqa: E402
 from bench import render_footage as rf  # noqa: E402
-from wham_blender import pipeline  # noqa: E402
+from wham_blender import pipeline
+from wham_blender.settings import CaptureSettings  # noqa: E402
 from wham_blender.io import results as results_mod  # noqa: E402
 from wham_blender.errors import InputError  # noqa: E402
 
@@ -42,7 +43,7 @@ def solved(tmp_path_factory):
     truth = results_mod.load(truth_path)
     out = tmp_path_factory.mktemp("e2e") / "solved.npz"
     # the render's focal length is known, as it is for a user who enters their lens
-    settings = pipeline.CaptureSettings(focal_px=float(truth.intrinsics[0, 0]))
+    settings = CaptureSettings(focal_px=float(truth.intrinsics[0, 0]))
     res = pipeline.capture(mp4, out, settings)
     return res, truth, out
 

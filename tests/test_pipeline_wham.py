@@ -14,7 +14,8 @@ import torch
 
 from conftest import REPO, shared_path
 from wham_blender.solvers.network import Network
-from wham_blender.pipeline import CaptureSettings, capture
+from wham_blender.pipeline import capture
+from wham_blender.settings import CaptureSettings
 from wham_blender.io.results import load
 from wham_blender.training.weight_generator import generate_state_dict
 
@@ -65,7 +66,7 @@ def test_checkpoint_without_smpl_is_refused_before_any_work(tmp_path, user_files
 
 
 def test_detector_models_folder_is_searched_for_the_official_file_names(tmp_path):
-    from wham_blender.pipeline import models_in_folder
+    from wham_blender.settings import models_in_folder
 
     (tmp_path / "hmr2a.ckpt").write_bytes(b"x")
     (tmp_path / "vitpose-h-multi-coco.pth").write_bytes(b"x")

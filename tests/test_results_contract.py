@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from wham_blender.io import results as R
-from wham_blender.errors import InputError
+from wham_blender.errors import InputError, MissingAssetError
 
 
 def _results(T=12, F=7, start=2) -> R.Results:
@@ -74,7 +74,7 @@ def test_load_rejects_foreign_and_damaged_files(tmp_path):
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     with pytest.raises(InputError, match="not a results file"):
         R.load(tmp_path / "junk.npz")
-    with pytest.raises(InputError, match="not found"):
+    with pytest.raises(MissingAssetError, match="not found"):
         R.load(tmp_path / "missing.npz")
     # A file whose arrays were edited by hand is caught on load, naming the key.
     path = _results().save(tmp_path / "r.npz")

@@ -13,7 +13,7 @@ pkg = conftest.load_extension()
 from wham_capture.core import job as jobs  # noqa: E402
 from wham_capture.core.settings import EngineOptions  # noqa: E402
 from wham_capture.wham_blender.errors import CancelledError, InputError, MissingAssetError  # noqa: E402
-from wham_capture.wham_blender.pipeline import CaptureSettings  # noqa: E402
+from wham_capture.wham_blender.settings import CaptureSettings  # noqa: E402
 
 
 def _counting(n, delay=0.02):

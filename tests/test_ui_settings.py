@@ -105,15 +105,16 @@ def test_a_changed_setting_makes_its_step_and_the_later_ones_stale(tmp_path, pre
 
 
 def test_cli_options_give_the_same_settings_through_the_engine_cli(tmp_path):
-    from wham_capture.core.job import cli_options
+    from wham_capture.core.job import engine_argv
     from wham_capture.wham_blender import cli
-    from wham_capture.wham_blender.pipeline import CaptureSettings
+    from wham_capture.wham_blender.settings import CaptureSettings, settings_from_args
 
     log = tmp_path / "log.gcsv"
     log.write_text("x")
     settings = CaptureSettings(camera="gyro", gyro_path=str(log), gyro_offset=-0.5, gyro_orientation="yXz",
                                person="2,3", device="cpu", flip_test=False, focal_mm=24.0, sensor_mm=36.0,
                                frame_start=3, frame_stop=40, stride=2, cache_dir=str(tmp_path))
-    args = cli.build_parser().parse_args(["capture", "clip.mp4", "-o", "out.npz"] + cli_options(settings, "capture"))
-    assert cli._settings(args) == settings
+    argv = engine_argv("python", "capture", "clip.mp4", {}, "out.npz", settings)
+    args = cli.build_parser().parse_args(argv[3:])
+    assert settings_from_args(args) == settings
     assert args.progress == "json"

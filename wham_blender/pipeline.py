@@ -7,147 +7,38 @@ is cheap and needs neither torch nor OpenCV.
 """
 from __future__ import annotations
 
-import importlib
 import importlib.util
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from . import progress as progress_mod
-from .errors import InputError, MissingAssetError, WhamError
+from .errors import CaptureError, InputError, MissingAssetError, WhamError
 from .io.results import PersonResult, Results, software_versions, to_jsonable
+from .settings import CaptureSettings, open_model_available, parse_person
 
-CAMERA_MODES = ("auto", "static", "footage", "gyro", "colmap")
 # WHAM's native world is the first camera frame (OpenCV, y down); the results world is y-up.
 # Both differ by a rotation of π about x: p_yup = FLIP_YZ @ p_native.
 FLIP_YZ = np.diag([1.0, -1.0, -1.0])
 
 
-@dataclass(frozen=True)
-class CaptureSettings:
-    """Every choice a capture makes, with the defaults a user gets."""
+def probe_clip(video_path):
+    """The clip's VideoInfo (raises MissingAssetError / InputError for an unusable clip).
 
-    camera: str = "auto"            # auto: gyro if a log is given, else from footage (static detected)
-    gyro_path: str = ""
-    gyro_offset: float | None = None  # seconds added to the gyro clock; None = automatic sync
-    gyro_orientation: str = ""      # Gyroflow IMU orientation string, e.g. "YxZ"; "" = from the log; "auto" = search
-    gyro_units: str = ""            # "rad/s" or "deg/s" for CSV logs whose header does not say
-    estimate_focal: bool = False    # self-calibrate the focal length from the footage's rotation
-    segment_people: bool = False    # also mask people out of the background with MediaPipe segmentation
-    person: str = "subject"         # "subject" (longest/largest track), "all", or ids "3" / "1,4"
-    smpl_dir: str = ""              # folder with the SMPL neutral model and WHAM's regressors
-    checkpoint: str = ""            # official WHAM checkpoint; "" = the open default model
-    solver: str = ""                # without a checkpoint: "" = the default, "baseline" or "open_wham"
-    hmr2_checkpoint: str = ""       # hmr2a.ckpt: image features + first-frame init (official path)
-    vitpose_checkpoint: str = ""    # vitpose-h-multi-coco.pth: official 2D keypoints
-    yolo_weights: str = ""          # yolov8x.pt: official person boxes (needs ultralytics)
-    onnx_detector: str = ""         # a person detector exported to ONNX (see the front-end section)
-    search_interval: int = 10       # look for new people every N frames (tracked people: every frame)
-    hog_proposals: bool = True      # OpenCV's HOG people detector adds proposals to the search
-    min_track_frames: int = 30      # WHAM drops shorter tracks
-    device: str = "cpu"
-    flip_test: bool | None = None   # None = on for the official checkpoint, off otherwise
-    focal_px: float | None = None
-    focal_mm: float | None = None
-    sensor_mm: float | None = None
-    fov_deg: float | None = None
-    frame_start: int = 0
-    frame_stop: int | None = None
-    stride: int = 1
-    cache_dir: str = ""
+    A capture probes its clip once and hands the VideoInfo to every stage (``video=``)."""
+    from .io.video import probe_video
 
-    def validated(self) -> "CaptureSettings":
-        """Return self, or raise InputError naming the bad setting."""
-        if self.camera not in CAMERA_MODES:
-            raise InputError(f"camera mode '{self.camera}' is not one of {', '.join(CAMERA_MODES)}")
-        if self.gyro_units not in ("", "rad/s", "deg/s"):
-            raise InputError(f"gyro units must be 'rad/s' or 'deg/s', got '{self.gyro_units}'")
-        if self.camera == "gyro" and not self.gyro_path:
-            raise InputError("camera mode 'gyro' needs a gyro log (--gyro FILE)")
-        if self.gyro_path and not Path(self.gyro_path).is_file():
-            raise MissingAssetError(f"gyro log not found: {self.gyro_path}")
-        if self.solver not in OPEN_SOLVERS:
-            raise InputError(f"solver '{self.solver}' is not one of {', '.join(repr(x) for x in OPEN_SOLVERS)}")
-        if self.solver == "open_wham" and not open_model_available():
-            raise MissingAssetError("solver 'open_wham' needs wham_blender/models/open_wham.pt (shipped with the "
-                                    "add-on; restore it from the repository)")
-        if self.checkpoint and not Path(self.checkpoint).is_file():
-            raise MissingAssetError(f"WHAM checkpoint not found: {self.checkpoint}")
-        if self.checkpoint and not self.smpl_dir:
-            raise InputError("the WHAM checkpoint needs the SMPL model folder (--smpl DIR)")
-        self.official_models().check()
-        if self.smpl_dir and not Path(self.smpl_dir).is_dir():
-            raise MissingAssetError(f"SMPL model folder not found: {self.smpl_dir}")
-        if self.onnx_detector and not Path(self.onnx_detector).is_file():
-            raise MissingAssetError(f"ONNX detector not found: {self.onnx_detector}")
-        if self.search_interval < 1 or self.min_track_frames < 1:
-            raise InputError("search_interval and min_track_frames must be at least 1")
-        if self.stride < 1 or self.frame_start < 0:
-            raise InputError("frame_start must be ≥ 0 and stride ≥ 1")
-        if self.frame_stop is not None and self.frame_stop <= self.frame_start:
-            raise InputError(f"frame_stop ({self.frame_stop}) must be after frame_start ({self.frame_start})")
-        parse_person(self.person)
-        return self
-
-    def official_models(self):
-        """The user's official front-end files (see wham_blender/official_frontend.py)."""
-        from .people.official import OfficialModels
-
-        return OfficialModels(hmr2=self.hmr2_checkpoint, vitpose=self.vitpose_checkpoint, yolo=self.yolo_weights,
-                              device=self.device)
-
-    @property
-    def official(self) -> bool:
-        """True when the whole official path is configured (WHAM + HMR2.0 + ViTPose)."""
-        return bool(self.checkpoint and self.hmr2_checkpoint and self.vitpose_checkpoint)
+    return probe_video(str(video_path))
 
 
-# File names the official releases use; a detector-models folder is searched for these.
-MODEL_FILE_NAMES = {"hmr2": ("hmr2a.ckpt",), "vitpose": ("vitpose-h-multi-coco.pth", "vitpose-h-coco.pth"),
-                    "yolo": ("yolov8x.pt", "yolov8l.pt", "yolov8m.pt")}
-
-
-def models_in_folder(folder) -> dict[str, str]:
-    """{'hmr2': path, 'vitpose': path, 'yolo': path} of the official files found in ``folder``."""
-    found = {}
-    if folder and Path(folder).is_dir():
-        for role, names in MODEL_FILE_NAMES.items():
-            for name in names:
-                if (Path(folder) / name).is_file():
-                    found[role] = str(Path(folder) / name)
-                    break
-    return found
-
-
-def parse_person(person: str) -> str | tuple[int, ...]:
-    """'subject' / 'all' stay as they are; '3' or '1,4' become a tuple of track ids."""
-    person = str(person).strip()
-    if person in ("subject", "all"):
-        return person
-    try:
-        ids = tuple(int(p) for p in person.split(",") if p.strip())
-    except ValueError:
-        raise InputError(f"person must be 'subject', 'all' or track ids like '1,4', got '{person}'") from None
-    if not ids:
-        raise InputError("person: no track id given")
-    return ids
-
-
-def _check_clip(video_path) -> Path:
-    path = Path(video_path)
-    if not path.is_file():
-        raise MissingAssetError(f"clip not found: {path}")
-    return path
-
-
-def run_tracking(video_path, settings: CaptureSettings = CaptureSettings(), progress=None):
+def run_tracking(video_path, settings: CaptureSettings = CaptureSettings(), progress=None, video=None):
     """Stage 1: detect and track people, with 2D keypoints (cached per clip and settings)."""
-    _check_clip(video_path)
     from .people import tracking
     from .people.detection import DetectionSettings
     from .people.official import refine_keypoints_with_vitpose, yolo_proposer
 
+    video = video or probe_clip(video_path)
     models = settings.official_models()
     detector = yolo_proposer(models)
     if detector is None and settings.onnx_detector:
@@ -156,7 +47,7 @@ def run_tracking(video_path, settings: CaptureSettings = CaptureSettings(), prog
         detector = OnnxPersonDetector(settings.onnx_detector)
     detection = DetectionSettings(search_interval=settings.search_interval, hog_proposals=settings.hog_proposals)
     tracks = tracking.track_people(
-        str(video_path), progress=progress, cache_dir=settings.cache_dir or None, detector=detector,
+        str(video_path), progress=progress, cache_dir=settings.cache_dir or None, detector=detector, video_info=video,
         settings=tracking.TrackingSettings(start=settings.frame_start, stop=settings.frame_stop, stride=settings.stride,
                                            min_track_frames=settings.min_track_frames, detection=detection))
     if models.vitpose:
@@ -172,16 +63,14 @@ def camera_intrinsics(width: int, height: int, settings: CaptureSettings) -> np.
                              sensor_width_mm=settings.sensor_mm, fov_deg=settings.fov_deg)
 
 
-def run_camera(video_path, tracks=None, settings: CaptureSettings = CaptureSettings(), progress=None):
+def run_camera(video_path, tracks=None, settings: CaptureSettings = CaptureSettings(), progress=None, video=None):
     """Stage 2: camera rotation per frame (static / footage / gyro / colmap)."""
-    _check_clip(video_path)
-    from .camera import footage as camera_motion
-    from .io.video import probe_video
+    from .camera import footage
 
-    info = probe_video(str(video_path))
-    K = camera_intrinsics(info.width, info.height, settings)
-    footage_settings = camera_motion.FootageSettings(estimate_focal=settings.estimate_focal,
-                                                     segment_people=settings.segment_people)
+    video = video or probe_clip(video_path)
+    K = camera_intrinsics(video.width, video.height, settings)
+    footage_settings = footage.FootageSettings(estimate_focal=settings.estimate_focal,
+                                               segment_people=settings.segment_people)
     mode = settings.camera
     if mode == "auto" and settings.gyro_path:
         mode = "gyro"
@@ -189,15 +78,15 @@ def run_camera(video_path, tracks=None, settings: CaptureSettings = CaptureSetti
         from .camera import gyro
 
         log = gyro.load_gyro_log(settings.gyro_path, units=settings.gyro_units or None)
-        footage = None
+        from_footage = None
         if settings.gyro_offset is None or settings.gyro_orientation == "auto":
             # automatic sync (and the axis-mapping search) compare with the footage's rotation rate
-            footage = camera_motion.estimate_camera(str(video_path), intrinsics=K, tracks=tracks, method="footage",
-                                                    progress=progress, settings=footage_settings)
-        return gyro.camera_from_gyro(log, info, info.fps, orientation=settings.gyro_orientation or None,
-                                     offset=settings.gyro_offset, footage_motion=footage, intrinsics=K)
-    return camera_motion.estimate_camera(str(video_path), intrinsics=K, tracks=tracks, method=mode,
-                                         progress=progress, settings=footage_settings)
+            from_footage = footage.estimate_camera(str(video_path), intrinsics=K, tracks=tracks, method="footage",
+                                                   progress=progress, settings=footage_settings, video_info=video)
+        return gyro.camera_from_gyro(log, video, video.fps, orientation=settings.gyro_orientation or None,
+                                     offset=settings.gyro_offset, footage_motion=from_footage, intrinsics=K)
+    return footage.estimate_camera(str(video_path), intrinsics=K, tracks=tracks, method=mode,
+                                   progress=progress, settings=footage_settings, video_info=video)
 
 
 def select_track_ids(tracks, person) -> list[int]:
@@ -205,7 +94,7 @@ def select_track_ids(tracks, person) -> list[int]:
     choice = parse_person(person)
     available = sorted(tracks.tracks)
     if not available:
-        raise WhamError("no person was tracked in this clip (nobody visible for 30 frames or more)")
+        raise CaptureError("no person was tracked in this clip (nobody visible for 30 frames or more)")
     if choice == "subject":
         return [tracks.subject_id()]
     if choice == "all":
@@ -215,14 +104,6 @@ def select_track_ids(tracks, person) -> list[int]:
         raise InputError(f"track id(s) {', '.join(map(str, missing))} not found; this clip has {', '.join(map(str, available))}")
     return list(choice)
 
-
-def open_model_available() -> bool:
-    """True when the shipped open WHAM weights and their solver are present."""
-    return (importlib.util.find_spec(f"{__package__}.solvers.open_solver") is not None
-            and (Path(__file__).parent / "models" / "open_wham.pt").is_file())
-
-
-OPEN_SOLVERS = ("", "baseline", "open_wham")  # "" = default_solver()
 
 # The accuracy benchmark (bench/accuracy.py, README) decides the default: the baseline wins on
 # PA-MPJPE, MPJPE and WA-MPJPE100 against the open WHAM weights shipped so far.
@@ -234,7 +115,8 @@ def default_solver() -> str:
     return "open_wham" if open_model_available() and _OPEN_MODEL_IS_DEFAULT else "baseline"
 
 
-def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSettings(), progress=None) -> Results:
+def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSettings(), progress=None,
+              video=None) -> Results:
     """Stage 3: solve every selected track and assemble the results contract."""
     sink = progress_mod.ensure(progress)
     ids = select_track_ids(tracks, settings.person)
@@ -272,7 +154,7 @@ def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSet
                    cam_position=cam_position, timestamps=timestamps,
                    persons=persons, video_path=str(Path(video_path).resolve()),
                    start_frame=int(settings.frame_start), software=software_versions(),
-                   info={"solver": solver, "settings": _settings_dict(settings),
+                   info={"solver": solver, "settings": to_jsonable(settings.to_dict()),
                          "camera": to_jsonable(getattr(camera, "info", {}), 64)})
 
 
@@ -332,17 +214,66 @@ def _solve_wham(track, camera, cam_R, info, settings: CaptureSettings, wham, fea
     return person
 
 
-def _settings_dict(settings: CaptureSettings) -> dict:
-    return to_jsonable({k: getattr(settings, k) for k in settings.__dataclass_fields__})
+
+@dataclass(frozen=True)
+class Stage:
+    """One stage of the capture: its name (also the CLI command), what it reads and what it makes.
+
+    ``run(clip, *inputs, settings, progress, video)`` returns the stage's result object, which has
+    ``save(path)``; ``load(path)`` reads such a file back. ``inputs`` name earlier stages' results.
+    """
+
+    name: str
+    result: str                 # the name later stages and the capture's outputs use
+    inputs: tuple[str, ...]
+    run: object
+    load: object
+
+
+def _load_tracks(path):
+    from .people.tracking import Tracks
+
+    return Tracks.load(path)
+
+
+def _load_camera(path):
+    from .camera.motion import CameraMotion
+
+    return CameraMotion.load(path)
+
+
+def _load_results(path):
+    from .io.results import load
+
+    return load(path)
+
+
+# The capture, in order: the CLI commands, the add-on's steps and batch are all built from this.
+STAGES: tuple[Stage, ...] = (
+    Stage("track", "tracks", (), run_tracking, _load_tracks),
+    Stage("camera", "camera", ("tracks",), run_camera, _load_camera),
+    Stage("solve", "results", ("tracks", "camera"), run_solve, _load_results),
+)
+STAGE_BY_NAME = {s.name: s for s in STAGES}
+
+
+def run_stages(video_path, settings: CaptureSettings = CaptureSettings(), progress=None, stages=STAGES,
+               done: dict | None = None) -> dict:
+    """Run ``stages`` in order on one clip (probed once); returns {result name: object}.
+
+    ``done`` holds results of earlier stages already at hand (e.g. loaded from their files)."""
+    settings = settings.validated()
+    video = probe_clip(video_path)
+    out = dict(done or {})
+    for stage in stages:
+        out[stage.result] = stage.run(video_path, *(out.get(n) for n in stage.inputs), settings=settings,
+                                      progress=progress, video=video)
+    return out
 
 
 def capture(video_path, output_path, settings: CaptureSettings = CaptureSettings(), progress=None) -> Results:
     """Run every stage on one clip and write the results file (nothing is written on failure)."""
-    settings = settings.validated()
-    _check_clip(video_path)
-    tracks = run_tracking(video_path, settings, progress)
-    camera = run_camera(video_path, tracks, settings, progress)
-    results = run_solve(video_path, tracks, camera, settings, progress)
+    results = run_stages(video_path, settings, progress)["results"]
     results.save(output_path)
     return results
 
@@ -392,8 +323,3 @@ def check_setup(settings: CaptureSettings = CaptureSettings()) -> list[SetupChec
         checks.append(SetupCheck("CUDA", ok, "available" if ok else "torch sees no CUDA device",
                                  "" if ok else "choose device CPU, or install a CUDA build of torch"))
     return checks
-
-
-def with_overrides(settings: CaptureSettings, **changes) -> CaptureSettings:
-    """Copy of settings with some fields changed (unknown names raise TypeError)."""
-    return replace(settings, **changes)

@@ -21,6 +21,7 @@ import numpy as np
 from ..body.rotations import rotation_angles_deg
 from ..errors import InputError, MissingAssetError
 from ..io.atomic import write_npz
+from ..io.npzfile import read_npz
 from ..io.results import to_jsonable
 
 METHODS = ("auto", "static", "footage", "colmap")
@@ -68,29 +69,17 @@ class CameraMotion:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "CameraMotion":
         """Read a file written by :meth:`save`; a wrong file raises InputError."""
-        path = Path(path)
-        if not path.is_file():
-            raise MissingAssetError(f"camera motion file not found: {path}")
-        try:
-            data = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise InputError(f"{path} is not a camera motion file (.npz): {exc}") from exc
-        with data:
-            if "meta" not in data.files:
-                raise InputError(f"{path}: key 'meta' is missing (not a camera motion file)")
-            try:
-                meta = json.loads(str(data["meta"]))
-            except ValueError as exc:
-                raise InputError(f"{path}: key 'meta' is not valid JSON: {exc}") from exc
-            if not isinstance(meta, dict) or meta.get("format") != _FORMAT:
+        def check(meta):
+            if meta.get("format") != _FORMAT:
                 raise InputError(f"{path}: 'meta.format' is {meta.get('format')!r}, expected '{_FORMAT}'")
-            for key in ("cam_R", "cam_angvel", "intrinsics"):
-                if key not in data.files:
-                    raise InputError(f"{path}: key '{key}' is missing")
-            motion = cls(cam_R=data["cam_R"], cam_angvel=data["cam_angvel"], source=meta["source"],
-                         intrinsics=data["intrinsics"], fps=float(meta["fps"]), info=meta.get("info", {}),
-                         cam_position=data["cam_position"] if "cam_position" in data.files else None,
-                         timestamps=data["timestamps"] if "timestamps" in data.files else None)
+
+        meta, data = read_npz(path, "camera motion file", check_meta=check)
+        for key in ("cam_R", "cam_angvel", "intrinsics"):
+            if key not in data:
+                raise InputError(f"{path}: key '{key}' is missing")
+        motion = cls(cam_R=data["cam_R"], cam_angvel=data["cam_angvel"], source=meta["source"],
+                     intrinsics=data["intrinsics"], fps=float(meta["fps"]), info=meta.get("info", {}),
+                     cam_position=data.get("cam_position"), timestamps=data.get("timestamps"))
         _check_motion(motion, path)
         return motion
 

@@ -39,6 +39,7 @@ import numpy as np
 
 from ..errors import InputError
 from .atomic import write_npz
+from .npzfile import read_npz
 
 SCHEMA = "wham_capture.results"
 SCHEMA_VERSION = 1
@@ -241,46 +242,33 @@ def validate(results: Results) -> None:
 
 def load(path: str | os.PathLike) -> Results:
     """Read and validate a results file; errors name the offending key."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"results file not found: {path}")
-    try:
-        data = np.load(path, allow_pickle=False)
-    except Exception as exc:  # zipfile/pickle errors all mean "not our format"
-        raise InputError(f"{path} is not a results file (.npz): {exc}") from exc
-    with data:
-        if "meta" not in data.files:
-            raise InputError(f"results key 'meta' is missing in {path}")
-        try:
-            meta = json.loads(str(data["meta"]))
-        except (ValueError, TypeError) as exc:
-            raise InputError(f"results key 'meta' is not valid JSON: {exc}") from exc
+    def check(meta):
         if meta.get("schema") != SCHEMA:
             raise InputError(f"results key 'meta.schema': expected '{SCHEMA}', got {meta.get('schema')!r}")
         if int(meta.get("schema_version", -1)) > SCHEMA_VERSION:
             raise InputError(f"results key 'meta.schema_version': file has version "
-                                     f"{meta.get('schema_version')}, this WHAM Capture reads up to {SCHEMA_VERSION}")
+                             f"{meta.get('schema_version')}, this WHAM Capture reads up to {SCHEMA_VERSION}")
         for key in ("fps", "n_frames", "width", "height", "camera_source"):
             if key not in meta:
                 raise InputError(f"results key 'meta.{key}' is missing")
-        video = {name: data[f"video.{name}"] for name in _VIDEO_FIELDS if f"video.{name}" in data.files}
-        for name, spec in _VIDEO_FIELDS.items():
-            if spec[2] and name not in video:
-                raise InputError(f"results key 'video.{name}' is missing")
-        persons = {}
-        person_meta = meta.get("persons", {})
-        for tid_str in person_meta:
-            fields = {}
-            for name, spec in _PERSON_FIELDS.items():
-                key = f"person.{tid_str}.{name}"
-                if key in data.files:
-                    fields[name] = data[key]
-                elif spec[2]:
-                    raise InputError(f"results key '{key}' is missing")
-            pm = person_meta[tid_str]
-            persons[int(tid_str)] = PersonResult(track_id=int(tid_str), model=pm.get("model", "unknown"),
-                                                 weights_sha256=pm.get("weights_sha256", ""),
-                                                 info=pm.get("info", {}), **fields)
+
+    meta, data = read_npz(path, "results file", check_meta=check)
+    video = {name: data[f"video.{name}"] for name in _VIDEO_FIELDS if f"video.{name}" in data}
+    for name, spec in _VIDEO_FIELDS.items():
+        if spec[2] and name not in video:
+            raise InputError(f"results key 'video.{name}' is missing")
+    persons = {}
+    for tid_str, pm in meta.get("persons", {}).items():
+        fields = {}
+        for name, spec in _PERSON_FIELDS.items():
+            key = f"person.{tid_str}.{name}"
+            if key in data:
+                fields[name] = data[key]
+            elif spec[2]:
+                raise InputError(f"results key '{key}' is missing")
+        persons[int(tid_str)] = PersonResult(track_id=int(tid_str), model=pm.get("model", "unknown"),
+                                             weights_sha256=pm.get("weights_sha256", ""),
+                                             info=pm.get("info", {}), **fields)
     results = Results(fps=float(meta["fps"]), n_frames=int(meta["n_frames"]), width=int(meta["width"]),
                       height=int(meta["height"]), camera_source=meta["camera_source"],
                       video_path=meta.get("video_path", ""), start_frame=int(meta.get("start_frame", 0)),

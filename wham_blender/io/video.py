@@ -60,13 +60,11 @@ class VideoInfo:
                 "variable_frame_rate": self.variable_frame_rate, "codec": self.codec}
 
 
-def file_sha256(path, chunk_size: int = 1 << 20) -> str:
-    """Hex SHA-256 of a file's bytes, read in chunks (the content key of the result caches)."""
-    digest = hashlib.sha256()
-    with open(_existing_path(path), "rb") as handle:
-        for block in iter(lambda: handle.read(chunk_size), b""):
-            digest.update(block)
-    return digest.hexdigest()
+def file_sha256(path) -> str:
+    """Hex SHA-256 of a file's bytes (the content key of the result caches; see io/cache.py)."""
+    from .cache import content_key
+
+    return content_key(path)
 
 
 def probe_video(path) -> VideoInfo:
@@ -153,7 +151,7 @@ def _existing_path(path) -> str:
     """Absolute path of an existing regular file, else a named error."""
     path = os.path.abspath(os.fspath(path))
     if not os.path.exists(path):
-        raise MissingAssetError(f"video file not found: {path}")
+        raise MissingAssetError(f"clip not found: {path}")
     if not os.path.isfile(path):
         raise InputError(f"{path} is not a file")
     return path

@@ -25,6 +25,8 @@ from ..errors import MissingAssetError
 from .keypoints import is_valid_detection
 from .tracking import Track, Tracks
 from ..io.atomic import write_npz
+from ..io.cache import cache_file
+from ..io.video import file_sha256
 from ..io.video import iter_frames
 
 BBOX_PIXELS_PER_SCALE = 200.0
@@ -133,18 +135,12 @@ def _frames_at(video_path, frames: list[int]):
 
 
 def _features_cache_file(cache_dir, video_path, tracks: Tracks, models: OfficialModels) -> str | None:
-    if not cache_dir:
-        return None
-    from ..io.video import file_sha256
-
-    digest = hashlib.sha256()
-    digest.update(file_sha256(video_path).encode())
-    digest.update(str(os.path.getsize(models.hmr2)).encode() + Path(models.hmr2).name.encode())
+    boxes = hashlib.sha256()
     for tid in sorted(tracks.tracks):
         t = tracks.tracks[tid]
-        digest.update(np.asarray(t.frame_ids, np.int64).tobytes() + np.asarray(t.bbox, np.float32).tobytes())
-    os.makedirs(cache_dir, exist_ok=True)
-    return os.path.join(cache_dir, f"hmr2_features_{digest.hexdigest()[:20]}.npz")
+        boxes.update(np.asarray(t.frame_ids, np.int64).tobytes() + np.asarray(t.bbox, np.float32).tobytes())
+    return cache_file(cache_dir, "hmr2_features", clip=file_sha256(video_path) if cache_dir else "",
+                      model=[os.path.getsize(models.hmr2), Path(models.hmr2).name], tracks=boxes.hexdigest())
 
 
 def extract_features(video_path, tracks: Tracks, models: OfficialModels, progress=None,

@@ -31,10 +31,12 @@ from .detection import DetectionSettings, FrameDetector, box_iou
 from ..errors import CaptureError, InputError
 from .keypoints import is_valid_detection, track_boxes
 from ..io.atomic import write_npz
+from ..io.cache import cache_file
+from ..io.npzfile import read_npz
 from ..io.video import VideoInfo, file_sha256, iter_frames, probe_video
 
 TRACKS_FORMAT = "wham-capture-tracks/1"
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: tracks files keep their metadata in one JSON entry
 
 
 @dataclass(frozen=True)
@@ -172,11 +174,10 @@ class Tracks:
         return Tracks(self.video, {i: self.tracks[i] for i in ids}, dict(self.settings))
 
     def save(self, path) -> None:
-        """Write an ``.npz`` (no pickles): metadata as JSON strings, arrays per ``track_<id>/``."""
-        arrays = {"format": np.array(TRACKS_FORMAT),
-                  "video": np.array(json.dumps(self.video.to_dict())),
+        """Write an ``.npz`` (no pickles): metadata as one JSON entry, arrays per ``track_<id>/``."""
+        meta = {"format": TRACKS_FORMAT, "video": self.video.to_dict(), "settings": self.settings}
+        arrays = {"meta": np.array(json.dumps(meta)),
                   "video_timestamps": np.asarray(self.video.timestamps, np.float64),
-                  "settings": np.array(json.dumps(self.settings)),
                   "track_ids": np.array(sorted(self.tracks), np.int64)}
         for tid, track in self.tracks.items():
             for name in ("frame_ids", "keypoints", "bbox", "landmarks_world", "landmarks_2d"):
@@ -192,22 +193,21 @@ class Tracks:
         Raises:
             InputError: the file is not a tracks file.
         """
+        def check(meta):
+            if meta.get("format") != TRACKS_FORMAT:
+                raise InputError(f"{path} is not a WHAM Capture tracks file")
+
+        meta, data = read_npz(path, "tracks file", check_meta=check)
         try:
-            with np.load(path, allow_pickle=False) as data:
-                if "format" not in data or str(data["format"]) != TRACKS_FORMAT:
-                    raise InputError(f"{path} is not a WHAM Capture tracks file")
-                meta = json.loads(str(data["video"]))
-                video = VideoInfo(**meta, timestamps=data["video_timestamps"])
-                tracks = {int(t): _load_track(data, int(t)) for t in data["track_ids"]}
-                return cls(video, tracks, json.loads(str(data["settings"])))
-        except InputError:
-            raise
-        except (OSError, ValueError, KeyError, TypeError, EOFError) as exc:
+            video = VideoInfo(**meta["video"], timestamps=data["video_timestamps"])
+            tracks = {int(t): _load_track(data, int(t)) for t in data["track_ids"]}
+        except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"cannot read tracks file {path}: {exc}") from exc
+        return cls(video, tracks, meta.get("settings", {}))
 
 
 def track_people(video_path, settings: TrackingSettings | None = None, progress=None,
-                 cache_dir=None, detector=None) -> Tracks:
+                 cache_dir=None, detector=None, video_info: VideoInfo | None = None) -> Tracks:
     """Detect and track everyone in a clip.
 
     Args:
@@ -219,6 +219,7 @@ def track_people(video_path, settings: TrackingSettings | None = None, progress=
         detector: optional proposal detector replacing HOG (an object with
             ``detect(rgb) -> (boxes (N, 4) xyxy, scores (N,))`` and a ``cache_key`` str, e.g.
             ``onnx_detector.OnnxPersonDetector``).
+        video_info: the clip's VideoInfo when the caller has probed it already.
     Returns:
         ``Tracks`` with ids 0, 1, … in order of first appearance.
     Raises:
@@ -229,7 +230,7 @@ def track_people(video_path, settings: TrackingSettings | None = None, progress=
     if not isinstance(settings, TrackingSettings):
         raise InputError(f"settings must be TrackingSettings, got {type(settings).__name__}")
     sink = progress_mod.ensure(progress)
-    info = probe_video(video_path)
+    info = video_info if video_info is not None else probe_video(video_path)
     if info.variable_frame_rate:
         sink.update("track people", 0, 1, f"variable frame rate clip (mean {info.fps:.2f} fps): "
                     "frames are treated as evenly spaced, as WHAM does")
@@ -621,13 +622,6 @@ def _xyxy_to_xyah(box) -> np.ndarray:
 
 
 def _cache_file(cache_dir, info: VideoInfo, settings: TrackingSettings, detector) -> str | None:
-    """``cache_dir/tracks-<hash>.npz`` keyed by clip content, settings and detector, or None."""
-    if cache_dir is None:
-        return None
-    import hashlib
-
-    key = json.dumps({"clip": file_sha256(info.path), "settings": settings.to_dict(),
-                      "detector": getattr(detector, "cache_key", type(detector).__name__),
-                      "version": CACHE_VERSION}, sort_keys=True)
-    digest = hashlib.sha256(key.encode()).hexdigest()[:32]
-    return os.path.join(os.fspath(cache_dir), f"tracks-{digest}.npz")
+    """``cache_dir/tracks-<digest>.npz`` keyed by clip content, settings and detector, or None."""
+    return cache_file(cache_dir, "tracks", clip=file_sha256(info.path), settings=settings.to_dict(),
+                      detector=getattr(detector, "cache_key", type(detector).__name__), version=CACHE_VERSION)
