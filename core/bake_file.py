@@ -168,7 +168,7 @@ def load_any(results_or_path, settings: BakeSettings) -> results_mod.Results:
         return results_or_path
     path = Path(results_or_path)
     if path.suffix.lower() in (".pkl", ".pt", ".pth"):
-        from ..wham_blender.io import foreign_results
+        from ..wham_blender.solvers import foreign_results
         smpl = armature.validate_smpl_dir(settings.smpl_dir)
         return foreign_results.load_foreign(path, video_path=settings.clip_path, smpl=smpl)
     results = results_mod.load(path)

@@ -10,12 +10,12 @@ with the reason for its value (field-notes.md §6).
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import bpy
 
+from ..wham_blender.io.atomic import atomic_path
 from ..wham_blender.errors import ExportError, InputError
 
 
@@ -172,30 +172,16 @@ class _Selection:
 
 
 def _write_atomically(filepath, suffix: str, write) -> str:
-    """Run ``write(tmp_path)`` and move the result onto ``filepath``."""
+    """Run ``write(tmp_path)`` (a path that does not exist yet) and move the result onto ``filepath``."""
     path = check_writable(filepath)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=suffix, dir=path.parent)
-    os.close(fd)
-    os.remove(tmp)      # writers create the file themselves (Blender would back up an existing one)
     try:
-        result = write(tmp)
-        if "FINISHED" not in result or not os.path.isfile(tmp) or os.path.getsize(tmp) == 0:
-            raise ExportError(f"export to {path} failed ({', '.join(sorted(result))})")
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
+        with atomic_path(path, suffix=suffix, create=False) as tmp:
+            result = write(tmp)
+            if "FINISHED" not in result or not os.path.isfile(tmp) or os.path.getsize(tmp) == 0:
+                raise ExportError(f"export to {path} failed ({', '.join(sorted(result))})")
     except RuntimeError as exc:  # bpy operators raise RuntimeError with the exporter's message
         raise ExportError(f"export to {path} failed: {str(exc).strip().splitlines()[-1]}") from exc
-    finally:
-        for leftover in (tmp, tmp + "1"):   # ``.blend1`` backups, should Blender write one
-            if os.path.exists(leftover):
-                os.remove(leftover)
     return str(path)
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def export_fbx(filepath, capture, preset: str = "generic", armature_names=None) -> str:

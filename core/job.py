@@ -15,10 +15,8 @@ background mode (``bpy.app.background``) the operator calls ``wait()`` instead, 
 until the job ends and turns Ctrl-C into a cancel. Only one job runs at a time
 (``begin``/``end``/``cancel_active``), so ``wham.cancel`` can reach it.
 
-``SceneSnapshot`` records which data-blocks exist before a step touches the scene, so a failed
-or cancelled step can remove what it created and leave the file as it was.
-
-Engine work never touches bpy; only ``SceneSnapshot`` does, on the main thread.
+Engine work never touches bpy; a failed or cancelled step's scene changes are rolled back by
+``core.scene.Transaction`` on the main thread.
 """
 from __future__ import annotations
 
@@ -499,50 +497,3 @@ def capture_job(clip: str, settings, files: CaptureFiles, python: str | None) ->
             out[name].save(path)
         return CaptureOutcome(out["tracks"], out["camera"], out["results"], thumbnails)
     return ThreadJob("Capture", work)
-
-
-# --- leaving the scene as it was --------------------------------------------------------------
-
-_DATA_KINDS = ("objects", "collections", "meshes", "armatures", "actions", "cameras", "materials",
-               "images", "movieclips", "curves", "node_groups", "texts", "worlds", "lights")
-_SCENE_FIELDS = ("frame_start", "frame_end", "frame_current")
-
-
-class SceneSnapshot:
-    """Which data-blocks exist now; ``restore()`` removes any created since and resets the frame range."""
-
-    def __init__(self, scene):
-        import bpy
-
-        self.scene_name = scene.name
-        self.ids = {kind: {id_.session_uid for id_ in getattr(bpy.data, kind)} for kind in _DATA_KINDS}
-        self.fields = {name: getattr(scene, name) for name in _SCENE_FIELDS}
-        self.fps = (scene.render.fps, scene.render.fps_base)
-        self.camera = scene.camera
-        self.markers = {m.name for m in scene.timeline_markers}
-
-    def created(self) -> dict[str, list]:
-        import bpy
-
-        return {kind: [id_ for id_ in getattr(bpy.data, kind) if id_.session_uid not in self.ids[kind]]
-                for kind in _DATA_KINDS}
-
-    def restore(self) -> None:
-        """Remove what was created since the snapshot and put back the scene settings."""
-        import bpy
-
-        scene = bpy.data.scenes.get(self.scene_name)
-        for kind, new in self.created().items():
-            collection = getattr(bpy.data, kind)
-            for id_ in new:
-                collection.remove(id_)
-        if scene is None:
-            return
-        for name, value in self.fields.items():
-            setattr(scene, name, value)
-        scene.render.fps, scene.render.fps_base = self.fps
-        if self.camera is None or self.camera.name in bpy.data.objects:
-            scene.camera = self.camera
-        for marker in list(scene.timeline_markers):
-            if marker.name not in self.markers:
-                scene.timeline_markers.remove(marker)

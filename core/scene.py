@@ -18,8 +18,8 @@ import bpy
 CAPTURE_TAG = "wham_capture"     # collection custom property marking a capture collection
 MARKERS_KEY = "wham_markers"     # collection custom property: JSON list of its [name, frame] markers
 _DATA_BY_TYPE = {"MESH": "meshes", "ARMATURE": "armatures", "CAMERA": "cameras", "CURVE": "curves"}
-_DATA_KINDS = ("objects", "meshes", "armatures", "actions", "cameras", "curves", "movieclips",
-               "collections", "materials")
+_DATA_KINDS = ("objects", "collections", "meshes", "armatures", "actions", "cameras", "materials",
+               "images", "movieclips", "curves", "node_groups", "texts", "worlds", "lights")
 
 
 def set_frame_timing(scene, fps: float, frame_start: int, n_frames: int) -> tuple[int, int]:
@@ -99,36 +99,59 @@ def _actions_of(obj) -> list:
 
 
 class Transaction:
-    """Context manager: on an exception, undo every datablock and scene setting the bake made."""
+    """The one scene rollback: undo every datablock and scene setting made since it began.
+
+    ``with Transaction(scene):`` restores on an exception; ``Transaction(scene)`` + ``restore()``
+    serves callers that decide themselves (an operator whose job was cancelled). Transactions do
+    not nest: one begun while another is open does nothing, the outer one covers both.
+    """
+
+    _open = 0
 
     def __init__(self, scene):
-        self.scene = scene
+        self.scene_name = scene.name
+        self.active = Transaction._open == 0
+        if not self.active:
+            return
+        self._before = {kind: {b.session_uid for b in getattr(bpy.data, kind)} for kind in _DATA_KINDS}
+        self._markers = {m.as_pointer() for m in scene.timeline_markers}
+        self._settings = (scene.render.fps, scene.render.fps_base, scene.frame_start, scene.frame_end,
+                          scene.frame_current, scene.render.resolution_x, scene.render.resolution_y,
+                          scene.render.resolution_percentage, scene.camera, scene.active_clip)
+        self._active = bpy.context.view_layer.objects.active if bpy.context.view_layer else None
 
     def __enter__(self):
-        s = self.scene
-        self._before = {kind: set(getattr(bpy.data, kind)) for kind in _DATA_KINDS}
-        self._markers = {m.as_pointer() for m in s.timeline_markers}
-        self._settings = (s.render.fps, s.render.fps_base, s.frame_start, s.frame_end, s.frame_current,
-                          s.render.resolution_x, s.render.resolution_y, s.render.resolution_percentage,
-                          s.camera, s.active_clip)
-        self._active = bpy.context.view_layer.objects.active
+        if self.active:
+            Transaction._open += 1
         return self
 
     def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            return False
-        if bpy.context.object is not None and bpy.context.object.mode != "OBJECT":
-            bpy.ops.object.mode_set(mode="OBJECT")
-        for marker in [m for m in self.scene.timeline_markers if m.as_pointer() not in self._markers]:
-            self.scene.timeline_markers.remove(marker)
-        for kind in _DATA_KINDS:  # objects first, so their data lose their users before removal
-            coll = getattr(bpy.data, kind)
-            for block in [b for b in coll if b not in self._before[kind]]:
-                coll.remove(block)
-        s = self.scene
-        (s.render.fps, s.render.fps_base, s.frame_start, s.frame_end, s.frame_current,
-         s.render.resolution_x, s.render.resolution_y, s.render.resolution_percentage,
-         s.camera, s.active_clip) = self._settings
-        bpy.context.view_layer.objects.active = self._active
+        if self.active:
+            Transaction._open -= 1
+            if exc_type is not None:
+                self.restore()
         return False
 
+    def restore(self) -> None:
+        """Remove what was created since the transaction began and put back the scene settings."""
+        if not self.active:
+            return
+        if bpy.context.object is not None and bpy.context.object.mode != "OBJECT":
+            bpy.ops.object.mode_set(mode="OBJECT")
+        scene = bpy.data.scenes.get(self.scene_name)
+        if scene is not None:
+            for marker in [m for m in scene.timeline_markers if m.as_pointer() not in self._markers]:
+                scene.timeline_markers.remove(marker)
+        for kind in _DATA_KINDS:  # objects first, so their data lose their users before removal
+            coll = getattr(bpy.data, kind)
+            for block in [b for b in coll if b.session_uid not in self._before[kind]]:
+                coll.remove(block)
+        if scene is None:
+            return
+        camera, clip = self._settings[8], self._settings[9]
+        (scene.render.fps, scene.render.fps_base, scene.frame_start, scene.frame_end, scene.frame_current,
+         scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage) = self._settings[:8]
+        scene.camera = camera if camera is not None and camera.name in bpy.data.objects else None
+        scene.active_clip = clip if clip is not None and clip.name in bpy.data.movieclips else None
+        if self._active is not None and self._active.name in bpy.data.objects and bpy.context.view_layer:
+            bpy.context.view_layer.objects.active = self._active

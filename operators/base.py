@@ -7,7 +7,7 @@
   ``Scene.wham_capture`` (drawn by the panel and the status bar); Esc or ``wham.cancel`` stops it.
 - ``execute`` (scripts, and every call in background mode) runs the same job and waits for it.
 - When the engine part has finished, ``apply`` writes the result into the scene on the main
-  thread; if it fails or is cancelled, everything it created is removed again (SceneSnapshot).
+  thread; if it fails or is cancelled, everything it created is removed again (core.scene.Transaction).
 
 Subclasses set ``step`` and implement ``make_job(context, settings, keys)`` and
 ``apply(context, settings, keys, result) -> str`` (the success message).
@@ -19,6 +19,7 @@ import traceback
 import bpy
 
 from ..core import job as jobs
+from ..core.scene import Transaction
 from ..core.settings import settings_from_props, step_keys
 from ..preferences import get_preferences
 from ..wham_blender.errors import CancelledError, WhamError
@@ -155,14 +156,12 @@ class EngineStepMixin:
 
     def _apply_guarded(self, context, job: jobs.Job):
         """Apply the result; on any failure or cancel, remove what apply created."""
-        snapshot = jobs.SceneSnapshot(context.scene)
         try:
-            message = self.apply(context, self._settings, self._keys, job.outcome())
+            with Transaction(context.scene):  # any failure or cancel leaves the scene as it was
+                message = self.apply(context, self._settings, self._keys, job.outcome())
         except CancelledError:
-            snapshot.restore()
             return report_cancelled(self, context, job.label)
-        except Exception as exc:  # any failure must leave the scene as it was; reported in one line
-            snapshot.restore()
+        except Exception as exc:  # reported in one line
             return report_error(self, context, exc)
         if isinstance(message, tuple):  # (level, text): a result worth a warning, e.g. nobody found
             return report_done(self, context, message[1], message[0])
@@ -188,15 +187,13 @@ class InlineStepMixin(EngineStepMixin):
         except WhamError as exc:
             return report_error(self, context, exc)
         job = jobs.InlineJob(self.bl_label)
-        snapshot = jobs.SceneSnapshot(context.scene)
         try:
             jobs.begin(job)
-            message = self.work(context, settings, keys, job.progress)
+            with Transaction(context.scene):  # a failure or cancel puts the scene back as it was
+                message = self.work(context, settings, keys, job.progress)
         except CancelledError:
-            snapshot.restore()
             return report_cancelled(self, context, self.bl_label)
-        except Exception as exc:  # reported in one line; the scene goes back to how it was
-            snapshot.restore()
+        except Exception as exc:  # reported in one line
             return report_error(self, context, exc)
         finally:
             jobs.end(job)

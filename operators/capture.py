@@ -6,6 +6,7 @@ export_glb='out.glb')`` works the same in the UI (modal, Esc cancels) and headle
 """
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import replace
 
@@ -20,7 +21,7 @@ from ..wham_blender.errors import InputError
 from .bake import store_baked
 from .base import EngineStepMixin, capture_props, read_settings, write_status
 from .clip import probe_clip, store_clip
-from .export import write_partial
+from ..wham_blender.io.atomic import atomic_path
 from .track import fill_track_list, thumbnail_dir
 
 
@@ -96,16 +97,9 @@ class WHAM_OT_capture(EngineStepMixin, Operator):
         writers = {"fbx": lambda tmp: export_fbx(tmp, baked, preset),
                    "glb": lambda tmp: export_glb(tmp, baked),
                    "blend": lambda tmp: bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True)}
-        written = {}
-        try:
+        with contextlib.ExitStack() as stack:  # all files move into place at the end, or none does
             for kind, path in self._outputs.items():
                 if kind == "fbx" and path and preset == "unreal" and len(baked.armature_names) > 1:
                     export_fbx_files(path, baked, preset)  # Unreal takes one skeleton per file
                 elif path:
-                    written[path] = write_partial(path, writers[kind])
-            for path, tmp in written.items():
-                os.replace(tmp, path)
-        finally:
-            for tmp in written.values():
-                if os.path.exists(tmp):
-                    os.remove(tmp)
+                    writers[kind](stack.enter_context(atomic_path(path, create=False)))

@@ -8,7 +8,6 @@ from bpy.props import EnumProperty, StringProperty
 from bpy.types import Operator
 
 from ..properties import PRESET_ITEMS
-from ..wham_blender.errors import InputError
 from .bake import baked_from_props
 from .base import capture_props, report_done, report_error
 
@@ -20,33 +19,6 @@ def default_export_path(props, ext: str) -> str:
         clip = bpy.path.abspath(props.clip_path)
         base = os.path.splitext(clip)[0] if clip else os.path.join(bpy.app.tempdir or ".", "capture")
     return bpy.path.ensure_ext(os.path.splitext(base)[0] if base.lower().endswith((".fbx", ".glb")) else base, ext)
-
-
-def partial_path(filepath: str) -> str:
-    root, ext = os.path.splitext(filepath)
-    return f"{root}.wham-partial{ext}"
-
-
-def write_partial(filepath: str, write) -> str:
-    """Call ``write(tmp)`` for a temporary name next to ``filepath`` and return it (removed on failure)."""
-    folder = os.path.dirname(os.path.abspath(filepath))
-    if not os.path.isdir(folder):
-        raise InputError(f"the export folder does not exist: {folder}")
-    tmp = partial_path(filepath)
-    try:
-        write(tmp)
-        if not os.path.isfile(tmp):
-            raise InputError(f"the exporter wrote nothing to {filepath}")
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    return tmp
-
-
-def write_atomically(filepath: str, write) -> None:
-    """Call ``write(tmp_path)`` and move the result onto ``filepath`` only when it succeeded."""
-    os.replace(write_partial(filepath, write), filepath)
 
 
 class _ExportBase:
@@ -66,7 +38,7 @@ class _ExportBase:
         path = os.path.abspath(bpy.path.abspath(self.filepath or default_export_path(props, self.ext)))
         try:
             capture = baked_from_props(props)
-            write_atomically(path, lambda tmp: self.write(tmp, capture))
+            self.write(path, capture)  # core.export writes atomically
         except Exception as exc:  # exporter failures of any kind become one report line
             return report_error(self, context, exc)
         return report_done(self, context, f"Exported {len(capture.armature_names)} armature(s) to {path}")

@@ -383,3 +383,14 @@ def test_processing_stride_is_read_from_the_frame_ids(motion):
     assert err < err_every + 0.02
     agree = ((res.contact > 0.5) == (truth["contacts"][half] > 0.5)).mean()
     assert agree > 0.7
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_first_frame_pose_from_the_first_second_equals_the_whole_solve(motion, seed):
+    """WHAM's keypoint-only path seeds its first frame with the baseline; one second of the track
+    gives the same first-frame pose as the whole track (the pose smoothing spans a few frames)."""
+    cam_R = camera_path(motion.n_frames, pan_deg=20.0)
+    track, _ = synthesize(motion, cam_R, seed=seed)
+    whole = baseline.solve_baseline(track, cam_R, K, 30.0).pose_cam[0]
+    first = baseline.first_frame_pose(track, cam_R, K, 30.0)
+    assert np.abs(first - whole).max() < 1e-6

@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 
 import conftest
 from test_bake_data import walk_results, write_clip
-from wham_blender.io import foreign_results
+from wham_blender.solvers import foreign_results
 from wham_blender.body import skeleton
 from wham_blender.errors import InputError
 

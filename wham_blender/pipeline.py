@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from . import progress as progress_mod
-from .errors import CaptureError, InputError, MissingAssetError, WhamError
+from .errors import CaptureError, InputError, WhamError
 from .io.results import PersonResult, Results, software_versions, to_jsonable
 from .settings import CaptureSettings, open_model_available, parse_person
 
@@ -196,9 +196,9 @@ def _solve_wham(track, camera, cam_R, info, settings: CaptureSettings, wham, fea
         flipped = {"img_features": feats.flipped_features}
         source = "hmr2"  # first-frame SMPL of HMR2.0, as the demo
     else:
-        from .solvers.baseline import solve_baseline
+        from .solvers.baseline import first_frame_pose
 
-        init_pose = solve_baseline(track, cam_R, camera.intrinsics, info.fps).pose_cam[0]
+        init_pose = first_frame_pose(track, cam_R, camera.intrinsics, info.fps)
         init_betas = np.zeros(10, np.float32)
         source = "baseline first frame"
     with torch.inference_mode():

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..body.rotations import rotation_angles_deg
-from ..errors import InputError, MissingAssetError
+from ..errors import InputError
 from ..io.atomic import write_npz
 from ..io.npzfile import read_npz
 from ..io.results import to_jsonable

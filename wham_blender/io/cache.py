@@ -13,14 +13,16 @@ import json
 import os
 from pathlib import Path
 
+from ..errors import MissingAssetError
+
 _KEYS: dict[tuple, str] = {}
 
 
 def content_key(path, chunk_size: int = 1 << 20) -> str:
     """Hex SHA-256 of the file's bytes (memoised per path, size and mtime in this process)."""
-    from .video import _existing_path  # one place says how a missing file is reported
-
-    real = os.path.realpath(_existing_path(path))
+    if not os.path.isfile(path):
+        raise MissingAssetError(f"file not found: {path}")
+    real = os.path.realpath(path)
     stat = os.stat(real)
     memo = (real, stat.st_size, stat.st_mtime_ns)
     if memo not in _KEYS:

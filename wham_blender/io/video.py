@@ -14,7 +14,6 @@ Conventions:
 """
 from __future__ import annotations
 
-import hashlib
 import os
 from dataclasses import dataclass, field
 from typing import Iterator

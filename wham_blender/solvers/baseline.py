@@ -28,7 +28,7 @@ Output: a :class:`wham_blender.results.PersonResult` with ``model="baseline"``.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 from scipy import sparse
@@ -619,3 +619,17 @@ def solve_baseline(track, cam_R, intrinsics, fps: float, settings: BaselineSetti
               "settings": asdict(settings), "translation_solved_frames": int(solved.sum()),
               "pose_solved_frames": int(has_pose.sum())},
     )
+
+
+def first_frame_pose(track, cam_R, intrinsics, fps: float, settings: BaselineSettings = BaselineSettings(),
+                     seconds: float = 1.0) -> np.ndarray:
+    """The baseline's camera-frame pose (24, 3, 3) of the track's first frame, from its first second.
+
+    The pose depends only on IK and a Gaussian smoothing of a few frames (σ = pose_smoothing_s), so
+    the first second gives the same first frame as solving the whole track, at a fraction of the
+    cost (WHAM's keypoint-only path uses it to seed the network's first frame)."""
+    n = max(2, int(np.ceil(seconds * fps)))
+    head = replace(track, frame_ids=track.frame_ids[:n], keypoints=track.keypoints[:n], bbox=track.bbox[:n],
+                   landmarks_world=None if track.landmarks_world is None else track.landmarks_world[:n],
+                   landmarks_2d=None if track.landmarks_2d is None else track.landmarks_2d[:n])
+    return solve_baseline(head, cam_R, intrinsics, fps, settings).pose_cam[0]

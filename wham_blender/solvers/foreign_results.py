@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from . import results as results_mod
+from ..io import results as results_mod
 from ..body import skeleton
 from ..errors import InputError, MissingAssetError, UnsafeFileError
 
@@ -248,7 +248,7 @@ def load_gvhmr_results(path, video_path: str = "", smpl=None, fps: float | None 
 
 def _clip_facts(path, video_path, fps, width, height) -> tuple[float, int, int, int]:
     if video_path:
-        from .video import probe_video
+        from ..io.video import probe_video
 
         info = probe_video(video_path)
         return float(fps or info.fps), int(width or info.width), int(height or info.height), int(info.n_frames)
