@@ -150,7 +150,7 @@ def test_colmap_reconstruction_of_a_travelling_camera(travelling_room):
     motion = estimate_camera(video, intrinsics=K, method="colmap")
     assert motion.source == "colmap" and motion.info["registered_share"] >= 0.9
     _, ab = rotation_errors_deg(motion.cam_R, truth)
-    # measured here: about 2.5° at the end of the 1.7 m, 35° move (320×180, MJPEG); see the README, camera motion
+    # measured here: about 2.5° at the end of the 1.7 m, 35° move (320×180, MJPEG); see docs/stage-camera.md
     assert ab.max() < 3.5
     # positions are up to scale: after fitting the scale, the path matches the truth
     est = motion.cam_position

@@ -105,7 +105,7 @@ def select_track_ids(tracks, person) -> list[int]:
     return list(choice)
 
 
-# The accuracy benchmark (bench/accuracy.py, README) decides the default: the baseline wins on
+# The accuracy benchmark (bench/accuracy.py, docs/benchmarks.md) decides the default: the baseline wins on
 # PA-MPJPE, MPJPE and WA-MPJPE100 against the open WHAM weights shipped so far.
 _OPEN_MODEL_IS_DEFAULT = False
 

@@ -9,7 +9,7 @@ Speed: in one autoregressive step only the fed-back columns of the first LSTM la
 the hidden states are new, so the input projection of everything else (motion context, camera
 angular velocity) is computed for all frames at once (one matrix product), and each layer step is
 a single fused ``torch.lstm_cell`` call. The per-step work is then bounded by streaming the
-recurrent weight matrices through the memory system (see the README, "The WHAM network", Speed).
+recurrent weight matrices through the memory system (see docs/stage-solvers.md, Speed).
 
 These modules implement inference only: dropout layers exist for state-dict parity and are
 never applied.
