@@ -10,9 +10,10 @@ from bpy.props import EnumProperty, StringProperty
 from bpy.types import AddonPreferences
 
 ENGINE_ITEMS = (
-    ("AUTO", "Automatic", "Inside Blender when torch, OpenCV and MediaPipe import here, "
-     "otherwise the external Python below"),
-    ("INTERNAL", "Blender's Python", "Run the engine in a worker thread inside Blender"),
+    ("AUTO", "Automatic", "In a worker process of Blender's Python when torch, OpenCV and MediaPipe import "
+     "here, otherwise of the external Python below (a crash in the engine never takes Blender down)"),
+    ("INTERNAL", "Blender's Python (thread)", "Run the engine in a worker thread inside Blender "
+     "(no protection against native crashes; for debugging)"),
     ("EXTERNAL", "External Python", "Run the engine as a subprocess of the Python below "
      "(e.g. the project's .venv/bin/python)"),
 )

@@ -23,7 +23,9 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import signal
 import subprocess
+import sys
 import threading
 import time
 import traceback
@@ -210,8 +212,10 @@ class SubprocessJob(Job):
                 raise CancelledError("cancelled by the user")
             # stdout is not read (the CLI prints only a summary there), so it must not be a pipe
             # that could fill up and stall the engine.
+            # The child sees the same import path as this Python (an add-on may have extended it).
+            env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
             self.process = subprocess.Popen(self.argv, cwd=self.cwd, stdout=subprocess.DEVNULL,
-                                            stderr=subprocess.PIPE, text=True, bufsize=1)
+                                            stderr=subprocess.PIPE, text=True, bufsize=1, env=env)
         try:
             for line in self.process.stderr:
                 self._read_line(line.strip())
@@ -223,9 +227,10 @@ class SubprocessJob(Job):
             raise CancelledError("cancelled by the user")
         if self.process.returncode != 0:
             self._remove_output()
-            line = self.error_line or self.last_line
-            reason = line.removeprefix("error: ") or f"exit status {self.process.returncode}"
-            raise CaptureError(reason)
+            if self.error_line:
+                raise CaptureError(self.error_line.removeprefix("error: "))
+            raise CaptureError(crash_reason(self.process.returncode, self.progress.stage or self.label.lower(),
+                                            self.last_line))
         return self.load()
 
     def _read_line(self, line: str) -> None:
@@ -321,17 +326,24 @@ def engine_importable() -> list[str]:
 
 
 def resolve_engine(engine) -> str | None:
-    """None to run in this Python, or the path of the external Python to launch.
+    """None to run in a worker thread of this Python, or the path of the Python to launch the engine in.
+
+    AUTO (the default) runs the engine in a worker *process*: this Python when it has the engine's
+    packages, else the external Python. A native crash there (a codec, OpenCV, a driver) becomes a
+    report, never a lost Blender session. INTERNAL runs it in a worker thread of Blender's own
+    Python (no such protection; for debugging).
 
     Raises:
         MissingAssetError: the engine cannot run here and no usable external Python is set.
     """
     missing = engine_importable()
-    if engine.engine_mode == "INTERNAL" or (engine.engine_mode == "AUTO" and not missing):
+    if engine.engine_mode == "INTERNAL":
         if missing:
             raise MissingAssetError(f"the engine needs {', '.join(missing)}, which Blender's Python cannot import: "
                                     "set Preferences → WHAM Capture → Run Engine to External Python")
         return None
+    if engine.engine_mode == "AUTO" and not missing:
+        return sys.executable
     python = engine.python_path
     if not python:
         raise MissingAssetError(f"Blender's Python lacks {', '.join(missing) or 'nothing'} and no External Python is set: "
@@ -340,6 +352,18 @@ def resolve_engine(engine) -> str | None:
     if not os.path.isfile(python):
         raise MissingAssetError(f"External Python not found: {python} (Preferences → WHAM Capture → External Python)")
     return python
+
+
+def crash_reason(returncode: int, stage: str, last_line: str = "") -> str:
+    """One line for an engine process that died without its own error line."""
+    if returncode < 0:
+        try:
+            name = signal.Signals(-returncode).name
+        except ValueError:
+            name = f"signal {-returncode}"
+        return (f"the engine process crashed ({name}) during {stage}; Blender is unaffected. "
+                "The clip may be damaged or in a format the decoder cannot take: try re-encoding it (e.g. H.264 MP4)")
+    return f"the engine process stopped with exit status {returncode} during {stage}" + (f": {last_line}" if last_line else "")
 
 
 def engine_argv(python: str, stage: str, clip: str, inputs: dict, output: str, settings) -> list[str]:

@@ -133,7 +133,7 @@ class ModalDriver:
 
 
 def test_modal_loop_shows_progress_then_applies_the_result(tmp_path):
-    clip = support.write_clip(tmp_path / "clip.mp4", n_frames=12)
+    clip = support.write_clip(tmp_path / "clip.mp4", n_frames=60)  # long enough for the timer to see the worker process between 0 and 1
     bpy.ops.wham.import_clip(filepath=str(clip))
     driver = ModalDriver(bpy.types.WHAM_OT_track)
     result, seen, _ = driver.run(bpy.context)

@@ -125,7 +125,7 @@ def test_subprocess_job_streams_engine_progress_and_is_killed_on_cancel(tmp_path
 
 def test_where_the_engine_runs(tmp_path):
     assert jobs.resolve_engine(EngineOptions(engine_mode="INTERNAL")) is None   # the .venv has every package
-    assert jobs.resolve_engine(EngineOptions(engine_mode="AUTO")) is None
+    assert jobs.resolve_engine(EngineOptions(engine_mode="AUTO")) == sys.executable   # a worker process
     with pytest.raises(MissingAssetError, match="External Python"):
         jobs.resolve_engine(EngineOptions(engine_mode="EXTERNAL"))
     with pytest.raises(MissingAssetError, match="not found"):
@@ -143,3 +143,14 @@ def test_track_job_runs_in_a_subprocess_and_loads_its_output(tmp_path):
     assert isinstance(job, jobs.SubprocessJob) and not status.error, status.error
     outcome = job.outcome()
     assert out.exists() and outcome.tracks.tracks == {} and outcome.thumbnails == {} and os.path.getsize(out) > 0
+
+
+def test_a_native_crash_of_the_engine_process_becomes_one_report_line(tmp_path):
+    """The engine runs in a worker process by default: a segfault there is a report, not a lost session."""
+    crash = [sys.executable, "-c", "import ctypes, sys; print('{\"stage\": \"track people\", \"done\": 1, \"total\": 9}', "
+             "file=sys.stderr, flush=True); ctypes.string_at(0)"]
+    job = jobs.SubprocessJob("Track", crash, load=lambda: None, output=str(tmp_path / "out.npz")).start()
+    status = job.wait(timeout=60)
+    assert status.finished and not status.cancelled
+    assert "crashed (SIGSEGV) during track people" in status.error and "Blender is unaffected" in status.error
+    assert "\n" not in status.error
