@@ -90,6 +90,7 @@ def bake_results(results_or_path, settings: BakeSettings = BakeSettings(), conte
         if old is not None:
             scene_mod.remove_capture(scene, old, old_markers)
         coll.name = name
+        scene_mod.settle_names(coll)
         capture.collection_name = coll.name
         coll["wham_fps"] = float(results.fps)
         coll["wham_ground_height"] = ground
@@ -204,7 +205,7 @@ def capture_name(results, source) -> str:
 
 
 def bake_file(results_path, blend=None, fbx=None, glb=None, preset="generic",
-              settings: BakeSettings = BakeSettings(), progress=None) -> BakedCapture:
+              settings: BakeSettings = BakeSettings(), progress=None, keep_backup: bool = False) -> BakedCapture:
     """Bake ``results_path`` into a fresh scene and write the asked .blend / FBX / GLB files.
 
     Output paths and the preset are checked before anything is baked; each file is written to a
@@ -225,6 +226,6 @@ def bake_file(results_path, blend=None, fbx=None, glb=None, preset="generic",
         export.export_glb(glb, capture)
     if blend:
         progress.update("export", 2, 3, ".blend")
-        export.save_blend(blend)
+        export.save_blend(blend, keep_backup=keep_backup)
     progress.update("export", 3, 3, "done")
     return capture

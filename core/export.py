@@ -10,6 +10,7 @@ with the reason for its value (field-notes.md §6).
 from __future__ import annotations
 
 import os
+import shutil
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -256,10 +257,17 @@ def export_glb(filepath, capture) -> str:
         ))
 
 
-def save_blend(filepath) -> str:
-    """Save a copy of the current file to ``filepath`` (the open file keeps its own path)."""
-    return _write_atomically(filepath, ".blend", lambda tmp: bpy.ops.wm.save_as_mainfile(
-        filepath=tmp, copy=True, check_existing=False))
+def save_blend(filepath, keep_backup: bool = False) -> str:
+    """Save a copy of the current file to ``filepath`` (the open file keeps its own path).
+
+    ``keep_backup``: an existing ``filepath`` is kept as ``<filepath>1`` (Blender's ``.blend1``)
+    once the new file has been written."""
+    def write(tmp):
+        result = bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True, check_existing=False)
+        if keep_backup and os.path.isfile(filepath) and "FINISHED" in result:
+            shutil.copy2(filepath, str(filepath) + "1")
+        return result
+    return _write_atomically(filepath, ".blend", write)
 
 
 def preset_with(preset: str, **changes) -> FbxPreset:

@@ -12,6 +12,7 @@ failed re-bake leaves the previous capture in place.
 from __future__ import annotations
 
 import json
+import re
 
 import bpy
 
@@ -155,3 +156,36 @@ class Transaction:
         scene.active_clip = clip if clip is not None and clip.name in bpy.data.movieclips else None
         if self._active is not None and self._active.name in bpy.data.objects and bpy.context.view_layer:
             bpy.context.view_layer.objects.active = self._active
+
+
+def settle_names(collection) -> None:
+    """Give a re-baked capture the names of the one it replaced: Blender named the new datablocks
+    ``<name>.001`` (and names built from them, ``<name>.001 footprints``) while the old ones still
+    existed; once those are gone, the suffix is dropped everywhere, custom-property links included."""
+    blocks = [(c, bpy.data.collections) for c in [collection, *collection.children_recursive]]
+    for obj in collection.all_objects:
+        blocks.append((obj, bpy.data.objects))
+        data_kind = _DATA_BY_TYPE.get(obj.type)
+        if obj.data is not None and data_kind:
+            blocks.append((obj.data, getattr(bpy.data, data_kind)))
+        blocks.extend((action, bpy.data.actions) for action in _actions_of(obj))
+    renamed = {}
+    for block, pool in blocks:
+        match = re.fullmatch(r"(.+)\.\d{3}", block.name)
+        if match and match.group(1) not in pool:
+            renamed[block.name] = match.group(1)
+            block.name = match.group(1)
+
+    def settled(name: str) -> str:
+        for old, new in renamed.items():
+            if name.startswith(old + " "):
+                return new + name[len(old):]
+        return name
+
+    for block, pool in blocks:
+        name = settled(block.name)
+        if name != block.name and name not in pool:
+            block.name = name
+    for obj in collection.all_objects:
+        for key in [k for k in obj.keys() if isinstance(obj[k], str)]:
+            obj[key] = settled(obj[key])

@@ -75,6 +75,9 @@ def bake(results, blend: str = "", fbx: str = "", glb: str = "", preset: str = "
     """Bake a results file (or a WHAM ``.pkl`` / GVHMR ``.pt``) into a scene and write the files asked.
 
     Starts from an empty file (not Blender's default cube scene) unless ``empty_scene`` is False.
+    When ``blend`` names an existing .blend, the capture is added to *that* file's scene instead
+    (an earlier capture of the same clip is replaced, everything else stays) and the previous
+    version is kept as ``<name>.blend1``, as Blender does on save.
     Returns the extension's ``BakedCapture``.
     """
     if not (blend or fbx or glb):
@@ -85,9 +88,16 @@ def bake(results, blend: str = "", fbx: str = "", glb: str = "", preset: str = "
         load(results)  # validate the file before starting Blender-side work
     bpy = _bpy()
     bake_file = importlib.import_module(f"{load_extension().__name__}.core.bake_file")
-    if empty_scene:
+    existing = bool(blend) and Path(blend).is_file()
+    if existing:
+        try:
+            bpy.ops.wm.open_mainfile(filepath=str(blend), load_ui=False)
+        except RuntimeError as exc:
+            raise InputError(f"{blend} exists but is not a .blend Blender can open "
+                             f"({str(exc).strip().splitlines()[-1]}); choose another --blend path") from None
+    elif empty_scene:
         bpy.ops.wm.read_factory_settings(use_empty=True)
     settings = bake_file.BakeSettings(root_mode=root_mode, with_mesh=with_mesh, smpl_dir=smpl_dir,
                                       clip_path=clip or "")
     return bake_file.bake_file(results, blend=blend or None, fbx=fbx or None, glb=glb or None, preset=preset,
-                               settings=settings, progress=progress)
+                               settings=settings, progress=progress, keep_backup=existing)
