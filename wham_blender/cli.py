@@ -1,4 +1,4 @@
-"""Command line: ``python -m wham_blender {track,camera,solve,capture,bake,check} ...``.
+"""Command line: ``python -m wham_blender {track,camera,solve,capture,bake,batch,check} ...``.
 
 Every subcommand exits 0 on success and 1 with a one-line ``error: <reason>`` on stderr on any
 failure a user can cause; ``--progress json`` streams JSON lines (stage, done, total, message,
@@ -172,6 +172,15 @@ def cmd_bake(args) -> str:
     return f"baked {len(capture.armature_names)} armature(s), frames {capture.frame_range[0]}–{capture.frame_range[1]} → {outputs}"
 
 
+def cmd_batch(args) -> str:
+    from . import batch
+
+    try:
+        return batch.command(args, args.batch_parser)
+    except KeyboardInterrupt:
+        raise CancelledError("cancelled") from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m wham_blender",
                                      description="WHAM Capture engine: world-grounded motion capture from video.")
@@ -217,6 +226,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clip", default="", help="clip for the camera background (default: the one in the results)")
     p.add_argument("--progress", choices=("none", "json"), default="none")
     p.set_defaults(func=cmd_bake)
+
+    p = sub.add_parser("batch", help="every clip in a folder → .npz/.blend/.fbx/.glb per clip (local or on Ray)")
+    from .batch import add_batch_options
+
+    add_batch_options(p)
+    _add_capture_options(p)
+    p.set_defaults(func=cmd_batch, batch_parser=p)
 
     p = sub.add_parser("check", help="list what the engine finds and what is missing")
     p.add_argument("--smpl", default="")

@@ -1,0 +1,674 @@
+"""Batch capture: every clip in a folder → ``<stem>.npz/.blend/.fbx/.glb`` and ``summary.json``.
+
+``python -m wham_blender batch CLIPS_DIR -o OUT_DIR [--engine local|ray] ...`` (see docs/batch.md).
+
+- **One clip, one task.** A task runs ``python -m wham_blender capture`` and then ``... bake`` as
+  child processes, so a clip that fails, or crashes its interpreter natively, is one failed clip
+  and never a dead batch. ``--engine local`` runs the tasks on a thread pool of ``--workers``
+  threads; ``--engine ray`` runs them as Ray tasks on a local cluster it starts (no ``--address``)
+  or on an existing one (``--address``), at most ``--workers`` at a time.
+- **Whole outputs only.** The children write to temporary names in OUT_DIR; the task moves them
+  into place when all of them are written and then writes ``<stem>.batch.json`` (the content key
+  and the outputs' sizes) last. A cancelled or failed clip leaves no temporary file behind.
+- **Resume.** The key hashes the clip's content, its gyro log's content and every setting that
+  changes the outputs; a clip whose key file matches and whose outputs are all there with the
+  recorded sizes is skipped, so a rerun of an interrupted batch does only what is left.
+- **Progress** per clip and overall on stderr (``--progress json``: JSON lines for the add-on).
+- **Ctrl-C** stops the batch: running children are terminated, temporary files removed, the
+  summary written with the unfinished clips as failed ("cancelled"); exit status 130.
+
+No bpy here: the bake runs in its child process. Ray is imported only for ``--engine ray``.
+"""
+from __future__ import annotations
+
+import argparse
+import glob
+import hashlib
+import json
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from .errors import WhamError
+
+ENGINE_ROOT = Path(__file__).resolve().parent.parent   # holds the ``wham_blender`` package
+VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v", ".avi", ".mkv", ".webm", ".mts")
+GYRO_SUFFIXES = (".gcsv", ".csv", ".txt")              # looked up in --gyro-dir as <stem><suffix>
+FORMATS = ("blend", "fbx", "glb")
+KEY_VERSION = 1                                        # bump when the outputs' meaning changes
+KEY_SUFFIX = ".batch.json"
+SUMMARY = "summary.json"
+TERMINATE_GRACE_S = 3.0    # a terminated child that has not exited by then is killed
+# Capture flags that do not change the outputs (so they stay out of the content key).
+NEUTRAL_FLAGS = {"--cache": 1, "--progress": 1}
+# Capture flags naming a model file or folder: the key includes their size and modification time.
+MODEL_FLAGS = ("--vitpose", "--yolo", "--onnx-detector", "--smpl", "--checkpoint", "--hmr2")
+
+
+class BatchInputError(WhamError):
+    """The clip folder or the batch options cannot work."""
+
+
+@dataclass(frozen=True)
+class BatchOptions:
+    """Everything a batch needs besides the clip list."""
+
+    out_dir: str
+    capture_args: tuple[str, ...] = ()     # capture flags forwarded to every clip (no --progress)
+    preset: str = "generic"
+    formats: tuple[str, ...] = FORMATS
+    root_mode: str = "pelvis"
+    no_mesh: bool = False
+    smpl: str = ""
+    gyro_dir: str = ""
+    engine: str = "local"                  # local | ray
+    address: str = ""                      # Ray cluster to connect to ("" starts a local one)
+    workers: int = 2
+    python: str = ""                       # engine Python for the children ("" = this one / the Ray worker's)
+
+
+@dataclass(frozen=True)
+class ClipTask:
+    """One clip's work, self-contained and picklable (it travels to Ray workers)."""
+
+    clip: str
+    stem: str
+    out_dir: str
+    key: str
+    capture_argv: tuple[str, ...]          # after ``python -m wham_blender capture CLIP -o NPZ``
+    bake_argv: tuple[str, ...]             # after ``python -m wham_blender bake NPZ --blend .. --fbx .. --glb ..``
+    formats: tuple[str, ...]
+    python: str = ""
+
+    def outputs(self) -> dict[str, Path]:
+        out = Path(self.out_dir)
+        return {ext: out / f"{self.stem}.{ext}" for ext in ("npz", *self.formats)}
+
+    @property
+    def key_file(self) -> Path:
+        return Path(self.out_dir) / f"{self.stem}{KEY_SUFFIX}"
+
+
+@dataclass
+class ClipOutcome:
+    status: str                            # done | failed | skipped
+    error: str = ""
+    seconds: float = 0.0
+
+
+@dataclass
+class _Cancel:
+    """Cancel flag shared by the tasks of one local batch, and the children they run."""
+
+    event: threading.Event = field(default_factory=threading.Event)
+    children: set = field(default_factory=set)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def terminate_children(self) -> None:
+        with self.lock:
+            children = list(self.children)
+        for proc in children:
+            _terminate(proc)
+
+
+# ------------------------------------------------------------------------------- clips and keys
+
+def find_clips(folder) -> list[Path]:
+    """Video files directly in ``folder``, sorted by name."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise BatchInputError(f"clip folder not found: {folder}")
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES
+                  and not p.name.startswith("."))
+
+
+def gyro_for(clip: Path, gyro_dir: str) -> str:
+    """The gyro log for ``clip`` in ``gyro_dir`` (``<stem>.gcsv``/``.csv``/``.txt``), or ''."""
+    if not gyro_dir:
+        return ""
+    for suffix in GYRO_SUFFIXES:
+        path = Path(gyro_dir) / f"{clip.stem}{suffix}"
+        if path.is_file():
+            return str(path.resolve())
+    return ""
+
+
+def file_digest(path) -> str:
+    """SHA-256 of a file's content."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _stat_fingerprint(path: str) -> list:
+    """Size and modification time of a model file, or of the files directly in a model folder."""
+    p = Path(path)
+    if p.is_file():
+        st = p.stat()
+        return [p.name, st.st_size, st.st_mtime_ns]
+    if p.is_dir():
+        return [[c.name, c.stat().st_size, c.stat().st_mtime_ns] for c in sorted(p.iterdir()) if c.is_file()]
+    return [path, None]
+
+
+def _engine_version() -> str:
+    manifest = ENGINE_ROOT / "blender_manifest.toml"
+    try:
+        for line in manifest.read_text().splitlines():
+            if line.startswith("version"):
+                return line.split("=", 1)[1].strip().strip('"')
+    except OSError:
+        pass
+    return "?"
+
+
+def output_settings(options: BatchOptions, gyro: str) -> dict:
+    """The settings that change a clip's outputs (the key's inputs besides the clip's content)."""
+    args, neutral_skip = [], 0
+    for a in options.capture_args:
+        if neutral_skip:
+            neutral_skip -= 1
+            continue
+        if a in NEUTRAL_FLAGS:
+            neutral_skip = NEUTRAL_FLAGS[a]
+            continue
+        args.append(a)
+    models = {flag: _stat_fingerprint(args[i + 1]) for i, flag in enumerate(args[:-1]) if flag in MODEL_FLAGS}
+    if options.smpl:
+        models["bake --smpl"] = _stat_fingerprint(options.smpl)
+    return {"key_version": KEY_VERSION, "engine_version": _engine_version(), "capture_args": args,
+            "models": models, "gyro": file_digest(gyro) if gyro else "", "preset": options.preset,
+            "formats": sorted(options.formats), "root_mode": options.root_mode, "no_mesh": options.no_mesh}
+
+
+def clip_key(clip: Path, options: BatchOptions, gyro: str = "") -> str:
+    """Content key of one clip's outputs: its bytes plus the settings that change the outputs."""
+    blob = json.dumps({"clip": file_digest(clip), "settings": output_settings(options, gyro)}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def is_current(task: ClipTask) -> bool:
+    """True when the key file matches ``task.key`` and every output is there with its recorded size."""
+    try:
+        record = json.loads(task.key_file.read_text())
+    except (OSError, ValueError):
+        return False
+    if not isinstance(record, dict) or record.get("key") != task.key:
+        return False
+    sizes = record.get("outputs", {})
+    for ext, path in task.outputs().items():
+        if not path.is_file() or sizes.get(path.name) != path.stat().st_size:
+            return False
+    return True
+
+
+def make_tasks(clips, options: BatchOptions) -> list[ClipTask]:
+    """One ClipTask per clip (keys computed here, on the machine that sees the clips)."""
+    out = Path(options.out_dir).resolve()
+    tasks = []
+    for clip in clips:
+        clip = Path(clip).resolve()
+        gyro = gyro_for(clip, options.gyro_dir)
+        capture = list(options.capture_args) + (["--gyro", gyro] if gyro else [])
+        bake = ["--preset", options.preset, "--root-mode", options.root_mode]
+        if options.no_mesh:
+            bake.append("--no-mesh")
+        if options.smpl:
+            bake += ["--smpl", options.smpl]
+        tasks.append(ClipTask(clip=str(clip), stem=clip.stem, out_dir=str(out), key=clip_key(clip, options, gyro),
+                              capture_argv=tuple(capture), bake_argv=tuple(bake), formats=tuple(options.formats),
+                              python=options.python))
+    stems = [t.stem for t in tasks]
+    twins = sorted({s for s in stems if stems.count(s) > 1})
+    if twins:
+        raise BatchInputError(f"clips share a name and would overwrite each other's outputs: {', '.join(twins)}")
+    return tasks
+
+
+# ------------------------------------------------------------------------------- one clip
+
+def _terminate(proc: subprocess.Popen) -> None:
+    if proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(TERMINATE_GRACE_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def _signal_name(code: int) -> str:
+    try:
+        return signal.Signals(-code).name
+    except ValueError:
+        return f"signal {-code}"
+
+
+def run_child(argv: list[str], on_line=None, cancel: _Cancel | None = None, cwd=ENGINE_ROOT) -> tuple[int, str]:
+    """Run one engine child (``--progress json``), report its progress lines, return (status, reason).
+
+    The child gets its own session, so a terminal's Ctrl-C reaches the batch only and the batch
+    decides how its children stop. A KeyboardInterrupt here (Ray's cancel) terminates the child.
+    """
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (str(cwd), os.environ.get("PYTHONPATH", "")) if p))
+    proc = subprocess.Popen(argv, cwd=str(cwd), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            bufsize=1, env=env, start_new_session=True)
+    if cancel is not None:
+        with cancel.lock:
+            cancel.children.add(proc)
+        if cancel.event.is_set():      # cancelled between the check and the start
+            _terminate(proc)
+    error_line = last_line = ""
+    try:
+        for line in proc.stderr:
+            line = line.strip()
+            if not line:
+                continue
+            if line.startswith("{"):
+                try:
+                    msg = json.loads(line)
+                except ValueError:
+                    msg = None
+                if isinstance(msg, dict) and "stage" in msg:
+                    if on_line is not None:
+                        on_line(msg)
+                    continue
+                if isinstance(msg, dict) and msg.get("event") == "error":
+                    continue
+            if line.startswith("error: "):
+                error_line = line.removeprefix("error: ")
+            last_line = line
+        proc.wait()
+    except BaseException:
+        _terminate(proc)
+        raise
+    finally:
+        proc.stderr.close()
+        if cancel is not None:
+            with cancel.lock:
+                cancel.children.discard(proc)
+    code = proc.returncode
+    if code == 0:
+        return 0, ""
+    if code < 0:
+        return code, f"crashed ({_signal_name(code)})" + (f": {last_line}" if last_line and not error_line else "")
+    return code, error_line or last_line or f"exit status {code}"
+
+
+def _remove_partials(out_dir: str, stem: str, token: str = "*") -> None:
+    """Remove the temporary files of ``stem`` (its children's own temporaries included)."""
+    for path in glob.glob(os.path.join(glob.escape(out_dir), f"*.{glob.escape(stem)}.{token}.partial*")):
+        try:
+            os.remove(path)
+        except OSError:
+            pass
+
+
+def _write_json_atomically(path: Path, data: dict) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=2, sort_keys=True)
+            f.write("\n")
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def run_clip(task: ClipTask, report=None, cancel: _Cancel | None = None) -> ClipOutcome:
+    """Capture and bake one clip; never raises for the clip's own failures.
+
+    ``report(stem, phase, msg)`` gets the children's progress (phase: capture | bake).
+    """
+    started = time.monotonic()
+    python = task.python or sys.executable
+    token = f"{os.getpid()}-{secrets.token_hex(4)}"
+    tmp = {ext: Path(task.out_dir) / f".{task.stem}.{token}.partial.{ext}" for ext in ("npz", *task.formats)}
+
+    def failed(reason: str) -> ClipOutcome:
+        return ClipOutcome("failed", reason, round(time.monotonic() - started, 2))
+
+    def cancelled() -> bool:
+        return cancel is not None and cancel.event.is_set()
+
+    try:
+        if not os.path.isfile(task.clip):
+            return failed(f"clip not found on {os.uname().nodename}: {task.clip} "
+                          "(on a cluster, every node must see the clip folder at the same path)")
+        Path(task.out_dir).mkdir(parents=True, exist_ok=True)
+        task.key_file.unlink(missing_ok=True)   # outputs being replaced are not current any more
+        _remove_partials(task.out_dir, task.stem)
+        engine = [python, "-m", "wham_blender"]
+        phases = [("capture", engine + ["capture", task.clip, "-o", str(tmp["npz"]), *task.capture_argv]),
+                  ("bake", engine + ["bake", str(tmp["npz"]), *task.bake_argv,
+                                     *(a for ext in task.formats for a in (f"--{ext}", str(tmp[ext])))])]
+        for phase, argv in phases:
+            if cancelled():
+                return failed("cancelled")
+            on_line = (lambda msg, phase=phase: report(task.stem, phase, msg)) if report else None
+            code, reason = run_child(argv + ["--progress", "json"], on_line, cancel)
+            if cancelled():
+                return failed("cancelled")
+            if code != 0:
+                return failed(f"{phase}: {reason}")
+        missing = [p.name for p in tmp.values() if not p.is_file() or p.stat().st_size == 0]
+        if missing:
+            return failed(f"bake wrote no {', '.join(missing)}")
+        sizes = {}
+        for ext, final in task.outputs().items():
+            sizes[final.name] = tmp[ext].stat().st_size
+            os.replace(tmp[ext], final)
+        seconds = round(time.monotonic() - started, 2)
+        _write_json_atomically(task.key_file, {"key": task.key, "clip": task.clip, "outputs": sizes,
+                                               "seconds": seconds})
+        return ClipOutcome("done", "", seconds)
+    finally:
+        _remove_partials(task.out_dir, task.stem, token)
+
+
+def _ray_run_clip(task: ClipTask, queue=None) -> dict:
+    """The Ray task: ``run_clip`` on a worker, progress through a Ray queue."""
+    report = None
+    if queue is not None:
+        def report(stem, phase, msg):
+            try:
+                queue.put_nowait((stem, phase, msg))
+            except Exception:   # a full or gone queue must not fail the clip
+                pass
+    return asdict(run_clip(task, _Throttle(report) if report else None))
+
+
+# ------------------------------------------------------------------------------- progress
+
+class _Throttle:
+    """Passes a clip's progress on at each new stage and each 25 % step (fewer lines, fewer Ray calls)."""
+
+    def __init__(self, report):
+        self.report, self.last = report, {}
+        self.lock = threading.Lock()
+
+    def __call__(self, stem, phase, msg):
+        total = float(msg.get("total") or 0)
+        step = int(4 * float(msg.get("done") or 0) / total) if total > 0 else 0
+        mark = (phase, msg.get("stage"), step)
+        with self.lock:
+            if self.last.get(stem) == mark:
+                return
+            self.last[stem] = mark
+        self.report(stem, phase, msg)
+
+
+class Reporter:
+    """Progress of the batch on stderr: human lines, or JSON lines for the add-on (``json=True``)."""
+
+    def __init__(self, total: int, stream=None, json_lines: bool = False):
+        self.total, self.stream, self.json = total, stream or sys.stderr, json_lines
+        self.finished = 0
+        self.counts = {"done": 0, "skipped": 0, "failed": 0}
+        self.index: dict[str, int] = {}
+        self.lock = threading.Lock()
+
+    def _write(self, text: str) -> None:
+        with self.lock:
+            self.stream.write(text + "\n")
+            self.stream.flush()
+
+    def _json(self, **msg) -> None:
+        self._write(json.dumps(msg))
+
+    def start(self, stem: str, n: int) -> None:
+        self.index[stem] = n
+
+    def clip_progress(self, stem: str, phase: str, msg: dict) -> None:
+        total = float(msg.get("total") or 0)
+        pct = f" {100 * float(msg.get('done') or 0) / total:.0f}%" if total > 0 else ""
+        text = f"{stem}: {phase} {msg.get('stage', '')}{pct}" + (f" {msg['message']}" if msg.get("message") else "")
+        if self.json:
+            self._json(stage="batch", done=self.finished, total=self.total, message=text, eta=None)
+        else:
+            self._write(f"[{self.index.get(stem, 0)}/{self.total}] {text}")
+
+    def clip_finished(self, stem: str, outcome: ClipOutcome) -> None:
+        with self.lock:
+            self.finished += 1
+            self.counts[outcome.status] = self.counts.get(outcome.status, 0) + 1
+        overall = (f"{self.finished}/{self.total} finished ({self.counts['done']} done, "
+                   f"{self.counts['skipped']} skipped, {self.counts['failed']} failed)")
+        if self.json:
+            self._json(event="clip", clip=stem, status=outcome.status, error=outcome.error, seconds=outcome.seconds)
+            self._json(stage="batch", done=self.finished, total=self.total, message=f"{stem}: {outcome.status}",
+                       eta=None)
+            return
+        detail = {"done": f"done in {outcome.seconds:.1f} s", "skipped": "skipped (outputs are current)",
+                  "failed": f"FAILED: {outcome.error}"}[outcome.status]
+        self._write(f"[{self.index.get(stem, 0)}/{self.total}] {stem}: {detail}")
+        self._write(f"batch: {overall}")
+
+
+# ------------------------------------------------------------------------------- engines
+
+def _run_local(tasks: list[ClipTask], workers: int, reporter: Reporter, results: dict, on_result) -> None:
+    cancel = _Cancel()
+    throttle = _Throttle(reporter.clip_progress)
+    pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="wham-batch")
+    futures = {pool.submit(run_clip, t, throttle, cancel): t for t in tasks}
+    try:
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                on_result(futures[fut], fut.result())
+    except BaseException:
+        cancel.event.set()
+        for fut in futures:
+            fut.cancel()
+        cancel.terminate_children()
+        pool.shutdown(wait=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _ray_init(address: str, workers: int):
+    import ray
+
+    if ray.is_initialized():
+        return ray, False
+    env = {"env_vars": {"PYTHONPATH": str(ENGINE_ROOT)}}
+    if address:
+        ray.init(address=address, runtime_env=env, log_to_driver=False)
+    else:
+        # A small private cluster: as many CPUs as workers, no dashboard, its own temp folder.
+        ray.init(num_cpus=max(1, workers), include_dashboard=False, runtime_env=env, log_to_driver=False,
+                 _temp_dir=tempfile.mkdtemp(prefix="wham_ray_"))
+    return ray, True
+
+
+def _run_ray(tasks: list[ClipTask], workers: int, address: str, reporter: Reporter, results: dict,
+             on_result) -> None:
+    ray, started = _ray_init(address, workers)
+    from ray.util.queue import Queue
+
+    try:
+        queue = Queue(maxsize=1000)
+        remote = ray.remote(num_cpus=1, max_retries=0)(_ray_run_clip)
+        todo = list(tasks)
+        running: dict = {}
+        try:
+            while todo or running:
+                while todo and len(running) < max(1, workers):
+                    task = todo.pop(0)
+                    running[remote.remote(task, queue)] = task
+                ready, _ = ray.wait(list(running), num_returns=1, timeout=0.5)
+                for stem, phase, msg in queue.get_nowait_batch(queue.qsize()) if queue.qsize() else ():
+                    reporter.clip_progress(stem, phase, msg)
+                for ref in ready:
+                    task = running.pop(ref)
+                    try:
+                        outcome = ClipOutcome(**ray.get(ref))
+                    except Exception as exc:   # the worker died (out of memory, node lost, ...)
+                        _remove_partials(task.out_dir, task.stem)
+                        outcome = ClipOutcome("failed", f"Ray task failed: {_one_line(exc)}")
+                    on_result(task, outcome)
+        except BaseException:
+            for ref in running:
+                ray.cancel(ref)   # KeyboardInterrupt in the task: it terminates its child, removes temporaries
+            ray.wait(list(running), num_returns=len(running), timeout=4 * TERMINATE_GRACE_S + 10)
+            for task in running.values():
+                _remove_partials(task.out_dir, task.stem)
+            raise
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _one_line(exc: BaseException) -> str:
+    lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
+    return lines[-1] if lines else type(exc).__name__
+
+
+def run_batch(clips_dir, options: BatchOptions, stream=None, json_lines: bool = False) -> dict:
+    """Run the batch; returns the summary (also written to OUT_DIR/summary.json).
+
+    Raises KeyboardInterrupt after writing the summary when the batch was interrupted.
+    """
+    if options.engine not in ("local", "ray"):
+        raise BatchInputError(f"unknown engine {options.engine!r}: use local or ray")
+    if options.workers < 1:
+        raise BatchInputError("--workers must be at least 1")
+    unknown = [f for f in options.formats if f not in FORMATS]
+    if unknown or not options.formats:
+        raise BatchInputError(f"unknown output format(s) {', '.join(unknown) or '(none)'}: use blend, fbx, glb")
+    if options.gyro_dir and not Path(options.gyro_dir).is_dir():
+        raise BatchInputError(f"gyro folder not found: {options.gyro_dir}")
+    clips = find_clips(clips_dir)
+    if not clips:
+        raise BatchInputError(f"no video clips ({', '.join(VIDEO_SUFFIXES)}) in {clips_dir}")
+    out = Path(options.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = make_tasks(clips, options)
+    reporter = Reporter(len(tasks), stream, json_lines)
+    started = time.monotonic()
+    results: dict[str, ClipOutcome] = {}
+    lock = threading.Lock()
+
+    def write_summary(cancelled: bool = False) -> dict:
+        with lock:
+            clips_out = {t.stem: asdict(results[t.stem]) for t in tasks if t.stem in results}
+            if cancelled:
+                clips_out.update({t.stem: asdict(ClipOutcome("failed", "cancelled")) for t in tasks
+                                  if t.stem not in results})
+            summary = {"engine": options.engine, "workers": options.workers,
+                       "seconds": round(time.monotonic() - started, 2), "clips": clips_out}
+            _write_json_atomically(out / SUMMARY, summary)
+        return summary
+
+    def on_result(task: ClipTask, outcome: ClipOutcome) -> None:
+        with lock:
+            results[task.stem] = outcome
+        reporter.clip_finished(task.stem, outcome)
+        write_summary()
+
+    todo = []
+    for n, task in enumerate(tasks, 1):
+        reporter.start(task.stem, n)
+        if is_current(task):
+            on_result(task, ClipOutcome("skipped", "", 0.0))
+        else:
+            todo.append(task)
+    try:
+        if todo:
+            if options.engine == "ray":
+                _run_ray(todo, options.workers, options.address, reporter, results, on_result)
+            else:
+                _run_local(todo, options.workers, reporter, results, on_result)
+    except KeyboardInterrupt:
+        write_summary(cancelled=True)
+        raise
+    return write_summary()
+
+
+# ------------------------------------------------------------------------------- command line
+
+def add_batch_options(p: argparse.ArgumentParser) -> None:
+    """The batch's own flags (the capture flags come from the CLI's capture option table)."""
+    p.add_argument("clips_dir", help="folder with the clips (video files directly in it)")
+    p.add_argument("-o", "--output", required=True, help="folder for <stem>.npz/.blend/.fbx/.glb and summary.json")
+    p.add_argument("--engine", choices=("local", "ray"), default="local",
+                   help="local: a pool of worker threads here; ray: Ray tasks on a local or existing cluster")
+    p.add_argument("--address", default="", help="Ray cluster to connect to (e.g. 10.0.0.5:6379 or auto); "
+                   "default: start a local one (--engine ray)")
+    p.add_argument("--workers", type=int, default=2, help="clips in flight at once (default 2)")
+    p.add_argument("--preset", default="generic", choices=("unity", "unreal", "generic"), help="FBX export preset")
+    p.add_argument("--formats", default=",".join(FORMATS), help="comma-separated subset of blend,fbx,glb")
+    p.add_argument("--root-mode", default="pelvis", choices=("pelvis", "root_bone"), help="bake: root motion mode")
+    p.add_argument("--no-mesh", action="store_true", help="bake armatures without a body mesh")
+    p.add_argument("--gyro-dir", default="", help="folder with a gyro log per clip, named <stem>.gcsv/.csv/.txt")
+    p.add_argument("--python", default="", help="engine Python for the children (default: this one; "
+                   "on Ray: each worker's own)")
+
+
+def capture_argv(args, parser: argparse.ArgumentParser) -> list[str]:
+    """The capture flags given on the batch command line, as argv for ``capture`` (no --progress)."""
+    own = {a.dest for a in _batch_only_actions()} | {"help", "progress"}
+    argv = []
+    for action in parser._actions:
+        if not action.option_strings or action.dest in own:
+            continue
+        value = getattr(args, action.dest, action.default)
+        if value == action.default:
+            continue
+        flag = next((s for s in action.option_strings if s.startswith("--")), action.option_strings[0])
+        if isinstance(action, argparse._StoreTrueAction):
+            argv.append(flag)
+        else:
+            argv += [flag, str(value)]
+    return argv
+
+
+def _batch_only_actions():
+    p = argparse.ArgumentParser(add_help=False)
+    add_batch_options(p)
+    return p._actions
+
+
+def options_from_args(args, parser: argparse.ArgumentParser) -> BatchOptions:
+    forwarded = capture_argv(args, parser)
+    if getattr(args, "gyro", ""):
+        raise BatchInputError("--gyro names one log; for a batch put one log per clip in --gyro-dir")
+    return BatchOptions(out_dir=args.output, capture_args=tuple(forwarded), preset=args.preset,
+                        formats=tuple(f.strip() for f in args.formats.split(",") if f.strip()),
+                        root_mode=args.root_mode, no_mesh=args.no_mesh, smpl=getattr(args, "smpl", ""),
+                        gyro_dir=args.gyro_dir, engine=args.engine, address=args.address,
+                        workers=args.workers, python=args.python)
+
+
+def command(args, parser: argparse.ArgumentParser) -> str:
+    """``batch`` subcommand body: raises WhamError for bad inputs and when any clip failed."""
+    options = options_from_args(args, parser)
+    summary = run_batch(args.clips_dir, options, json_lines=getattr(args, "progress", "none") == "json")
+    clips = summary["clips"]
+    failed = {s: c["error"] for s, c in clips.items() if c["status"] == "failed"}
+    counts = {k: sum(c["status"] == k for c in clips.values()) for k in ("done", "skipped", "failed")}
+    line = (f"{counts['done']} done, {counts['skipped']} skipped, {counts['failed']} failed of {len(clips)} clip(s) "
+            f"in {summary['seconds']:.1f} s → {Path(options.out_dir) / SUMMARY}")
+    if failed:
+        raise BatchFailedError(f"{len(failed)} of {len(clips)} clip(s) failed ("
+                               + "; ".join(f"{s}: {e}" for s, e in failed.items()) + f"); see {Path(options.out_dir) / SUMMARY}")
+    return line
+
+
+class BatchFailedError(WhamError):
+    """At least one clip failed (the others were written)."""
