@@ -1,108 +1,172 @@
-"""Batch capture: every clip in a folder → one .blend/.fbx/.glb per clip, one log line per clip.
+"""Batch capture from Blender: the sidebar's settings → ``python -m wham_blender batch``.
 
 The README recipe (with the extension installed in the ``user_default`` repository)::
 
     blender -b --python-expr "import sys; from bl_ext.user_default.wham_capture.core import batch; sys.exit(batch.main(['clips/', '--out', 'out/']))"
 
-Each clip starts from an empty file and goes through ``bpy.ops.wham.capture`` (the same operator
-the sidebar uses). A failing clip is logged with its one-line reason and the batch moves on; the
-exit status is 1 when any clip failed, 0 otherwise.
+This is the same command as ``python -m wham_blender batch CLIPS -o OUT`` (``wham_blender/batch.py``):
+the scene's sidebar choices (camera, people, model, device, stride, bake options, FBX preset) and
+the add-on preferences (SMPL folder, checkpoint, cache) become its flags, with the overrides
+given here on top. Where Blender's own Python can run the engine (``resolve_engine``) the batch
+runs in this process; otherwise it runs in the External Python set in the preferences. Either
+way every clip's capture and bake run in child processes, so a failing or crashing clip is one
+failed line and the batch moves on; a rerun skips the clips whose outputs are current.
+
+One log line per clip (``ok``/``skip``/``FAIL``) on stdout, the engine's progress on stderr; the
+exit status is 1 when any clip failed, 130 when the batch was interrupted, 0 otherwise.
 """
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import signal
+import subprocess
 import sys
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import bpy
 
-VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v", ".avi", ".mkv", ".webm", ".mts")
-FORMATS = ("blend", "fbx", "glb")
+from ..wham_blender import batch as engine_batch
+from ..wham_blender.errors import WhamError
+from . import job as job_mod
+from .settings import settings_from_props
+
+VIDEO_SUFFIXES = engine_batch.VIDEO_SUFFIXES
+FORMATS = engine_batch.FORMATS
+EXTENSION_ROOT = Path(__file__).resolve().parent.parent
+ROOT_PACKAGE = __package__.rpartition(".")[0]
 
 
 @dataclass(frozen=True)
 class BatchSettings:
-    """Which outputs to write and the sidebar choices applied to every clip."""
+    """Which outputs to write and the sidebar choices overridden for every clip."""
 
     out_dir: str
     formats: tuple[str, ...] = FORMATS
     overrides: dict = field(default_factory=dict)   # Scene.wham_capture property → value
+    engine: str = "local"                           # local | ray
+    address: str = ""
+    workers: int = 1
+    gyro_dir: str = ""
 
 
 @dataclass(frozen=True)
 class ClipOutcome:
     clip: str
-    ok: bool
+    status: str            # done | skipped | failed
     seconds: float
     outputs: tuple[str, ...] = ()
     error: str = ""
 
+    @property
+    def ok(self) -> bool:
+        return self.status in ("done", "skipped")
+
     def log_line(self) -> str:
         name = Path(self.clip).name
-        if self.ok:
+        if self.status == "done":
             return f"ok    {name}  {self.seconds:.1f} s  → {', '.join(self.outputs)}"
+        if self.status == "skipped":
+            return f"skip  {name}  outputs are current  → {', '.join(self.outputs)}"
         return f"FAIL  {name}  {self.seconds:.1f} s  {self.error}"
 
 
 def find_clips(folder) -> list[Path]:
-    """Video files directly in ``folder``, sorted by name."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise FileNotFoundError(f"clip folder not found: {folder}")
-    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES)
+    """Video files directly in ``folder``, sorted by name (the engine's own rule)."""
+    return engine_batch.find_clips(folder)
 
 
-def capture_clip(clip: Path, settings: BatchSettings) -> ClipOutcome:
-    """Capture one clip into a fresh, empty file and write the asked outputs."""
-    started = time.monotonic()
-    out = Path(settings.out_dir)
-    paths = {kind: str(out / f"{clip.stem}.{kind}") for kind in settings.formats}
-    bpy.ops.wm.read_homefile(use_empty=True)
-    props = bpy.context.scene.wham_capture
+def _preferences():
+    addon = bpy.context.preferences.addons.get(ROOT_PACKAGE)
+    return addon.preferences if addon is not None else None
+
+
+def engine_argv(folder, settings: BatchSettings, scene=None) -> tuple[list[str], str | None]:
+    """(arguments after ``python -m wham_blender``, external Python or None) for this scene."""
+    props = (scene or bpy.context.scene).wham_capture
+    step = settings_from_props(props, _preferences())
+    o = settings.overrides
+    capture = replace(step.capture, camera=o.get("camera_mode", props.camera_mode).lower(),
+                      person={"ALL": "all", "SUBJECT": "subject"}.get(o.get("person_mode", ""), step.capture.person),
+                      gyro_path="", gyro_offset=None,        # gyro logs are per clip: --gyro-dir
+                      frame_start=0, frame_stop=None)        # the sidebar's range belongs to its own clip
+    flags = job_mod.cli_options(capture, "capture")
+    i = flags.index("--progress")
+    del flags[i:i + 2]
+    argv = ["batch", str(folder), "-o", str(settings.out_dir), *flags,
+            "--preset", o.get("export_preset", step.export_preset),
+            "--root-mode", o.get("root_mode", step.bake.root_mode),
+            "--formats", ",".join(settings.formats), "--engine", settings.engine,
+            "--workers", str(settings.workers)]
+    if not o.get("with_mesh", step.bake.with_mesh):
+        argv.append("--no-mesh")
+    if settings.address:
+        argv += ["--address", settings.address]
+    if settings.gyro_dir:
+        argv += ["--gyro-dir", settings.gyro_dir]
+    return argv, job_mod.resolve_engine(step.engine)
+
+
+def _run_engine(argv: list[str], python: str | None) -> int:
+    """Run the engine's batch here (bpy module / Blender Python with the engine) or in ``python``."""
+    if python is None:
+        from ..wham_blender import cli
+
+        return cli.main(argv)
+    proc = subprocess.Popen([python, "-m", "wham_blender", *argv], cwd=str(EXTENSION_ROOT))
     try:
-        for name, value in settings.overrides.items():
-            setattr(props, name, value)
-        result = bpy.ops.wham.capture(filepath=str(clip), save_blend=paths.get("blend", ""),
-                                      export_fbx=paths.get("fbx", ""), export_glb=paths.get("glb", ""))
-    except (RuntimeError, TypeError, AttributeError) as exc:  # bpy turns the operator's ERROR report into RuntimeError
-        return ClipOutcome(str(clip), False, time.monotonic() - started, error=_one_line(exc))
-    if result != {'FINISHED'}:
-        reason = props.last_report or f"capture returned {sorted(result)}"
-        return ClipOutcome(str(clip), False, time.monotonic() - started, error=reason)
-    return ClipOutcome(str(clip), True, time.monotonic() - started, outputs=tuple(paths.values()))
+        return proc.wait()
+    except KeyboardInterrupt:
+        proc.send_signal(signal.SIGINT)    # the batch terminates its children and removes temporaries
+        proc.wait()
+        return 130
 
 
 def run_batch(folder, settings: BatchSettings, log=print) -> list[ClipOutcome]:
-    """Capture every clip in ``folder``; one log line per clip; never stops at a failure."""
-    Path(settings.out_dir).mkdir(parents=True, exist_ok=True)
+    """Capture every clip in ``folder`` with the engine's batch; one log line per clip."""
+    clips = find_clips(folder)
+    if not clips:
+        return []
+    argv, python = engine_argv(folder, settings)
+    status = _run_engine(argv, python)
+    summary_path = Path(settings.out_dir) / engine_batch.SUMMARY
+    try:
+        summary = json.loads(summary_path.read_text())["clips"]
+    except (OSError, ValueError, KeyError):
+        summary = {}
     outcomes = []
-    for clip in find_clips(folder):
-        outcome = capture_clip(clip, settings)
+    for clip in clips:
+        entry = summary.get(clip.stem)
+        if entry is None:
+            entry = {"status": "failed", "error": f"no result (batch exit status {status})", "seconds": 0.0}
+        outputs = tuple(str(Path(settings.out_dir) / f"{clip.stem}.{k}") for k in settings.formats)
+        outcome = ClipOutcome(str(clip), entry["status"], float(entry.get("seconds", 0.0)),
+                              outputs if entry["status"] != "failed" else (), entry.get("error", ""))
         log(outcome.log_line())
         outcomes.append(outcome)
     failed = sum(not o.ok for o in outcomes)
     log(f"{len(outcomes) - failed} of {len(outcomes)} clip(s) captured" + (f", {failed} failed" if failed else ""))
+    if status == 130:
+        raise KeyboardInterrupt
     return outcomes
-
-
-def _one_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    line = text[-1] if text else type(exc).__name__
-    return line.removeprefix("Error: ").strip()
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="wham_capture.core.batch", description="Capture every clip in a folder.")
     p.add_argument("folder", help="folder with the clips")
-    p.add_argument("--out", required=True, help="folder for the .blend/.fbx/.glb files")
+    p.add_argument("--out", required=True, help="folder for the .npz/.blend/.fbx/.glb files and summary.json")
     p.add_argument("--formats", default=",".join(FORMATS), help="comma-separated subset of blend,fbx,glb")
     p.add_argument("--camera", choices=("AUTO", "STATIC", "FOOTAGE", "GYRO", "COLMAP"), help="camera mode")
     p.add_argument("--person", choices=("SUBJECT", "ALL"), help="whom to capture")
     p.add_argument("--root-mode", choices=("pelvis", "root_bone"))
     p.add_argument("--preset", choices=("generic", "unity", "unreal"), help="FBX preset")
     p.add_argument("--no-mesh", action="store_true", help="armatures only")
+    p.add_argument("--engine", choices=("local", "ray"), default="local", help="where the clips run")
+    p.add_argument("--address", default="", help="Ray cluster address (--engine ray; default: a local cluster)")
+    p.add_argument("--workers", type=int, default=1, help="clips in flight at once (default 1)")
+    p.add_argument("--gyro-dir", default="", help="folder with one gyro log per clip, named <stem>.gcsv/.csv")
     return p
 
 
@@ -116,7 +180,8 @@ def settings_from_args(args) -> BatchSettings:
                  if value}
     if args.no_mesh:
         overrides["with_mesh"] = False
-    return BatchSettings(out_dir=args.out, formats=formats, overrides=overrides)
+    return BatchSettings(out_dir=os.path.abspath(args.out), formats=formats, overrides=overrides,
+                         engine=args.engine, address=args.address, workers=args.workers, gyro_dir=args.gyro_dir)
 
 
 def main(argv=None) -> int:
@@ -125,7 +190,10 @@ def main(argv=None) -> int:
     settings = settings_from_args(args)
     try:
         outcomes = run_batch(args.folder, settings)
-    except FileNotFoundError as exc:
+    except KeyboardInterrupt:
+        print("error: cancelled", file=sys.stderr)
+        return 130
+    except WhamError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     if not outcomes:
