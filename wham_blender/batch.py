@@ -27,6 +27,7 @@ import hashlib
 import json
 import os
 import secrets
+import shutil
 import signal
 import subprocess
 import sys
@@ -102,6 +103,16 @@ class ClipOutcome:
     status: str                            # done | failed | skipped
     error: str = ""
     seconds: float = 0.0
+    cpu_seconds: float = 0.0               # the children's CPU time (user + system)
+    max_rss_mb: float = 0.0                # the largest child's peak memory
+
+
+@dataclass(frozen=True)
+class ChildResult:
+    code: int                              # exit status; -N: killed by signal N
+    reason: str = ""                       # the child's "error: ..." line, or what ended it
+    cpu_seconds: float = 0.0
+    max_rss_mb: float = 0.0
 
 
 @dataclass
@@ -255,8 +266,8 @@ def _signal_name(code: int) -> str:
         return f"signal {-code}"
 
 
-def run_child(argv: list[str], on_line=None, cancel: _Cancel | None = None, cwd=ENGINE_ROOT) -> tuple[int, str]:
-    """Run one engine child (``--progress json``), report its progress lines, return (status, reason).
+def run_child(argv: list[str], on_line=None, cancel: _Cancel | None = None, cwd=ENGINE_ROOT) -> ChildResult:
+    """Run one engine child (``--progress json``), report its progress lines, return how it ended.
 
     The child gets its own session, so a terminal's Ctrl-C reaches the batch only and the batch
     decides how its children stop. A KeyboardInterrupt here (Ray's cancel) terminates the child.
@@ -289,7 +300,12 @@ def run_child(argv: list[str], on_line=None, cancel: _Cancel | None = None, cwd=
             if line.startswith("error: "):
                 error_line = line.removeprefix("error: ")
             last_line = line
-        proc.wait()
+        try:
+            _, wait_status, usage = os.wait4(proc.pid, 0)     # like proc.wait(), plus the child's usage
+            proc.returncode = os.waitstatus_to_exitcode(wait_status)
+        except ChildProcessError:     # a cancel reaped it first (its usage is gone with it)
+            proc.wait()
+            usage = None
     except BaseException:
         _terminate(proc)
         raise
@@ -299,11 +315,14 @@ def run_child(argv: list[str], on_line=None, cancel: _Cancel | None = None, cwd=
             with cancel.lock:
                 cancel.children.discard(proc)
     code = proc.returncode
+    cost = ({"cpu_seconds": round(usage.ru_utime + usage.ru_stime, 2), "max_rss_mb": round(usage.ru_maxrss / 1024, 1)}
+            if usage is not None else {})
     if code == 0:
-        return 0, ""
+        return ChildResult(0, "", **cost)
     if code < 0:
-        return code, f"crashed ({_signal_name(code)})" + (f": {last_line}" if last_line and not error_line else "")
-    return code, error_line or last_line or f"exit status {code}"
+        reason = f"crashed ({_signal_name(code)})" + (f": {last_line}" if last_line and not error_line else "")
+        return ChildResult(code, reason, **cost)
+    return ChildResult(code, error_line or last_line or f"exit status {code}", **cost)
 
 
 def _remove_partials(out_dir: str, stem: str, token: str = "*") -> None:
@@ -338,8 +357,10 @@ def run_clip(task: ClipTask, report=None, cancel: _Cancel | None = None) -> Clip
     token = f"{os.getpid()}-{secrets.token_hex(4)}"
     tmp = {ext: Path(task.out_dir) / f".{task.stem}.{token}.partial.{ext}" for ext in ("npz", *task.formats)}
 
+    cost = {"cpu_seconds": 0.0, "max_rss_mb": 0.0}
+
     def failed(reason: str) -> ClipOutcome:
-        return ClipOutcome("failed", reason, round(time.monotonic() - started, 2))
+        return ClipOutcome("failed", reason, round(time.monotonic() - started, 2), **cost)
 
     def cancelled() -> bool:
         return cancel is not None and cancel.event.is_set()
@@ -359,11 +380,13 @@ def run_clip(task: ClipTask, report=None, cancel: _Cancel | None = None) -> Clip
             if cancelled():
                 return failed("cancelled")
             on_line = (lambda msg, phase=phase: report(task.stem, phase, msg)) if report else None
-            code, reason = run_child(argv + ["--progress", "json"], on_line, cancel)
+            child = run_child(argv + ["--progress", "json"], on_line, cancel)
+            cost["cpu_seconds"] = round(cost["cpu_seconds"] + child.cpu_seconds, 2)
+            cost["max_rss_mb"] = max(cost["max_rss_mb"], child.max_rss_mb)
             if cancelled():
                 return failed("cancelled")
-            if code != 0:
-                return failed(f"{phase}: {reason}")
+            if child.code != 0:
+                return failed(f"{phase}: {child.reason}")
         missing = [p.name for p in tmp.values() if not p.is_file() or p.stat().st_size == 0]
         if missing:
             return failed(f"bake wrote no {', '.join(missing)}")
@@ -373,8 +396,8 @@ def run_clip(task: ClipTask, report=None, cancel: _Cancel | None = None) -> Clip
             os.replace(tmp[ext], final)
         seconds = round(time.monotonic() - started, 2)
         _write_json_atomically(task.key_file, {"key": task.key, "clip": task.clip, "outputs": sizes,
-                                               "seconds": seconds})
-        return ClipOutcome("done", "", seconds)
+                                               "seconds": seconds, **cost})
+        return ClipOutcome("done", "", seconds, **cost)
     finally:
         _remove_partials(task.out_dir, task.stem, token)
 
@@ -484,16 +507,18 @@ def _run_local(tasks: list[ClipTask], workers: int, reporter: Reporter, results:
 def _ray_init(address: str, workers: int):
     import ray
 
-    if ray.is_initialized():
-        return ray, False
+    if ray.is_initialized():      # a caller (a notebook, a test) already connected: use its cluster
+        return ray, None
+    # The workers import this package from where this driver has it (same install path on every node).
     env = {"env_vars": {"PYTHONPATH": str(ENGINE_ROOT)}}
     if address:
         ray.init(address=address, runtime_env=env, log_to_driver=False)
-    else:
-        # A small private cluster: as many CPUs as workers, no dashboard, its own temp folder.
-        ray.init(num_cpus=max(1, workers), include_dashboard=False, runtime_env=env, log_to_driver=False,
-                 _temp_dir=tempfile.mkdtemp(prefix="wham_ray_"))
-    return ray, True
+        return ray, ""
+    # A small private cluster: as many CPUs as workers, no dashboard, its own temp folder (removed after).
+    temp_dir = tempfile.mkdtemp(prefix="wham_ray_")
+    ray.init(num_cpus=max(1, workers), include_dashboard=False, runtime_env=env, log_to_driver=False,
+             _temp_dir=temp_dir)
+    return ray, temp_dir
 
 
 def _run_ray(tasks: list[ClipTask], workers: int, address: str, reporter: Reporter, results: dict,
@@ -530,8 +555,10 @@ def _run_ray(tasks: list[ClipTask], workers: int, address: str, reporter: Report
                 _remove_partials(task.out_dir, task.stem)
             raise
     finally:
-        if started:
+        if started is not None:
             ray.shutdown()
+        if started:
+            shutil.rmtree(started, ignore_errors=True)
 
 
 def _one_line(exc: BaseException) -> str:
