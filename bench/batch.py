@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import statistics
 import subprocess
@@ -59,9 +60,11 @@ def cut_clips(folder: Path, n: int, seconds: float) -> list[Path]:
 def run(clips: Path, out: Path, engine: str, workers: int, extra: list[str]) -> dict:
     argv = [sys.executable, "-m", "wham_blender", "batch", str(clips), "-o", str(out), "--engine", engine,
             "--workers", str(workers), *extra]
+    load_before = os.getloadavg()[0]
     started = time.monotonic()
     result = subprocess.run(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     wall = time.monotonic() - started
+    load = (load_before + os.getloadavg()[0]) / 2   # the machine's 1-minute load: others' work competes too
     if result.returncode != 0:
         raise SystemExit(f"error: batch failed ({result.returncode}): {result.stderr.strip().splitlines()[-1:]}")
     summary = json.loads((out / "summary.json").read_text())
@@ -70,7 +73,7 @@ def run(clips: Path, out: Path, engine: str, workers: int, extra: list[str]) -> 
             "batch_seconds": summary["seconds"],
             "clip_seconds": statistics.mean(c["seconds"] for c in clips_done),
             "cpu_seconds": statistics.mean(c.get("cpu_seconds", 0.0) for c in clips_done),
-            "rss_mb": max(c.get("max_rss_mb", 0.0) for c in clips_done)}
+            "rss_mb": max(c.get("max_rss_mb", 0.0) for c in clips_done), "load": load}
 
 
 def main(argv=None) -> int:
@@ -93,11 +96,12 @@ def main(argv=None) -> int:
         shutil.rmtree(root, ignore_errors=True)
     print(f"{args.clips} clips of {args.seconds:g} s ({SAMPLE.name} cuts), engine {args.engine}"
           + (f", batch flags {' '.join(extra)}" if extra else ""))
-    print("| workers | wall s | clips/min | wall s per clip | s per clip (task) | CPU s per clip | peak MiB per clip |")
-    print("|---:|---:|---:|---:|---:|---:|---:|")
+    print(f"| workers | wall s | clips/min | wall s per clip | s per clip (task) | CPU s per clip | peak MiB per clip "
+          f"| load ({os.cpu_count()} cores) |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         print(f"| {r['workers']} | {r['wall']:.1f} | {60 * r['clips'] / r['wall']:.2f} | {r['wall'] / r['clips']:.1f} "
-              f"| {r['clip_seconds']:.1f} | {r['cpu_seconds']:.1f} | {r['rss_mb']:.0f} |")
+              f"| {r['clip_seconds']:.1f} | {r['cpu_seconds']:.1f} | {r['rss_mb']:.0f} | {r['load']:.1f} |")
     alone = min(rows, key=lambda r: r["workers"])
     t1, cpu = alone["clip_seconds"], statistics.mean(r["cpu_seconds"] for r in rows)
     rss_gib = max(r["rss_mb"] for r in rows) / 1024

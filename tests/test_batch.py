@@ -182,8 +182,23 @@ def test_the_key_follows_clip_content_and_output_settings_not_names_or_cache(cli
     assert engine.is_current(task)
 
 
-def test_ctrl_c_on_the_local_engine_stops_cleanly_and_a_rerun_resumes(clips, ray_run, tmp_path):
-    """a_walk's outputs are current (copied from the Ray run); c_walk is interrupted mid-capture."""
+def interrupt_when(argv: list[str], marker: str, sig: int) -> tuple[int, str, str]:
+    """Run a batch, send ``sig`` when a stderr line contains ``marker``; (status, stderr before, after)."""
+    proc = subprocess.Popen(argv, cwd=conftest.REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    seen = []
+    for line in proc.stderr:
+        seen.append(line)
+        if marker in line:
+            proc.send_signal(sig)
+            break
+    rest = proc.stderr.read()
+    return proc.wait(timeout=60), "".join(seen), rest
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_interrupting_the_local_engine_stops_cleanly_and_a_rerun_resumes(clips, ray_run, tmp_path, sig):
+    """a_walk's outputs are current (copied from the Ray run); c_walk is interrupted mid-capture
+    (Ctrl-C, or SIGTERM as the add-on's Cancel and job schedulers send), then the rerun resumes."""
     source, _ = ray_run
     out = tmp_path / "out"
     out.mkdir()
@@ -195,18 +210,10 @@ def test_ctrl_c_on_the_local_engine_stops_cleanly_and_a_rerun_resumes(clips, ray
         (good / f"{stem}.mp4").symlink_to(clips / f"{stem}.mp4")
     argv = [sys.executable, "-m", "wham_blender", "batch", str(good), "-o", str(out), "--workers", "1",
             "--preset", "unity", *CAPTURE]
-    proc = subprocess.Popen(argv, cwd=conftest.REPO, stderr=subprocess.PIPE, text=True)
-    seen = []
-    for line in proc.stderr:     # wait for c_walk's capture to report progress, then press Ctrl-C
-        seen.append(line)
-        if "c_walk: capture" in line:
-            proc.send_signal(signal.SIGINT)
-            break
-    rest = proc.stderr.read()
-    proc.wait(timeout=60)
-    assert "".join(seen).count("a_walk: skipped") == 1
-    assert proc.returncode == 130, rest
-    assert rest.strip().splitlines()[-1] == "error: cancelled"
+    status, before, after = interrupt_when(argv, "c_walk: capture", sig)
+    assert before.count("a_walk: skipped") == 1
+    assert status == 130, after
+    assert after.strip().splitlines()[-1] == "error: cancelled"
     assert statuses(out) == {"a_walk": "skipped", "c_walk": "failed"}
     assert summary(out)["clips"]["c_walk"]["error"] == "cancelled"
     assert not partials(out), partials(out)
@@ -218,6 +225,19 @@ def test_ctrl_c_on_the_local_engine_stops_cleanly_and_a_rerun_resumes(clips, ray
     assert statuses(out) == {"a_walk": "skipped", "c_walk": "done"}
     assert_outputs(out, "c_walk")
     assert result.stdout.startswith("1 done, 1 skipped, 0 failed of 2 clip(s)")
+
+
+def test_cleanup_removes_only_its_own_clips_temporaries(tmp_path):
+    from wham_blender import batch as engine
+
+    names = [".a.12-0123abcd.partial.npz", "..a.12-0123abcd.partial.npz.x1y2.tmp.npz", ".a.99-89abcdef.partial.glb",
+             ".a.b.12-0123abcd.partial.npz", "a.npz", ".a.npz.partial"]
+    for name in names:
+        (tmp_path / name).write_bytes(b"")
+    engine._remove_partials(str(tmp_path), "a", "12-0123abcd")       # one run's own temporaries
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(names[2:])
+    engine._remove_partials(str(tmp_path), "a")                      # any run's, before a clip starts
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(names[3:])
 
 
 def test_connecting_to_an_existing_ray_cluster_by_address(clips, tmp_path):

@@ -22,10 +22,11 @@ No bpy here: the bake runs in its child process. Ray is imported only for ``--en
 from __future__ import annotations
 
 import argparse
-import glob
+import contextlib
 import hashlib
 import json
 import os
+import re
 import secrets
 import shutil
 import signal
@@ -325,13 +326,28 @@ def run_child(argv: list[str], on_line=None, cancel: _Cancel | None = None, cwd=
     return ChildResult(code, error_line or last_line or f"exit status {code}", **cost)
 
 
-def _remove_partials(out_dir: str, stem: str, token: str = "*") -> None:
-    """Remove the temporary files of ``stem`` (its children's own temporaries included)."""
-    for path in glob.glob(os.path.join(glob.escape(out_dir), f"*.{glob.escape(stem)}.{token}.partial*")):
-        try:
-            os.remove(path)
-        except OSError:
-            pass
+def _partial_name(stem: str, token: str, ext: str) -> str:
+    return f".{stem}.{token}.partial.{ext}"
+
+
+def _remove_partials(out_dir: str, stem: str, token: str = "") -> None:
+    """Remove the temporary files of ``stem`` (of one run's ``token``, or of any run), the
+    children's own temporaries (``.<our name>.<random>.tmp.<ext>``) included.
+
+    Exact names, not a glob: clip ``a``'s cleanup must not touch clip ``a.b``'s files.
+    """
+    pattern = re.compile(r"\.{1,2}" + re.escape(stem) + r"\." + (re.escape(token) if token else r"\d+-[0-9a-f]{8}")
+                         + r"\.partial\.")
+    try:
+        names = os.listdir(out_dir)
+    except OSError:
+        return
+    for name in names:
+        if pattern.match(name):
+            try:
+                os.remove(os.path.join(out_dir, name))
+            except OSError:
+                pass
 
 
 def _write_json_atomically(path: Path, data: dict) -> None:
@@ -355,7 +371,7 @@ def run_clip(task: ClipTask, report=None, cancel: _Cancel | None = None) -> Clip
     started = time.monotonic()
     python = task.python or sys.executable
     token = f"{os.getpid()}-{secrets.token_hex(4)}"
-    tmp = {ext: Path(task.out_dir) / f".{task.stem}.{token}.partial.{ext}" for ext in ("npz", *task.formats)}
+    tmp = {ext: Path(task.out_dir) / _partial_name(task.stem, token, ext) for ext in ("npz", *task.formats)}
 
     cost = {"cpu_seconds": 0.0, "max_rss_mb": 0.0}
 
@@ -500,6 +516,10 @@ def _run_local(tasks: list[ClipTask], workers: int, reporter: Reporter, results:
             fut.cancel()
         cancel.terminate_children()
         pool.shutdown(wait=True)
+        for fut, task in futures.items():   # clips that were written before the cancel reached them
+            if fut.done() and not fut.cancelled() and fut.exception() is None and fut.result().status == "done":
+                if task.stem not in results:
+                    on_result(task, fut.result())
         raise
     pool.shutdown(wait=True)
 
@@ -685,7 +705,8 @@ def options_from_args(args, parser: argparse.ArgumentParser) -> BatchOptions:
 def command(args, parser: argparse.ArgumentParser) -> str:
     """``batch`` subcommand body: raises WhamError for bad inputs and when any clip failed."""
     options = options_from_args(args, parser)
-    summary = run_batch(args.clips_dir, options, json_lines=getattr(args, "progress", "none") == "json")
+    with _terminate_as_interrupt():
+        summary = run_batch(args.clips_dir, options, json_lines=getattr(args, "progress", "none") == "json")
     clips = summary["clips"]
     failed = {s: c["error"] for s, c in clips.items() if c["status"] == "failed"}
     counts = {k: sum(c["status"] == k for c in clips.values()) for k in ("done", "skipped", "failed")}
@@ -695,6 +716,24 @@ def command(args, parser: argparse.ArgumentParser) -> str:
         raise BatchFailedError(f"{len(failed)} of {len(clips)} clip(s) failed ("
                                + "; ".join(f"{s}: {e}" for s, e in failed.items()) + f"); see {Path(options.out_dir) / SUMMARY}")
     return line
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt():
+    """SIGTERM (the add-on's Cancel, a job scheduler) stops the batch as Ctrl-C does: children
+    terminated, temporaries removed, summary written. Only in the main thread, where signals land."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 class BatchFailedError(WhamError):
