@@ -106,7 +106,12 @@ def engine_argv(folder, settings: BatchSettings, scene=None) -> tuple[list[str],
         argv += ["--address", settings.address]
     if settings.gyro_dir:
         argv += ["--gyro-dir", settings.gyro_dir]
-    return argv, job_mod.resolve_engine(step.engine)
+    python = job_mod.resolve_engine(step.engine)
+    if python is None and bpy.app.binary_path:
+        # Inside the Blender program (not the bpy module): its Python has no bpy for a child
+        # process, so the bakes run in ``blender -b``.
+        argv += ["--blender", bpy.app.binary_path]
+    return argv, python
 
 
 def _run_engine(argv: list[str], python: str | None) -> int:
@@ -114,7 +119,19 @@ def _run_engine(argv: list[str], python: str | None) -> int:
     if python is None:
         from ..wham_blender import cli
 
-        return cli.main(argv)
+        if not bpy.app.binary_path:
+            return cli.main(argv)
+        # Blender's Python finds the engine's packages through the paths Blender adds at start-up
+        # (extension wheels, user modules); the capture children get the same ones.
+        saved = os.environ.get("PYTHONPATH")
+        os.environ["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p and os.path.isdir(p))
+        try:
+            return cli.main(argv)
+        finally:
+            if saved is None:
+                os.environ.pop("PYTHONPATH", None)
+            else:
+                os.environ["PYTHONPATH"] = saved
     proc = subprocess.Popen([python, "-m", "wham_blender", *argv], cwd=str(EXTENSION_ROOT))
     try:
         return proc.wait()

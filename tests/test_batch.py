@@ -289,6 +289,8 @@ def test_a_child_that_crashes_natively_is_one_failed_clip_with_the_signal(tmp_pa
     (["{clips}", "--formats", "obj"], "unknown output format"),
     (["{clips}", "--gyro", "log.gcsv"], "--gyro-dir"),
     (["{clips}", "--gyro-dir", "{missing}"], "gyro folder not found"),
+    (["{clips}", "--checkpoint", "{missing}"], "WHAM checkpoint not found"),
+    (["{clips}", "--camera", "gyro"], "needs a gyro log"),
 ])
 def test_bad_inputs_give_one_error_line(clips, tmp_path, args, message):
     (tmp_path / "empty").mkdir()
@@ -298,3 +300,16 @@ def test_bad_inputs_give_one_error_line(clips, tmp_path, args, message):
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], result.stderr
     assert not (tmp_path / "out" / "summary.json").exists()
+
+
+def test_the_blender_boot_runs_an_engine_subcommand_from_the_working_folder(tmp_path):
+    """``--blender``: the bakes run as ``blender -b ... --python-expr BOOT -- bake ...``; the same
+    BOOT line, run by this Python (Blender is not on the test machines), finds the engine in the
+    working folder, reads the subcommand after ``--`` and exits with the subcommand's status."""
+    from wham_blender import batch as engine
+
+    assert engine.blender_engine("/opt/blender/blender")[:2] == ["/opt/blender/blender", "-b"]
+    boot = engine.blender_engine("x")[engine.blender_engine("x").index("--python-expr") + 1]
+    missing = tmp_path / "missing.npz"
+    child = engine.run_child([sys.executable, "-I", "-c", boot, "--", "bake", str(missing), "--blend", "x.blend"])
+    assert child.code == 1 and "not found" in child.reason and str(missing) in child.reason

@@ -8,7 +8,7 @@ import pytest
 
 from conftest import REPO
 
-SUBCOMMANDS = ("track", "camera", "solve", "capture", "bake", "check")
+SUBCOMMANDS = ("track", "camera", "solve", "capture", "bake", "batch", "check")
 
 
 def _cli(*args, timeout=120):

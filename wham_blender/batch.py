@@ -75,6 +75,7 @@ class BatchOptions:
     address: str = ""                      # Ray cluster to connect to ("" starts a local one)
     workers: int = 2
     python: str = ""                       # engine Python for the children ("" = this one / the Ray worker's)
+    blender: str = ""                      # Blender binary for the bake children ("" = bpy in ``python``)
 
 
 @dataclass(frozen=True)
@@ -89,6 +90,7 @@ class ClipTask:
     bake_argv: tuple[str, ...]             # after ``python -m wham_blender bake NPZ --blend .. --fbx .. --glb ..``
     formats: tuple[str, ...]
     python: str = ""
+    blender: str = ""
 
     def outputs(self) -> dict[str, Path]:
         out = Path(self.out_dir)
@@ -239,7 +241,7 @@ def make_tasks(clips, options: BatchOptions) -> list[ClipTask]:
             bake += ["--smpl", options.smpl]
         tasks.append(ClipTask(clip=str(clip), stem=clip.stem, out_dir=str(out), key=clip_key(clip, options, gyro),
                               capture_argv=tuple(capture), bake_argv=tuple(bake), formats=tuple(options.formats),
-                              python=options.python))
+                              python=options.python, blender=options.blender))
     stems = [t.stem for t in tasks]
     twins = sorted({s for s in stems if stems.count(s) > 1})
     if twins:
@@ -363,6 +365,18 @@ def _write_json_atomically(path: Path, data: dict) -> None:
             os.remove(tmp)
 
 
+# Runs ``python -m wham_blender ARGS`` inside a background Blender (whose Python has bpy but ignores
+# PYTHONPATH): the engine package is imported from the working folder, the engine root.
+_BLENDER_BOOT = ("import os, runpy, sys; sys.path.insert(0, os.getcwd()); "
+                 "sys.argv = ['wham_blender'] + sys.argv[sys.argv.index('--') + 1:]; "
+                 "runpy.run_module('wham_blender', run_name='__main__')")
+
+
+def blender_engine(blender: str) -> list[str]:
+    """Command prefix that runs an engine subcommand in ``blender -b`` (for a Python without bpy)."""
+    return [blender, "-b", "--factory-startup", "--python-exit-code", "1", "--python-expr", _BLENDER_BOOT, "--"]
+
+
 def run_clip(task: ClipTask, report=None, cancel: _Cancel | None = None) -> ClipOutcome:
     """Capture and bake one clip; never raises for the clip's own failures.
 
@@ -389,8 +403,9 @@ def run_clip(task: ClipTask, report=None, cancel: _Cancel | None = None) -> Clip
         task.key_file.unlink(missing_ok=True)   # outputs being replaced are not current any more
         _remove_partials(task.out_dir, task.stem)
         engine = [python, "-m", "wham_blender"]
+        baker = blender_engine(task.blender) if task.blender else engine
         phases = [("capture", engine + ["capture", task.clip, "-o", str(tmp["npz"]), *task.capture_argv]),
-                  ("bake", engine + ["bake", str(tmp["npz"]), *task.bake_argv,
+                  ("bake", baker + ["bake", str(tmp["npz"]), *task.bake_argv,
                                      *(a for ext in task.formats for a in (f"--{ext}", str(tmp[ext])))])]
         for phase, argv in phases:
             if cancelled():
@@ -665,6 +680,8 @@ def add_batch_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gyro-dir", default="", help="folder with a gyro log per clip, named <stem>.gcsv/.csv/.txt")
     p.add_argument("--python", default="", help="engine Python for the children (default: this one; "
                    "on Ray: each worker's own)")
+    p.add_argument("--blender", default="", help="bake in this Blender binary (blender -b) instead of the "
+                   "engine Python's bpy module")
 
 
 def capture_argv(args, parser: argparse.ArgumentParser) -> list[str]:
@@ -691,15 +708,29 @@ def _batch_only_actions():
     return p._actions
 
 
+def check_capture_options(args) -> None:
+    """Check the capture flags once, before any clip runs: a bad flag (a missing checkpoint, a
+    person choice that cannot parse) is one error line, not the same failure for every clip."""
+    from .cli import _settings
+
+    checked = dict(vars(args))
+    if checked.get("camera") == "gyro" and args.gyro_dir:
+        checked["camera"] = "auto"       # the logs are per clip (--gyro-dir); a clip without one fails alone
+    _settings(argparse.Namespace(**checked))
+
+
 def options_from_args(args, parser: argparse.ArgumentParser) -> BatchOptions:
     forwarded = capture_argv(args, parser)
     if getattr(args, "gyro", ""):
         raise BatchInputError("--gyro names one log; for a batch put one log per clip in --gyro-dir")
+    if getattr(args, "camera", "") == "gyro" and not args.gyro_dir:
+        raise BatchInputError("--camera gyro needs a gyro log per clip: --gyro-dir DIR with <stem>.gcsv/.csv/.txt")
+    check_capture_options(args)
     return BatchOptions(out_dir=args.output, capture_args=tuple(forwarded), preset=args.preset,
                         formats=tuple(f.strip() for f in args.formats.split(",") if f.strip()),
                         root_mode=args.root_mode, no_mesh=args.no_mesh, smpl=getattr(args, "smpl", ""),
                         gyro_dir=args.gyro_dir, engine=args.engine, address=args.address,
-                        workers=args.workers, python=args.python)
+                        workers=args.workers, python=args.python, blender=args.blender)
 
 
 def command(args, parser: argparse.ArgumentParser) -> str:
