@@ -6,7 +6,8 @@ them once per ``--workers`` value into a fresh output folder, and prints
 
 - per run: wall seconds, clips/min, wall seconds per clip, the mean per-clip seconds (one clip's
   capture + bake as the task saw it) and the children's CPU seconds and peak memory per clip
-  (from ``summary.json``, which records them per clip);
+  (from ``summary.json``, which records them per clip), and the machine's 1-minute load average
+  during the run (other users' work competes for the same cores);
 - a projection per node for a cluster: a node of C cores and M GiB runs
   W = min(C, M / peak memory per clip) clips at once, and its throughput is bounded both by
   W / (seconds per clip when running alone) and by C / (CPU seconds per clip). Clips are
