@@ -139,6 +139,16 @@ def test_rerun_skips_current_clips_and_retries_the_failed_one(clips, ray_run):
     assert summary(out)["engine"] == "local"
     assert {p.name: p.stat().st_mtime_ns for p in out.iterdir() if p.name != "summary.json"} == before
     assert "a_walk: skipped (outputs are current)" in result.stderr
+    # --progress json: the add-on's JSON lines (a "batch" stage with done/total, one event per clip).
+    result = batch(clips, "-o", out, "--preset", "unity", "--progress", "json", *CAPTURE, timeout=120)
+    messages = [json.loads(ln) for ln in result.stderr.splitlines() if ln.startswith("{")]
+    events = {m["clip"]: m["status"] for m in messages if m.get("event") == "clip"}
+    assert events == {"a_walk": "skipped", "b_broken": "failed", "c_walk": "skipped"}
+    stages = [m for m in messages if m.get("stage") == "batch"]
+    assert stages[-1]["done"] == stages[-1]["total"] == 3
+    errors = [ln for ln in result.stderr.splitlines() if ln.startswith("error: ")]
+    assert len(errors) == 1 and errors[0].startswith("error: 1 of 3 clip(s) failed (b_broken: ")
+    assert messages[-1]["event"] == "error" and messages[-1]["message"] == errors[0].removeprefix("error: ")
 
 
 def test_the_key_follows_clip_content_and_output_settings_not_names_or_cache(clips, ray_run, tmp_path):
