@@ -24,6 +24,6 @@ echo "setup: installing pinned packages in one resolver run (constraints: script
 # solutions use. Its real runtime dependencies are in requirements.txt.
 echo "setup: installing mediapipe==0.10.21 and anny==0.6.2 (CC0 MakeHuman assets for rendered test footage) without dependencies"
 "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-deps mediapipe==0.10.21 anny==0.6.2 2>&1 | grep -v "is ignored: it is neither" || true
-"$VENV/bin/python" -c "import bpy, torch, cv2, mediapipe, pycolmap, trimesh, numpy; print('setup: bpy', bpy.app.version_string, '| torch', torch.__version__, '| cv2', cv2.__version__, '| mediapipe', mediapipe.__version__, '| pycolmap', pycolmap.__version__, '| numpy', numpy.__version__)"
+"$VENV/bin/python" -c "import bpy, torch, cv2, mediapipe, pycolmap, trimesh, numpy, ray; print('setup: bpy', bpy.app.version_string, '| torch', torch.__version__, '| cv2', cv2.__version__, '| mediapipe', mediapipe.__version__, '| pycolmap', pycolmap.__version__, '| numpy', numpy.__version__, '| ray', ray.__version__)"
 echo "$want" > "$STAMP"
 echo "setup: done"
