@@ -301,6 +301,8 @@ def test_a_child_that_crashes_natively_is_one_failed_clip_with_the_signal(tmp_pa
     (["{clips}", "--gyro-dir", "{missing}"], "gyro folder not found"),
     (["{clips}", "--checkpoint", "{missing}"], "WHAM checkpoint not found"),
     (["{clips}", "--camera", "gyro"], "needs a gyro log"),
+    (["{clips}", "--python", "{missing}"], "engine Python not found"),
+    (["{clips}", "--blender", "{missing}"], "Blender not found"),
 ])
 def test_bad_inputs_give_one_error_line(clips, tmp_path, args, message):
     (tmp_path / "empty").mkdir()
@@ -323,3 +325,19 @@ def test_the_blender_boot_runs_an_engine_subcommand_from_the_working_folder(tmp_
     missing = tmp_path / "missing.npz"
     child = engine.run_child([sys.executable, "-I", "-c", boot, "--", "bake", str(missing), "--blend", "x.blend"])
     assert child.code == 1 and "not found" in child.reason and str(missing) in child.reason
+
+
+def test_a_clip_whose_outputs_cannot_be_written_fails_alone(clips, tmp_path):
+    """A file error in one clip's task (here its key file's name is taken by a folder) is that
+    clip's failure; the next clip still runs."""
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    for stem in ("b_broken", "z_blocked"):
+        (folder / f"{stem}.mp4").symlink_to(clips / "b_broken.mp4")
+    out = tmp_path / "out"
+    (out / "z_blocked.batch.json").mkdir(parents=True)
+    result = batch(folder, "-o", out, "--workers", "1", timeout=120)
+    assert result.returncode == 1
+    clips_out = summary(out)["clips"]
+    assert clips_out["z_blocked"]["status"] == "failed" and clips_out["z_blocked"]["error"].startswith("file error: ")
+    assert clips_out["b_broken"]["status"] == "failed" and "cannot open it as a video" in clips_out["b_broken"]["error"]

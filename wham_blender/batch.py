@@ -231,7 +231,7 @@ def make_tasks(clips, options: BatchOptions) -> list[ClipTask]:
     out = Path(options.out_dir).resolve()
     tasks = []
     for clip in clips:
-        clip = Path(clip).resolve()
+        clip = Path(clip).absolute()   # not resolve(): a symlinked clip keeps its own name (the stem)
         gyro = gyro_for(clip, options.gyro_dir)
         capture = list(options.capture_args) + (["--gyro", gyro] if gyro else [])
         bake = ["--preset", options.preset, "--root-mode", options.root_mode]
@@ -418,9 +418,9 @@ def run_clip(task: ClipTask, report=None, cancel: _Cancel | None = None) -> Clip
                 return failed("cancelled")
             if child.code != 0:
                 return failed(f"{phase}: {child.reason}")
-        missing = [p.name for p in tmp.values() if not p.is_file() or p.stat().st_size == 0]
+        missing = [ext for ext, p in tmp.items() if not p.is_file() or p.stat().st_size == 0]
         if missing:
-            return failed(f"bake wrote no {', '.join(missing)}")
+            return failed(f"no {', '.join(missing)} was written")
         sizes = {}
         for ext, final in task.outputs().items():
             sizes[final.name] = tmp[ext].stat().st_size
@@ -429,6 +429,10 @@ def run_clip(task: ClipTask, report=None, cancel: _Cancel | None = None) -> Clip
         _write_json_atomically(task.key_file, {"key": task.key, "clip": task.clip, "outputs": sizes,
                                                "seconds": seconds, **cost})
         return ClipOutcome("done", "", seconds, **cost)
+    except OSError as exc:     # a Python that cannot start, a full disk: this clip fails, the batch goes on
+        return failed(f"file error: {exc}")
+    except Exception as exc:   # never let one clip's surprise end the others
+        return failed(f"internal error ({type(exc).__name__}: {exc})")
     finally:
         _remove_partials(task.out_dir, task.stem, token)
 
@@ -540,7 +544,11 @@ def _run_local(tasks: list[ClipTask], workers: int, reporter: Reporter, results:
 
 
 def _ray_init(address: str, workers: int):
-    import ray
+    try:
+        import ray
+    except ImportError:
+        raise BatchInputError("--engine ray needs Ray: .venv/bin/python -m pip install -c scripts/constraints.txt "
+                              "ray==2.60.0 (or bash scripts/setup.sh)") from None
 
     if ray.is_initialized():      # a caller (a notebook, a test) already connected: use its cluster
         return ray, None
@@ -556,8 +564,7 @@ def _ray_init(address: str, workers: int):
     return ray, temp_dir
 
 
-def _run_ray(tasks: list[ClipTask], workers: int, address: str, reporter: Reporter, results: dict,
-             on_result) -> None:
+def _run_ray(tasks: list[ClipTask], workers: int, address: str, reporter: Reporter, on_result) -> None:
     ray, started = _ray_init(address, workers)
     from ray.util.queue import Queue
 
@@ -615,6 +622,10 @@ def run_batch(clips_dir, options: BatchOptions, stream=None, json_lines: bool = 
         raise BatchInputError(f"unknown output format(s) {', '.join(unknown) or '(none)'}: use blend, fbx, glb")
     if options.gyro_dir and not Path(options.gyro_dir).is_dir():
         raise BatchInputError(f"gyro folder not found: {options.gyro_dir}")
+    if options.engine == "local":   # on Ray these paths are the nodes' own
+        for what, path in (("engine Python", options.python), ("Blender", options.blender)):
+            if path and not os.access(path, os.X_OK):
+                raise BatchInputError(f"{what} not found (or not executable): {path}")
     clips = find_clips(clips_dir)
     if not clips:
         raise BatchInputError(f"no video clips ({', '.join(VIDEO_SUFFIXES)}) in {clips_dir}")
@@ -653,7 +664,7 @@ def run_batch(clips_dir, options: BatchOptions, stream=None, json_lines: bool = 
     try:
         if todo:
             if options.engine == "ray":
-                _run_ray(todo, options.workers, options.address, reporter, results, on_result)
+                _run_ray(todo, options.workers, options.address, reporter, on_result)
             else:
                 _run_local(todo, options.workers, reporter, results, on_result)
     except KeyboardInterrupt:
