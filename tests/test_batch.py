@@ -341,3 +341,18 @@ def test_a_clip_whose_outputs_cannot_be_written_fails_alone(clips, tmp_path):
     clips_out = summary(out)["clips"]
     assert clips_out["z_blocked"]["status"] == "failed" and clips_out["z_blocked"]["error"].startswith("file error: ")
     assert clips_out["b_broken"]["status"] == "failed" and "cannot open it as a video" in clips_out["b_broken"]["error"]
+
+
+def test_ctrl_c_on_ray_cancels_the_running_task_and_its_child(clips, tmp_path):
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    (folder / "c_walk.mp4").symlink_to(clips / "c_walk.mp4")
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "wham_blender", "batch", str(folder), "-o", str(out), "--engine", "ray",
+            "--workers", "1", *CAPTURE]
+    status, _, after = interrupt_when(argv, "c_walk: capture", signal.SIGINT)
+    assert status == 130, after
+    assert [ln for ln in after.splitlines() if ln.startswith("error: ")] == ["error: cancelled"]
+    assert statuses(out) == {"c_walk": "failed"} and summary(out)["clips"]["c_walk"]["error"] == "cancelled"
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
+    assert not processes_naming(str(out))
