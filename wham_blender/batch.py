@@ -439,14 +439,13 @@ def run_clip(task: ClipTask, report=None, cancel: _Cancel | None = None) -> Clip
 
 def _ray_run_clip(task: ClipTask, queue=None) -> dict:
     """The Ray task: ``run_clip`` on a worker, progress through a Ray queue."""
-    report = None
-    if queue is not None:
-        def report(stem, phase, msg):
-            try:
-                queue.put_nowait((stem, phase, msg))
-            except Exception:   # a full or gone queue must not fail the clip
-                pass
-    return asdict(run_clip(task, _Throttle(report) if report else None))
+    def report(stem, phase, msg):
+        try:
+            queue.put_nowait((stem, phase, msg))
+        except Exception:   # a full or gone queue must not fail the clip
+            pass
+
+    return asdict(run_clip(task, _Throttle(report) if queue is not None else None))
 
 
 # ------------------------------------------------------------------------------- progress
