@@ -86,7 +86,7 @@ def test_variable_frame_rate_is_detected(tmp_path):
 
 def test_missing_file(tmp_path):
     missing = tmp_path / "nope.mp4"
-    with pytest.raises(MissingAssetError, match="not found") as err:
+    with pytest.raises(MissingAssetError, match="not found"):
         probe_video(missing)
     with pytest.raises(MissingAssetError):
         iter_frames(missing)

@@ -1,4 +1,4 @@
-"""Command line: ``python -m wham_blender {track,camera,solve,capture,bake,check} ...``.
+"""Command line: ``python -m wham_blender {track,camera,solve,capture,bake,batch,check} ...``.
 
 The stage commands come from ``pipeline.STAGES`` and their options from the one flag table in
 ``settings.py`` (the add-on builds an engine subprocess's argv from the same table). Every
@@ -98,6 +98,15 @@ def _progress_flag(p: argparse.ArgumentParser) -> None:
     p.add_argument("--progress", choices=("none", "json"), default="none", help="progress output on stderr")
 
 
+def cmd_batch(args) -> str:
+    from . import batch
+
+    try:
+        return batch.command(args)
+    except KeyboardInterrupt:
+        raise CancelledError("cancelled") from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .pipeline import STAGES
 
@@ -136,6 +145,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clip", default="", help="clip for the camera background (default: the one in the results)")
     _progress_flag(p)
     p.set_defaults(func=cmd_bake)
+
+    p = sub.add_parser("batch", help="every clip in a folder → .npz/.blend/.fbx/.glb per clip (local or on Ray)")
+    from .batch import add_batch_options
+
+    add_batch_options(p)
+    settings_mod.add_flags(p, settings_mod.STAGE_NAMES)
+    _progress_flag(p)
+    p.set_defaults(func=cmd_batch)
 
     p = sub.add_parser("check", help="list what the engine finds and what is missing")
     for flag, field in (("--smpl", "smpl_dir"), ("--checkpoint", "checkpoint"), ("--device", "device")):
