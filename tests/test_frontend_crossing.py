@@ -29,6 +29,41 @@ def tracks():
     return track_people(CROSSING_CLIP)
 
 
+# (seed, sigma in grey levels) of the Gaussian noise added to every decoded frame: ±1–2 grey
+# levels is what another CPU's decoder/resampler rounding or a re-encode does to the pixels, and
+# it flipped the old tracker's hard cut-offs (far walker kept 40–50 of 90 frames, or split).
+NOISE = [(0, 1.0), (1, 1.5), (2, 2.0), (3, 1.5)]
+
+
+def noisy_copy(seed: int, sigma: float, folder) -> str:
+    """The crossing clip with Gaussian noise on every frame, written losslessly (FFV1), so the
+    tracker decodes exactly the noisy pixels through the real video path."""
+    import cv2
+
+    from wham_blender.io.video import iter_frames, probe_video
+
+    info = probe_video(CROSSING_CLIP)
+    path = str(folder / f"cross_noise_{seed}_{sigma}.mkv")
+    writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"FFV1"), info.fps,
+                             (info.width, info.height))
+    assert writer.isOpened(), "OpenCV's FFmpeg cannot write FFV1"
+    rng = np.random.default_rng(seed)
+    for _, rgb in iter_frames(CROSSING_CLIP):
+        noisy = np.clip(rgb + rng.normal(0.0, sigma, rgb.shape), 0, 255).round().astype(np.uint8)
+        writer.write(cv2.cvtColor(noisy, cv2.COLOR_RGB2BGR))
+    writer.release()
+    return path
+
+
+@pytest.fixture(scope="module", params=[None, *NOISE],
+                ids=["clean", *(f"seed{s}-sigma{g}" for s, g in NOISE)])
+def tracks_under_noise(request, tracks, tmp_path_factory):
+    if request.param is None:
+        return tracks
+    seed, sigma = request.param
+    return track_people(noisy_copy(seed, sigma, tmp_path_factory.mktemp("noise")))
+
+
 def _truth_person(track, truth) -> np.ndarray:
     """Per track frame, the truth person whose box centre is nearest the keypoints' centre
     (−1 where neither is in view)."""
@@ -68,7 +103,11 @@ def test_ids_stay_with_their_person_through_the_crossing(tracks, truth):
         assert all(min(abs(int(f) - o) for o in occluded) <= 6 for f in wrong)
 
 
-def test_each_person_is_tracked_most_of_the_time(tracks, truth):
+def test_each_person_is_tracked_most_of_the_time(tracks_under_noise, truth):
+    # Measured (this repo's tracker, 2-core x86 CI): near walker 90/90 and far walker 70–74/90
+    # on the clean clip and on seeds 0–5 of 1.5-grey-level noise; the bounds keep a margin.
+    tracks = tracks_under_noise
+    assert len(tracks.tracks) == 2
     by_person = {int(np.bincount(_truth_person(t, truth) + 1).argmax()) - 1: t
                  for t in tracks.tracks.values()}
     assert len(by_person[0]) >= 0.9 * 90  # the near walker is never fully hidden

@@ -281,12 +281,15 @@ class FrameDetector:
     def __exit__(self, *exc):
         self.close()
 
-    def detect(self, rgb: np.ndarray, track_boxes=None) -> list[PoseEstimate]:
+    def detect(self, rgb: np.ndarray, track_boxes=None, lost_boxes=None) -> list[PoseEstimate]:
         """Pose estimates of the distinct people in one frame.
 
         Args:
             rgb: the upright frame, (H, W, 3) uint8.
             track_boxes: ``{track id: (4,) xyxy predicted box}`` of the live tracks (or None).
+            lost_boxes: ``{track id: (4,) xyxy predicted box}`` of tracks lost for too long to
+                keep a follower: each gets a still-mode look around its prediction in every
+                frame (a local search), after the followed tracks.
         Returns:
             one ``PoseEstimate`` per person; ``source`` is the id of the track whose follower
             found it, or −1 for the search.
@@ -295,6 +298,7 @@ class FrameDetector:
         for tid in [t for t in self._followers if t not in track_boxes]:
             self._followers.pop(tid).model.close()  # the track ended
         people = self._follow(rgb, track_boxes)
+        self._look_for_lost(rgb, dict(lost_boxes or {}), people)
         if self._count % max(1, self.settings.search_interval) == 0:
             self._search(rgb, people)
         self._count += 1
@@ -333,9 +337,10 @@ class FrameDetector:
         for tid in order:
             follower = self._followers.get(tid)
             box = np.asarray(track_boxes[tid], np.float32)
-            if follower is None or not _is_usable_box(box, rgb.shape):
+            if not _is_usable_box(box, rgb.shape):
                 continue
-            estimate = follower.model.estimate(rgb, follower.window(box), paint=found)
+            estimate = None if follower is None else \
+                follower.model.estimate(rgb, follower.window(box), paint=found)
             if estimate is not None and estimate.score >= self.settings.min_score:
                 estimate.source = tid
             else:
@@ -347,6 +352,15 @@ class FrameDetector:
                 continue  # it landed on someone already found
             found.append(estimate)
         return found
+
+    def _look_for_lost(self, rgb: np.ndarray, lost_boxes: dict, people: list) -> None:
+        """Local search: one still-mode look around each lost track's predicted box (largest
+        first), keeping only people not found yet."""
+        order = sorted(lost_boxes, key=lambda t: -float(lost_boxes[t][3] - lost_boxes[t][1]))
+        for tid in order:
+            box = np.asarray(lost_boxes[tid], np.float32)
+            if _is_usable_box(box, rgb.shape):
+                self._add_new(people, self._look_again(rgb, box, people))
 
     def _look_again(self, rgb: np.ndarray, box: np.ndarray, found) -> PoseEstimate | None:
         """A follower lost its person: one still-mode look through a wide window around the

@@ -53,9 +53,22 @@ class TrackingSettings:
         lost_seconds: how long a lost track waits to be found again (ByteTrack: 30 frames at 30 fps).
         min_track_frames: WHAM drops tracks with fewer valid frames than this.
         relink_seconds: longest gap across which an ended and a new tracklet may be relinked.
-        relink_distance: largest Bhattacharyya distance of their torso colour histograms.
+        relink_distance: largest Bhattacharyya distance of their torso colour histograms; the
+            pairs are chosen by one global min-cost assignment (colour distance, with size and
+            gap as tie-breakers), not greedily, so no hard cut-off decides between close pairs.
         relink_size_ratio: largest ratio of their mean box sizes.
-        follow_lost_seconds: how long a lost track's follower keeps looking for its person.
+        follow_lost_seconds: how long a lost track's follower keeps looking for its person
+            (after that, and for tracks without a follower, a still-mode look around the
+            predicted box is made every frame until the track is dropped after ``lost_seconds``).
+        new_track_grace: a just-born track may miss this many frames before it is deleted
+            (ByteTrack deletes it at its first miss, which splits people whose pose flickers).
+        match_distance: size-normalised gate of the association: a detection may also match a
+            track whose box it barely overlaps when their centres are closer than this many
+            box heights (the geometric mean of both) and their heights agree within
+            ``match_size_ratio``. The gate widens by ``lost_distance_per_second`` for every
+            second a track has been lost (its prediction drifts).
+        relink_min_frames: tracklets shorter than this take no part in relinking (a flicker
+            fragment must not take a long track's successor).
         detection: how people are found in each frame.
     """
 
@@ -71,9 +84,14 @@ class TrackingSettings:
     lost_seconds: float = 1.0
     min_track_frames: int = 30
     relink_seconds: float = 10.0
-    relink_distance: float = 0.35
+    relink_distance: float = 0.5
     relink_size_ratio: float = 1.5
     follow_lost_seconds: float = 0.5
+    new_track_grace: int = 2
+    match_distance: float = 0.35
+    match_size_ratio: float = 1.4
+    lost_distance_per_second: float = 0.5
+    relink_min_frames: int = 5
     detection: DetectionSettings = field(default_factory=DetectionSettings)
 
     def __post_init__(self):
@@ -358,6 +376,7 @@ class ByteTracker:
     def __init__(self, settings: TrackingSettings, fps: float):
         self.settings = settings
         self.max_lost = max(1, int(round(settings.lost_seconds * fps)))
+        self.fps = float(fps)
         self.tracklets: list[_Tracklet] = []
         self._next_id = 0
         self._frame = -1
@@ -406,23 +425,39 @@ class ByteTracker:
                 tracklet.confirmed = True
         # Step 4: new tracks from the remaining confident detections.
         born = [self._start(boxes[d], d, ids) for d in left_high if scores[d] >= s.new_track_score]
-        dead = set(map(id, unmatched_pending)) | {
+        # A just-born track survives a few misses (a grace period), a lost one ``max_lost``.
+        dead = {id(t) for t in unmatched_pending
+                if self._frame - t.last_frame > max(0, int(s.new_track_grace))} | {
             id(t) for t in self.tracklets if t.lost and self._frame - t.last_frame > self.max_lost}
         self.tracklets = [t for t in self.tracklets if id(t) not in dead] + born
         return ids
 
     def _associate(self, tracklets, boxes, candidates, min_iou, ids):
-        """Hungarian matching on 1 − IoU; return the unmatched tracklets and detections."""
+        """Hungarian matching on a size-normalised cost; return the unmatched tracklets and
+        detections.
+
+        A pair is allowed when the boxes overlap by ``min_iou`` or more, or when their centres
+        lie within the size-normalised gate (:meth:`_gate`) and their heights agree; its cost
+        is ``1 − IoU`` plus the centre distance in box heights, so near-misses compete on
+        equal terms instead of flipping at one IoU cut-off.
+        """
         from scipy.optimize import linear_sum_assignment
 
         candidates = np.asarray(candidates, np.int64)
         if not tracklets or not len(candidates):
             return list(tracklets), candidates
-        iou = box_iou(np.stack([t.box for t in tracklets]), boxes[candidates])
-        rows, cols = linear_sum_assignment(1.0 - iou)
+        track_boxes = np.stack([t.box for t in tracklets])
+        det_boxes = boxes[candidates]
+        iou = box_iou(track_boxes, det_boxes)
+        distance, size_ok = _normalised_distance(track_boxes, det_boxes,
+                                                 self.settings.match_size_ratio)
+        gate = np.array([self._gate(t) for t in tracklets])[:, None]
+        allowed = (iou >= min_iou) | ((distance <= gate) & size_ok)
+        cost = np.where(allowed, 1.0 - iou + distance, 1e6)
+        rows, cols = linear_sum_assignment(cost)
         matched_t, matched_d = set(), set()
         for r, c in zip(rows, cols):
-            if iou[r, c] >= min_iou:
+            if allowed[r, c]:
                 tracklet, det = tracklets[r], int(candidates[c])
                 tracklet.kalman.update(boxes[det])
                 tracklet.last_frame, tracklet.lost = self._frame, False
@@ -433,12 +468,33 @@ class ByteTracker:
         left_d = np.array([d for j, d in enumerate(candidates) if j not in matched_d], np.int64)
         return left_t, left_d
 
+    def _gate(self, tracklet) -> float:
+        """Largest centre distance (in box heights) a detection may have from the track."""
+        s = self.settings
+        lost_seconds = max(0, self._frame - tracklet.last_frame - 1) / self.fps
+        return s.match_distance + s.lost_distance_per_second * min(lost_seconds, s.lost_seconds)
+
     def _start(self, box, det, ids) -> _Tracklet:
         tracklet = _Tracklet(self._next_id, _KalmanBox(box), self._frame,
                              confirmed=self._frame == 0)
         ids[det] = tracklet.track_id
         self._next_id += 1
         return tracklet
+
+
+def _normalised_distance(a: np.ndarray, b: np.ndarray, size_ratio: float):
+    """Centre distance of xyxy boxes (N, 4) × (M, 4) in units of the geometric mean of their
+    heights, and whether their heights agree within ``size_ratio``: ((N, M), (N, M) bool)."""
+    a = np.asarray(a, np.float64).reshape(-1, 4)
+    b = np.asarray(b, np.float64).reshape(-1, 4)
+    ha = np.maximum(a[:, 3] - a[:, 1], 1e-3)[:, None]
+    hb = np.maximum(b[:, 3] - b[:, 1], 1e-3)[None, :]
+    ca = (a[:, None, :2] + a[:, None, 2:]) / 2
+    cb = (b[None, :, :2] + b[None, :, 2:]) / 2
+    scale = np.sqrt(ha * hb)
+    distance = np.linalg.norm(ca - cb, axis=2) / scale
+    ratio = np.maximum(ha, hb) / np.minimum(ha, hb)
+    return distance, ratio <= float(size_ratio)
 
 
 # --------------------------------------------------------------------------------------------
@@ -468,7 +524,8 @@ def _run_tracking(info: VideoInfo, settings: TrackingSettings, sink, detector) -
                                                         settings.stride)):
             tracker.predict()
             follow = tracker.predicted_boxes(int(round(settings.follow_lost_seconds * fps)))
-            people = finder.detect(rgb, follow)
+            lost = {t: b for t, b in tracker.predicted_boxes().items() if t not in follow}
+            people = finder.detect(rgb, follow, lost)
             ids = tracker.update(np.array([p.box for p in people]).reshape(-1, 4),
                                  np.array([p.score for p in people], np.float32))
             finder.adopt(rgb, people, ids)
@@ -525,32 +582,44 @@ def _torso_histogram(rgb: np.ndarray, keypoints: np.ndarray) -> np.ndarray | Non
 def _relink(collected: dict[int, _Collected], settings: TrackingSettings, fps: float):
     """Join tracklets that end and later restart with the same look (exits and re-entries).
 
-    Greedy in order of colour distance; a tracklet is joined at most once at each end.
+    One global min-cost assignment (``scipy.optimize.linear_sum_assignment``) of tracklet ends
+    to tracklet starts: the cost of a pair is the Bhattacharyya distance of their torso colour
+    histograms, plus small size and gap terms that only break near-ties; pairs beyond
+    ``relink_distance``, ``relink_size_ratio`` or ``relink_seconds``, or overlapping in time,
+    are not allowed. Tracklets shorter than ``relink_min_frames`` take no part, so a flicker
+    fragment in a gap cannot take a long track's successor. Each tracklet is joined at most once
+    at each end, and chains never loop (every allowed pair goes forward in time).
     Returns a list of ``_Collected`` (joined ones concatenated in time).
     """
     import cv2
+    from scipy.optimize import linear_sum_assignment
 
     items = [c for c in collected.values() if c.frames]
     max_gap = settings.relink_seconds * fps * settings.stride
-    pairs = []
+    usable = [len(c.frames) >= max(1, int(settings.relink_min_frames)) and c.colour is not None
+              for c in items]
+    sizes = [_mean_size(c) if ok else 1.0 for c, ok in zip(items, usable)]
+    n = len(items)
+    blocked = 1e6
+    cost = np.full((n, n), blocked)
     for i, a in enumerate(items):
         for j, b in enumerate(items):
             gap = b.frames[0] - a.frames[-1]
-            if i == j or gap <= 0 or gap > max_gap or a.colour is None or b.colour is None:
+            if i == j or not (usable[i] and usable[j]) or gap <= 0 or gap > max_gap:
                 continue
-            size_a, size_b = _mean_size(a), _mean_size(b)
-            if max(size_a, size_b) > settings.relink_size_ratio * min(size_a, size_b):
+            ratio = max(sizes[i], sizes[j]) / max(min(sizes[i], sizes[j]), 1e-6)
+            if ratio > settings.relink_size_ratio:
                 continue
             dist = cv2.compareHist(a.colour, b.colour, cv2.HISTCMP_BHATTACHARYYA)
             if dist <= settings.relink_distance:
-                pairs.append((dist, i, j))
-    successor, has_predecessor = {}, set()
-    for _, i, j in sorted(pairs):
-        if i not in successor and j not in has_predecessor and not _would_loop(successor, i, j):
-            successor[i] = j
-            has_predecessor.add(j)
+                cost[i, j] = dist + 0.05 * np.log(ratio) + 0.01 * gap / max(max_gap, 1.0)
+    successor = {}
+    if n:
+        rows, cols = linear_sum_assignment(cost)
+        successor = {int(i): int(j) for i, j in zip(rows, cols) if cost[i, j] < blocked}
+    has_predecessor = set(successor.values())
     chains = []
-    for i in range(len(items)):
+    for i in range(n):
         if i in has_predecessor:
             continue
         chain = [items[i]]
@@ -559,14 +628,6 @@ def _relink(collected: dict[int, _Collected], settings: TrackingSettings, fps: f
             chain.append(items[i])
         chains.append(_concat_collected(chain))
     return chains
-
-
-def _would_loop(successor: dict, i: int, j: int) -> bool:
-    while j in successor:
-        j = successor[j]
-        if j == i:
-            return True
-    return False
 
 
 def _mean_size(c: _Collected) -> float:
