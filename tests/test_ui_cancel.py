@@ -23,8 +23,9 @@ def prefs(tmp_path):
     return support.fresh_scene(tmp_path / "cache")
 
 
-def _cancel_when(condition, delay: float = 0.0, timeout: float = 120.0) -> dict:
-    """Start a thread that cancels the active job once ``condition(job)`` holds; records when."""
+def _cancel_when(condition, timeout: float = 120.0) -> dict:
+    """Start a thread that cancels the active job once ``condition(job)`` holds (an event the
+    job reports, never a fixed delay); records when."""
     record = {}
 
     def run():
@@ -32,7 +33,6 @@ def _cancel_when(condition, delay: float = 0.0, timeout: float = 120.0) -> dict:
         while time.monotonic() < deadline:
             job = jobs.active_job()
             if job is not None and condition(job):
-                time.sleep(delay)
                 record["at"] = time.monotonic()
                 record["cancelled"] = jobs.cancel_active()
                 return
@@ -48,7 +48,8 @@ def test_cancel_during_tracking_returns_within_a_second_and_keeps_nothing(tmp_pa
     clip = support.write_clip(tmp_path / "long.mp4", n_frames=240)
     bpy.ops.wham.import_clip(filepath=str(clip))
     before = support.scene_state(), support.props_state(props)
-    record = _cancel_when(lambda job: job.progress.stage == "track" or job.progress.done > 0, delay=0.3)
+    # cancel once the tracking stage has reported its second frame: mid-stage on any CPU
+    record = _cancel_when(lambda job: job.progress.stage == "track people" and job.progress.done >= 2)
     result = bpy.ops.wham.track()
     returned = time.monotonic()
     record["thread"].join(5)
@@ -111,15 +112,17 @@ class ModalDriver:
     def report(self, level, message):
         self.reports.append((set(level), message))
 
-    def run(self, context, escape_after: float | None = None, timeout: float = 120.0):
-        """Tick the timer every 0.1 s (pressing Esc once after ``escape_after`` s); return the result and status log."""
+    def run(self, context, escape_when=None, timeout: float = 120.0):
+        """Tick the timer every 0.1 s (Blender's timer period; pressing Esc once, at the first tick
+        where ``escape_when(props)`` holds — an event the job reported, never a fixed delay);
+        return the result, the status log and when Esc was pressed."""
         from types import SimpleNamespace
 
         self._start(context)
         self._timer = context.window_manager.event_timer_add(0.1, window=context.window)
         started, seen, escaped = time.monotonic(), [], None
         while time.monotonic() - started < timeout:
-            if escape_after is not None and escaped is None and time.monotonic() - started > escape_after:
+            if escape_when is not None and escaped is None and escape_when(context.scene.wham_capture):
                 escaped = time.monotonic()
                 assert self.modal(context, SimpleNamespace(type='ESC', value='PRESS')) == {'RUNNING_MODAL'}
             assert self.modal(context, SimpleNamespace(type='MOUSEMOVE', value='NOTHING')) == {'PASS_THROUGH'}
@@ -150,7 +153,12 @@ def test_escape_in_the_modal_loop_cancels_within_a_second(tmp_path):
     props = bpy.context.scene.wham_capture
     before = support.scene_state(), support.props_state(props)
     driver = ModalDriver(bpy.types.WHAM_OT_track)
-    result, seen, escaped = driver.run(bpy.context, escape_after=2.0)
+    # Esc once the job has reported tracking progress, so the press lands mid-stage on a fast
+    # CPU as on a slow one (a fixed 2.0 s came after the end of the 2.4 s job on faster CPUs)
+    result, seen, escaped = driver.run(
+        bpy.context, escape_when=lambda props: props.job_running and props.job_stage == "track people"
+        and props.job_progress > 0)
+    assert escaped is not None, "the job never reported tracking progress"
     assert result == {'CANCELLED'} and time.monotonic() - escaped < 1.0 + 0.2
     assert driver.reports[-1][0] == {'WARNING'} and "cancelled" in driver.reports[-1][1]
     assert (support.scene_state(), support.props_state(props)) == before
@@ -168,7 +176,7 @@ def test_modal_preview_renders_frame_by_frame_and_esc_stops_it(tmp_path, escape)
     out = tmp_path / "preview"
     driver = ModalDriver(bpy.types.WHAM_OT_render_preview, directory=str(out), resolution_percent=25,
                          frame_step=1, max_frames=0, write_png=True, write_mp4=False)
-    result, seen, _ = driver.run(bpy.context, escape_after=0.0 if escape else None)
+    result, seen, _ = driver.run(bpy.context, escape_when=(lambda props: True) if escape else None)
     assert support.scene_state() == state and jobs.active_job() is None
     if escape:
         assert result == {'CANCELLED'} and not out.exists()

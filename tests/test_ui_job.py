@@ -16,6 +16,14 @@ from wham_capture.wham_blender.errors import CancelledError, InputError, Missing
 from wham_capture.wham_blender.pipeline import CaptureSettings  # noqa: E402
 
 
+def _wait_for(condition, timeout: float = 30.0) -> None:
+    """Wait until ``condition()`` holds (an event the job reports), polling; fail on timeout."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "the job never reported the awaited event"
+        time.sleep(0.005)
+
+
 def _counting(n, delay=0.02):
     def work(progress):
         for i in range(n):
@@ -49,7 +57,7 @@ def test_thread_job_error_is_one_line_and_reraised():
 def test_cancel_stops_a_thread_job_within_a_second():
     job = jobs.begin(jobs.ThreadJob("Slow", _counting(1000, delay=0.05)))
     try:
-        time.sleep(0.3)
+        _wait_for(lambda: job.poll().stage == "count")    # the work has started
         with pytest.raises(jobs.JobBusyError, match="still running"):
             jobs.begin(jobs.ThreadJob("Other", _counting(1)))
         started = time.monotonic()
@@ -73,7 +81,7 @@ def test_a_worker_that_ignores_the_cancel_is_abandoned_after_a_second():
         return "late"
     job = jobs.begin(jobs.ThreadJob("Solve", stubborn))
     try:
-        time.sleep(0.1)
+        _wait_for(lambda: job.poll().stage == "solve")    # the worker is inside its long call
         started = time.monotonic()
         job.cancel()
         status = job.wait(timeout=5)
