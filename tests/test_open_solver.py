@@ -65,7 +65,7 @@ def test_held_out_walk_gives_plausible_motion(walk):
 
 @needs_weights
 @pytest.mark.xfail(reason="the shipped weights have not learned the root velocity yet: the walk covers "
-                          "0.6 m of 3.4 m (README, open WHAM, known limitations)", strict=False)
+                          "0.6 m of 3.4 m (README, open WHAM, known limitations)", strict=True)
 def test_held_out_walk_travels(walk):
     person = solve_track_open(walk["track"], walk["cam_R_true"], walk["K"], 30.0, width=1920, height=1080)
     true_path = np.linalg.norm(walk["world_pelvis"][-1] - walk["world_pelvis"][0])

@@ -12,7 +12,7 @@ def test_missing_weights_name_the_file(tmp_path):
         YoloPersonDetector(YoloSettings(weights=str(tmp_path / "yolov8x.pt")))
 
 
-@pytest.mark.skipif(yolo_available(), reason="ultralytics is installed here")
+@pytest.mark.skipif(yolo_available(), reason="licensed weights: ultralytics (AGPL) is installed here; this checks the message given without it")
 def test_missing_package_gives_the_fix(tmp_path):
     weights = tmp_path / "yolov8x.pt"
     weights.write_bytes(b"user weights")
