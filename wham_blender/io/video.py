@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import warnings
 from dataclasses import dataclass, field
 from typing import Iterator
 
@@ -26,6 +27,17 @@ from ..errors import InputError, MissingAssetError
 # A clip counts as variable frame rate when frame intervals spread more than this fraction of
 # the median interval (robust percentiles, so one dropped frame does not flip the verdict).
 VFR_TOLERANCE = 0.10
+
+# Frame sizes the engine accepts (upright or stored, either way round): the detectors, the
+# optical flow and OpenCV's HOG assume windows of tens of pixels, and a clip outside these bounds
+# used to crash native code (a 200×64 clip segfaulted HOG, 1×1 and 2×2 corrupted the heap).
+MIN_FRAME_SIDE = 32
+MAX_FRAME_SIDE = 8192
+MAX_ASPECT = 8.0
+
+
+class VideoWarning(UserWarning):
+    """The clip is usable, but not all of it (e.g. truncated: fewer frames than its header)."""
 
 
 class VideoError(InputError):
@@ -94,18 +106,34 @@ def probe_video(path) -> VideoInfo:
         if not ok or first is None:
             raise VideoError(f"{path}: the clip contains no decodable video frames")
         height, width = first.shape[:2]
+        check_frame_size(width, height, path)
         n_frames = int(cap.get(_cv2().CAP_PROP_FRAME_COUNT) or 0)
         if not codec:
             codec = _fourcc_name(cap.get(_cv2().CAP_PROP_FOURCC))
     finally:
         cap.release()
     if packet_times is not None and len(packet_times):
+        if n_frames > len(packet_times) + 1:
+            warnings.warn(VideoWarning(
+                f"{path}: the clip is truncated or damaged: its header says {n_frames} frames, "
+                f"only {len(packet_times)} are usable; using those {len(packet_times)}"),
+                stacklevel=2)
         n_frames = len(packet_times)
     if n_frames <= 0:
         raise VideoError(f"{path}: the clip reports no video frames")
     timestamps, vfr, fps = _timing(packet_times, n_frames, fps, path)
     return VideoInfo(path=path, fps=fps, n_frames=n_frames, width=int(width), height=int(height),
                      rotation=rotation, timestamps=timestamps, variable_frame_rate=vfr, codec=codec)
+
+
+def check_frame_size(width: int, height: int, path: str = "the clip") -> None:
+    """Raise VideoError when a frame size is outside the bounds native code can take."""
+    width, height = int(width), int(height)
+    short, long = sorted((width, height))
+    if short < MIN_FRAME_SIDE or long > MAX_FRAME_SIDE or long > MAX_ASPECT * short:
+        raise VideoError(f"{path}: frame size {width}×{height} is outside the supported bounds "
+                         f"(each side {MIN_FRAME_SIDE}–{MAX_FRAME_SIDE} px, aspect ratio at most "
+                         f"{MAX_ASPECT:g}:1)")
 
 
 def iter_frames(path, start: int = 0, stop: int | None = None,
@@ -129,18 +157,30 @@ def _frames_of(cap, start: int, stop: int | None, stride: int) -> Iterator[tuple
     """Generator body of :func:`iter_frames`; releases the capture when done or closed."""
     cv2 = _cv2()
     index = 0
+    header_frames = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+    expected = header_frames if stop is None else min(stop, header_frames or stop)
     try:
         while stop is None or index < stop:
             if index >= start and (index - start) % stride == 0:
                 ok, bgr = cap.read()
                 if not ok or bgr is None:
+                    _warn_early_end(index, expected)
                     return
                 yield index, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
             elif not cap.grab():
+                _warn_early_end(index, expected)
                 return
             index += 1
     finally:
         cap.release()
+
+
+def _warn_early_end(index: int, stop: int | None) -> None:
+    """Warn when decoding ends before the frame count the clip's header promised."""
+    if stop and index < stop:
+        warnings.warn(VideoWarning(f"decoding stopped at frame {index} of {stop} (the clip is "
+                                   f"truncated or damaged); using the {index} usable frames"),
+                      stacklevel=3)
 
 
 def _check_range(start, stop, stride) -> tuple[int, int | None, int]:

@@ -26,6 +26,13 @@ from .keypoints import MIN_CONFIDENT_JOINTS, coco_from_blazepose
 NUM_LANDMARKS = 33
 # Height of a person inside HOG's 64×128 detection window (Dalal & Triggs' training crops).
 HOG_PERSON_PIXELS = 96.0
+# OpenCV's default people detector window (w, h) and the padding used: an image smaller than
+# window + padding must never reach detectMultiScale (it corrupts the heap or segfaults).
+HOG_WINDOW = (64, 128)
+HOG_PADDING = (8, 8)
+# BlazePose is never given an image with a side shorter than this (nobody fits; MediaPipe's
+# native resampling is not meant for it).
+MIN_POSE_SIDE = 16
 # Painting a found person out of the frame: outline stroke as a fraction of their height, colour.
 PAINT_MARGIN = 0.12
 PAINT_GREY = (114, 114, 114)
@@ -149,8 +156,12 @@ class HogPersonDetector:
         scale = min(1.0, HOG_PERSON_PIXELS / max(1.0, self.min_height * height))
         small = cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) \
             if scale < 1.0 else rgb
-        rects, weights = self._hog.detectMultiScale(small, hitThreshold=self.threshold,
-                                                    winStride=(8, 8), padding=(8, 8), scale=1.08)
+        if small.shape[1] < HOG_WINDOW[0] or small.shape[0] < HOG_WINDOW[1]:
+            # no person fits HOG's window; the native detector must not see such an image
+            return np.zeros((0, 4), np.float32), np.zeros(0, np.float32)
+        rects, weights = self._hog.detectMultiScale(np.ascontiguousarray(small),
+                                                    hitThreshold=self.threshold, winStride=(8, 8),
+                                                    padding=HOG_PADDING, scale=1.08)
         if len(rects) == 0:
             return np.zeros((0, 4), np.float32), np.zeros(0, np.float32)
         rects = np.asarray(rects, np.float32).reshape(-1, 4)
@@ -199,6 +210,8 @@ class BlazePose:
             image, origin = _crop(rgb, region)
             image = paint_out(image, paint, origin)
         size = np.array([image.shape[1], image.shape[0]], np.float64)
+        if min(image.shape[:2]) < MIN_POSE_SIDE or image.ndim != 3 or image.shape[2] != 3:
+            return None  # nobody fits; never hand MediaPipe a degenerate image
         result = self._pose.process(np.ascontiguousarray(image))
         if result.pose_landmarks is None:
             return None
