@@ -13,6 +13,7 @@ import json
 import sys
 from pathlib import Path
 
+from . import preflight
 from . import progress as progress_mod
 from .errors import CancelledError, WhamError
 
@@ -152,9 +153,7 @@ def load_extension_package(name: str = "wham_capture"):
 
 
 def cmd_bake(args) -> str:
-    from .io.results import load
-
-    load(args.results)  # validate the file before starting Blender-side work
+    # the results file (.npz, or a foreign .pkl/.pt) was validated by preflight.check
     if not (args.blend or args.fbx or args.glb):
         raise WhamError("nothing to write: give --blend, --fbx and/or --glb")
     if importlib.util.find_spec("bpy") is None:
@@ -229,7 +228,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    preflight.install_warnings()
     try:
+        preflight.check(args)  # options, paths, outputs, file contents: before any work
         message = args.func(args)
     except CancelledError:
         print("error: cancelled", file=sys.stderr)
@@ -238,6 +239,10 @@ def main(argv=None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         if getattr(args, "progress", "none") == "json":
             print(json.dumps({"event": "error", "message": str(exc)}), file=sys.stderr)
+        return 1
+    except Exception as exc:  # a bug, not a user's mistake: still one line, never a traceback
+        print(f"error: internal error ({type(exc).__name__}: {' '.join(str(exc).split())[:300]}); "
+              "please report it", file=sys.stderr)
         return 1
     print(message)
     return 0

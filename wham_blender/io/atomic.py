@@ -53,3 +53,31 @@ def write_npz(path: str | os.PathLike, arrays: dict, compressed: bool = False) -
     with atomic_path(path, suffix=".npz") as tmp:
         (np.savez_compressed if compressed else np.savez)(tmp, **arrays)
     return Path(path)
+
+
+class CacheWarning(UserWarning):
+    """A cache entry was damaged (a kill or a full disk mid-write before writes were atomic, or a
+    damaged disk) and is rebuilt."""
+
+
+def read_cache(path: str | os.PathLike | None, loader):
+    """``loader(path)`` for an existing cache entry, or None when there is none.
+
+    A damaged entry (truncated zip, ``BadZipFile``, a missing or unreadable array, any error of
+    the loader) is removed with a one-line :class:`CacheWarning`, and None is returned so the
+    caller rebuilds it; a damaged cache never stops a run.
+    """
+    import warnings
+    import zipfile
+
+    if path is None or not os.path.exists(path):
+        return None
+    try:
+        return loader(path)
+    except (zipfile.BadZipFile, OSError, ValueError, KeyError, EOFError, TypeError) as exc:
+        first = " ".join(str(exc).split())[:200] or type(exc).__name__
+        warnings.warn(CacheWarning(f"cache entry {path} is damaged ({first}); rebuilding it"),
+                      stacklevel=2)
+        with contextlib.suppress(OSError):
+            os.remove(path)
+        return None

@@ -22,6 +22,7 @@ import numpy as np
 
 from .. import progress as progress_mod
 from ..errors import MissingAssetError
+from ..io.atomic import read_cache
 from .keypoints import is_valid_detection
 from .tracking import Track, Tracks
 from ..io.atomic import write_npz
@@ -151,8 +152,9 @@ def extract_features(video_path, tracks: Tracks, models: OfficialModels, progres
                      cache_dir=None) -> dict[int, TrackFeatures]:
     """HMR2.0 features (and mirrored features) of every track frame, plus first-frame SMPL."""
     cache = _features_cache_file(cache_dir, video_path, tracks, models)
-    if cache and os.path.exists(cache):
-        return _load_features(cache, tracks)
+    cached = read_cache(cache or None, lambda path: _load_features(path, tracks))
+    if cached is not None:
+        return cached
     import torch
 
     from .hmr2 import build_hmr2, crop_person, normalize_crop

@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import zipfile
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,7 +31,7 @@ from .. import progress as progress_mod
 from .detection import DetectionSettings, FrameDetector, box_iou
 from ..errors import InputError, ResultsFormatError
 from .keypoints import is_valid_detection, track_boxes
-from ..io.atomic import write_npz
+from ..io.atomic import read_cache, write_npz
 from ..io.video import VideoInfo, file_sha256, iter_frames, probe_video
 
 TRACKS_FORMAT = "wham-capture-tracks/1"
@@ -220,8 +221,9 @@ class Tracks:
                 return cls(video, tracks, json.loads(str(data["settings"])))
         except ResultsFormatError:
             raise
-        except (OSError, ValueError, KeyError, TypeError, EOFError) as exc:
-            raise ResultsFormatError(f"cannot read tracks file {path}: {exc}") from exc
+        except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as exc:
+            raise ResultsFormatError(f"cannot read tracks file {path} (truncated, damaged or not a "
+                                     f"tracks file): {exc}") from exc
 
 
 class NoPeopleError(InputError):
@@ -256,8 +258,8 @@ def track_people(video_path, settings: TrackingSettings | None = None, progress=
         sink.update("track people", 0, 1, f"variable frame rate clip (mean {info.fps:.2f} fps): "
                     "frames are treated as evenly spaced, as WHAM does")
     cache_file = _cache_file(cache_dir, info, settings, detector)
-    if cache_file is not None and os.path.exists(cache_file):
-        cached = Tracks.load(cache_file)
+    cached = read_cache(cache_file, Tracks.load)  # a damaged entry is rebuilt, with a note
+    if cached is not None:
         sink.update("track people", 1, 1, "loaded from cache")
         return Tracks(info, cached.tracks, cached.settings)
     result = _run_tracking(info, settings, sink, detector)
