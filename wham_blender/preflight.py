@@ -82,6 +82,9 @@ def check(args) -> None:
         check_camera_file_matches_clip(args)
     if command in ("solve", "capture"):
         warn_ignored_options(args)
+    if command in ("camera", "capture") and getattr(args, "gyro", ""):
+        check_gyro_log(args.gyro, getattr(args, "gyro_units", "") or None,
+                       getattr(args, "gyro_orientation", ""))
     if command == "bake":
         if not (getattr(args, "blend", "") or getattr(args, "fbx", "") or getattr(args, "glb", "")):
             raise PreflightError("nothing to write: give --blend, --fbx and/or --glb")
@@ -285,6 +288,16 @@ def check_results_file(path, clip: str = "", smpl: str = "") -> None:
     from .io.results import load
 
     load(path)
+
+
+def check_gyro_log(path, units=None, orientation: str = "") -> None:
+    """The gyro log parses, with plausible values (before tracking, not after it)."""
+    from .camera.gyro import load_gyro_log
+    from .io.gyro_formats import check_orientation
+
+    if orientation and orientation != "auto":
+        check_orientation(orientation, "--gyro-orientation")
+    load_gyro_log(path, units=units)
 
 
 def check_tracks_file(path) -> None:

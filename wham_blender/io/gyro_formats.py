@@ -259,6 +259,12 @@ def _numeric_rows(path, lines, header_line: int, columns, indices, delimiter=","
     return np.array(rows, np.float64), np.array(numbers)
 
 
+# Plausibility bounds of a log's values: gyroscopes saturate at a few thousand deg/s, and a value
+# such as 1e308 overflowed the integration downstream instead of being reported.
+MAX_ABS_RATE = 1.0e4
+MAX_ABS_TIME_S = 1.0e10
+
+
 def _check_series(path, t, rate, numbers, what="line"):
     if len(t) < MIN_SAMPLES or t[-1] - t[0] < MIN_DURATION_S:
         raise GyroFormatError(f"{path}: the log is too short ({len(t)} samples over "
@@ -273,6 +279,17 @@ def _check_series(path, t, rate, numbers, what="line"):
     if not np.all(np.isfinite(rate)):
         i = int(np.flatnonzero(~np.all(np.isfinite(rate), axis=1))[0])
         raise GyroFormatError(f"{path}, {what} {numbers[i]}: gyro value is NaN or infinite")
+    rate = np.asarray(rate, np.float64).reshape(len(t), -1)
+    big = np.flatnonzero(np.abs(rate).max(axis=1) > MAX_ABS_RATE) if rate.size else []
+    if len(big):
+        i = int(big[0])
+        raise GyroFormatError(f"{path}, {what} {numbers[i]}: gyro value {np.abs(rate[i]).max():.6g} is "
+                              f"beyond any gyroscope (|rate| ≤ {MAX_ABS_RATE:g} in deg/s or rad/s); "
+                              "the log is damaged or not a gyro log")
+    if np.abs(t).max() > MAX_ABS_TIME_S:
+        i = int(np.argmax(np.abs(t)))
+        raise GyroFormatError(f"{path}, {what} {numbers[i]}: time {t[i]:.6g} s is not plausible "
+                              f"(|t| ≤ {MAX_ABS_TIME_S:g} s)")
 
 
 def _is_number(text: str) -> bool:

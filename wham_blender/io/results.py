@@ -40,6 +40,11 @@ import numpy as np
 from ..errors import ResultsFormatError
 from .atomic import write_npz
 
+# Size bounds checked from the array headers before anything is loaded: a day of 240 fps video
+# is 20.7 M frames; a results file that claims more, or more array data than this, is refused.
+MAX_FRAMES = 25_000_000
+MAX_ARRAY_BYTES = 8 << 30
+
 SCHEMA = "wham_capture.results"
 SCHEMA_VERSION = 1
 CAMERA_SOURCES = ("static", "footage", "gyro", "colmap", "truth", "imported")
@@ -239,51 +244,159 @@ def validate(results: Results) -> None:
                                      f"and lie in 0..{results.n_frames - 1}")
 
 
+def npz_headers(path: str | os.PathLike, what: str = "results file") -> dict[str, tuple[tuple, np.dtype, int, int]]:
+    """``{array name: (shape, dtype, declared data bytes, stored member bytes)}`` of an ``.npz``,
+    read from the ``.npy`` headers only (a few hundred bytes per array; no data is loaded).
+
+    Raises:
+        ResultsFormatError: not a zip of ``.npy`` members, or a header is damaged.
+    """
+    import zipfile
+
+    out = {}
+    try:
+        with zipfile.ZipFile(path) as archive:
+            for info in archive.infolist():
+                if not info.filename.endswith(".npy"):
+                    raise ResultsFormatError(f"{path}: member '{info.filename}' is not an .npy array")
+                with archive.open(info) as handle:
+                    version = np.lib.format.read_magic(handle)
+                    if version == (1, 0):
+                        shape, fortran, dtype = np.lib.format.read_array_header_1_0(handle)
+                    elif version == (2, 0):
+                        shape, fortran, dtype = np.lib.format.read_array_header_2_0(handle)
+                    else:
+                        raise ResultsFormatError(f"{path}: array '{info.filename}' has .npy version {version}")
+                    header_bytes = handle.tell() if hasattr(handle, "tell") else 0
+                count = int(np.prod(shape, dtype=object)) if len(shape) else 1
+                out[info.filename[:-4]] = (tuple(shape), dtype, count * int(dtype.itemsize),
+                                           int(info.file_size) - int(header_bytes))
+    except ResultsFormatError:
+        raise
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, TypeError, SyntaxError) as exc:
+        raise ResultsFormatError(f"{path} is not a {what} (a readable .npz; truncated or another format?): "
+                                 f"{exc}") from exc
+    return out
+
+
+def check_npz_headers(path: str | os.PathLike, frames_axis_keys=("video.cam_R",)) -> dict:
+    """Refuse, before loading, a results file with object arrays, arrays larger than their stored
+    data, more than ``MAX_FRAMES`` frames or more than ``MAX_ARRAY_BYTES`` of arrays.
+
+    Returns the headers (:func:`npz_headers`).
+    """
+    headers = npz_headers(path)
+    total = 0
+    for name, (shape, dtype, declared, stored) in headers.items():
+        if dtype.hasobject:
+            raise ResultsFormatError(f"results key '{name}': holds Python objects ({dtype}); results "
+                                     "arrays must be plain numbers or text")
+        if declared > stored:
+            raise ResultsFormatError(f"results key '{name}': its header claims shape {shape} "
+                                     f"({declared} bytes) but the file stores {max(stored, 0)} bytes "
+                                     "(truncated or forged)")
+        if shape and name.startswith(("video.", "person.")) and shape[0] > MAX_FRAMES:
+            raise ResultsFormatError(f"results key '{name}': {shape[0]} frames is more than the "
+                                     f"{MAX_FRAMES} a results file may hold")
+        total += declared
+    if total > MAX_ARRAY_BYTES:
+        raise ResultsFormatError(f"{path}: its arrays would take {total / 2**30:.1f} GiB, more than "
+                                 f"the {MAX_ARRAY_BYTES / 2**30:.0f} GiB a results file may hold")
+    return headers
+
+
+def _meta_number(meta: dict, key: str, kind=float):
+    value = meta.get(key)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or (
+            kind is int and float(value) != int(value)):
+        raise ResultsFormatError(f"results key 'meta.{key}': expected a{'n integer' if kind is int else ' number'}, "
+                                 f"got {value!r}")
+    if kind is float and not np.isfinite(value):
+        raise ResultsFormatError(f"results key 'meta.{key}': must be finite, got {value!r}")
+    return kind(value)
+
+
 def load(path: str | os.PathLike) -> Results:
-    """Read and validate a results file; errors name the offending key."""
+    """Read and validate a results file; errors name the offending key.
+
+    The array headers are checked first (:func:`check_npz_headers`), so an oversized, forged or
+    object-holding file is refused without loading its arrays.
+    """
     path = Path(path)
     if not path.is_file():
         raise ResultsFormatError(f"results file not found: {path}")
+    headers = check_npz_headers(path)
+    if headers.get("meta", ((), np.dtype("U1"), 0, 0))[2] > (16 << 20):
+        raise ResultsFormatError(f"results key 'meta': {headers['meta'][2]} bytes of metadata is not plausible")
     try:
         data = np.load(path, allow_pickle=False)
     except Exception as exc:  # zipfile/pickle errors all mean "not our format"
         raise ResultsFormatError(f"{path} is not a results file (.npz): {exc}") from exc
-    with data:
-        if "meta" not in data.files:
-            raise ResultsFormatError(f"results key 'meta' is missing in {path}")
-        try:
-            meta = json.loads(str(data["meta"]))
-        except (ValueError, TypeError) as exc:
-            raise ResultsFormatError(f"results key 'meta' is not valid JSON: {exc}") from exc
-        if meta.get("schema") != SCHEMA:
-            raise ResultsFormatError(f"results key 'meta.schema': expected '{SCHEMA}', got {meta.get('schema')!r}")
-        if int(meta.get("schema_version", -1)) > SCHEMA_VERSION:
-            raise ResultsFormatError(f"results key 'meta.schema_version': file has version "
-                                     f"{meta.get('schema_version')}, this WHAM Capture reads up to {SCHEMA_VERSION}")
-        for key in ("fps", "n_frames", "width", "height", "camera_source"):
-            if key not in meta:
-                raise ResultsFormatError(f"results key 'meta.{key}' is missing")
-        video = {name: data[f"video.{name}"] for name in _VIDEO_FIELDS if f"video.{name}" in data.files}
-        for name, spec in _VIDEO_FIELDS.items():
-            if spec[2] and name not in video:
-                raise ResultsFormatError(f"results key 'video.{name}' is missing")
-        persons = {}
-        person_meta = meta.get("persons", {})
-        for tid_str in person_meta:
-            fields = {}
-            for name, spec in _PERSON_FIELDS.items():
-                key = f"person.{tid_str}.{name}"
-                if key in data.files:
-                    fields[name] = data[key]
-                elif spec[2]:
-                    raise ResultsFormatError(f"results key '{key}' is missing")
-            pm = person_meta[tid_str]
-            persons[int(tid_str)] = PersonResult(track_id=int(tid_str), model=pm.get("model", "unknown"),
-                                                 weights_sha256=pm.get("weights_sha256", ""),
-                                                 info=pm.get("info", {}), **fields)
-    results = Results(fps=float(meta["fps"]), n_frames=int(meta["n_frames"]), width=int(meta["width"]),
-                      height=int(meta["height"]), camera_source=meta["camera_source"],
-                      video_path=meta.get("video_path", ""), start_frame=int(meta.get("start_frame", 0)),
+    try:
+        with data:
+            return _load_open(path, data)
+    except ResultsFormatError:
+        raise
+    except (ValueError, TypeError, KeyError, AttributeError, OSError, EOFError) as exc:
+        raise ResultsFormatError(f"{path}: unreadable results file: {exc}") from exc
+
+
+def _load_open(path: Path, data) -> Results:
+    if "meta" not in data.files:
+        raise ResultsFormatError(f"results key 'meta' is missing in {path}")
+    try:
+        meta = json.loads(str(data["meta"]))
+    except (ValueError, TypeError) as exc:
+        raise ResultsFormatError(f"results key 'meta' is not valid JSON: {exc}") from exc
+    if not isinstance(meta, dict):
+        raise ResultsFormatError(f"results key 'meta': expected a JSON object, got a JSON "
+                                 f"{type(meta).__name__}")
+    if meta.get("schema") != SCHEMA:
+        raise ResultsFormatError(f"results key 'meta.schema': expected '{SCHEMA}', got {meta.get('schema')!r}")
+    if _meta_number({"schema_version": meta.get("schema_version", -1)}, "schema_version", int) > SCHEMA_VERSION:
+        raise ResultsFormatError(f"results key 'meta.schema_version': file has version "
+                                 f"{meta.get('schema_version')}, this WHAM Capture reads up to {SCHEMA_VERSION}")
+    for key in ("fps", "n_frames", "width", "height", "camera_source"):
+        if key not in meta:
+            raise ResultsFormatError(f"results key 'meta.{key}' is missing")
+    fps = _meta_number(meta, "fps")
+    n_frames, width, height = (_meta_number(meta, k, int) for k in ("n_frames", "width", "height"))
+    start_frame = _meta_number({"start_frame": meta.get("start_frame", 0)}, "start_frame", int)
+    if not 0 <= n_frames <= MAX_FRAMES or width <= 0 or height <= 0:
+        raise ResultsFormatError(f"results key 'meta': n_frames {n_frames} must lie in 0..{MAX_FRAMES} "
+                                 f"and width/height ({width}×{height}) be positive")
+    if not isinstance(meta["camera_source"], str):
+        raise ResultsFormatError(f"results key 'meta.camera_source': expected text, got {meta['camera_source']!r}")
+    for key, kind in (("persons", dict), ("info", dict), ("software", dict), ("video_path", str)):
+        if key in meta and not isinstance(meta[key], kind):
+            raise ResultsFormatError(f"results key 'meta.{key}': expected a JSON "
+                                     f"{'object' if kind is dict else 'string'}, got {type(meta[key]).__name__}")
+    video = {name: data[f"video.{name}"] for name in _VIDEO_FIELDS if f"video.{name}" in data.files}
+    for name, spec in _VIDEO_FIELDS.items():
+        if spec[2] and name not in video:
+            raise ResultsFormatError(f"results key 'video.{name}' is missing")
+    persons = {}
+    person_meta = meta.get("persons", {})
+    for tid_str in person_meta:
+        if not (tid_str.isdigit() and len(tid_str) < 10):
+            raise ResultsFormatError(f"results key 'meta.persons': person id {tid_str!r} is not a "
+                                     "non-negative integer")
+        if not isinstance(person_meta[tid_str], dict):
+            raise ResultsFormatError(f"results key 'meta.persons.{tid_str}': expected a JSON object")
+        fields = {}
+        for name, spec in _PERSON_FIELDS.items():
+            key = f"person.{tid_str}.{name}"
+            if key in data.files:
+                fields[name] = data[key]
+            elif spec[2]:
+                raise ResultsFormatError(f"results key '{key}' is missing")
+        pm = person_meta[tid_str]
+        persons[int(tid_str)] = PersonResult(track_id=int(tid_str), model=pm.get("model", "unknown"),
+                                             weights_sha256=pm.get("weights_sha256", ""),
+                                             info=pm.get("info", {}), **fields)
+    results = Results(fps=fps, n_frames=n_frames, width=width,
+                      height=height, camera_source=meta["camera_source"],
+                      video_path=meta.get("video_path", ""), start_frame=start_frame,
                       software=meta.get("software", {}), info=meta.get("info", {}),
                       persons=persons, **video)
     validate(results)
