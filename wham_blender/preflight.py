@@ -235,7 +235,7 @@ def check_model_files(args) -> None:
     smpl = getattr(args, "smpl", "") or ""
     if checkpoint:
         check_checkpoint_contents(checkpoint)
-    if smpl:
+    if smpl and (checkpoint or getattr(args, "command", "") == "bake"):  # else unused (a warning)
         check_smpl_folder(smpl)
 
 

@@ -49,9 +49,22 @@ def atomic_path(path: str | os.PathLike, suffix: str = "", create: bool = True):
 
 
 def write_npz(path: str | os.PathLike, arrays: dict, compressed: bool = False) -> Path:
-    """Write ``arrays`` to ``path`` as an ``.npz`` atomically."""
+    """Write ``arrays`` to ``path`` as an ``.npz`` atomically (no pickles: object arrays are
+    refused).
+
+    The zip is written here rather than by ``np.savez``, which leaves its ZipFile open when a
+    write fails (a full disk): the garbage collector then retries the close and prints a
+    traceback after the error. Here every handle is closed on the way out and the one
+    ``OSError`` propagates. The layout is ``np.savez``'s (``<name>.npy`` members).
+    """
+    import zipfile
+
+    mode = zipfile.ZIP_DEFLATED if compressed else zipfile.ZIP_STORED
     with atomic_path(path, suffix=".npz") as tmp:
-        (np.savez_compressed if compressed else np.savez)(tmp, **arrays)
+        with zipfile.ZipFile(tmp, "w", compression=mode, allowZip64=True) as archive:
+            for name, value in arrays.items():
+                with archive.open(f"{name}.npy", "w", force_zip64=True) as member:
+                    np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
     return Path(path)
 
 
