@@ -217,6 +217,10 @@ def files(tmp_path_factory):
                             .ljust(62, b"."))
     f["ckpt_dict"] = root / "dict.pth.tar"
     f["ckpt_dict"].write_bytes(pickle.dumps({"model": {"w": 1.0}}))
+    import torch
+
+    torch.save({"model": {"w": torch.zeros(3)}, "epoch": 1}, root / "small.pth.tar")
+    f["ckpt_small"] = root / "small.pth.tar"
     f["marker"] = root / "PWNED"
     evil = root / "smpl_evil"
     evil.mkdir()
@@ -296,6 +300,7 @@ CASES = [
     Case("gyro-nan", ("camera", "{clip}", "-o", "{root}/o30.npz", "--gyro", "{gyro_nan}"), expect=r"NaN or infinite", absent=("o30",)),
     # --- weights and SMPL
     Case("check-62-byte-pickle", ("check", "--checkpoint", "{ckpt62}"), expect=r"tiny.pth.tar is not a readable PyTorch checkpoint|refused|not an official WHAM checkpoint"),
+    Case("check-checkpoint-wrong-tensors", ("check", "--checkpoint", "{ckpt_small}"), expect=r"small.pth.tar is not an official WHAM checkpoint: it holds 1 network tensors, the WHAM network has 83"),
     Case("capture-checkpoint-not-wham", ("capture", "{clip}", "-o", "{root}/o31.npz", "--checkpoint", "{ckpt_dict}", "--smpl", "{smpl_empty}"), expect=r"dict.pth.tar", max_seconds=20, absent=("o31",)),
     Case("bake-smpl-malicious-pickle", ("bake", "{results}", "--glb", "{root}/o32.glb", "--smpl", "{smpl_evil}"), expect=r"SMPL_NEUTRAL.pkl: .*not array data|refuse", absent=("o32.glb", "PWNED")),
     Case("solve-smpl-without-checkpoint", ("solve", "{clip}", "--tracks", "{tracks}", "--camera-file", "{cam}", "-o", "{root}/o33.npz", "--smpl", "{smpl_empty}"),
@@ -442,3 +447,32 @@ def test_kill_mid_run_leaves_the_earlier_output_and_no_fragment(files, tmp_path)
     assert all(not p.name.startswith(".") for p in leftovers), leftovers
     again = _engine("track", str(files["clip"]), "-o", str(out), "--fast", "--cache", str(tmp_path / "cache"))
     assert again.returncode == 0 and "Traceback" not in again.stderr, again.stderr
+
+
+@pytest.mark.parametrize("kind", ["wham_output.pkl", "hmr4d_results.pt"])
+def test_cli_bake_takes_foreign_results_as_the_docs_say(kind, tmp_path):
+    """README: `bake` also takes the WHAM demo's wham_output.pkl and GVHMR's hmr4d_results.pt
+    (the CLI used to refuse them as 'not a results file' before bpy started)."""
+    pytest.importorskip("bpy")
+    joblib = pytest.importorskip("joblib")
+    import torch
+
+    from test_bake_data import walk_results, write_clip
+    from test_foreign_results import gvhmr_layout, wham_layout
+
+    truth = walk_results(gap=None)
+    clip = write_clip(tmp_path / "walk.mp4", truth)
+    path = tmp_path / kind
+    if kind.endswith(".pkl"):
+        joblib.dump(wham_layout(truth), path)
+    else:
+        for k in (22, 23):   # GVHMR carries no SMPL hand joints
+            truth.persons[1].pose_world[:, k] = np.eye(3)
+            truth.persons[1].pose_cam[:, k] = np.eye(3)
+        torch.save(gvhmr_layout(truth), path)
+    before = _digest(path)
+    out = tmp_path / "capture.glb"
+    run = _engine("bake", str(path), "--glb", str(out), "--clip", str(clip), "--no-mesh")
+    assert run.returncode == 0 and "Traceback" not in run.stderr, run.stderr[-2000:]
+    assert "baked 1 armature(s)" in run.stdout and out.stat().st_size > 1000
+    assert _digest(path) == before
