@@ -279,6 +279,7 @@ CASES = [
     Case("bake-two-outputs-same", ("bake", "{results}", "--fbx", "{root}/x.fbx", "--glb", "{root}/x.fbx"), expect=r"--glb and --fbx are the same file", absent=("x.fbx",)),
     Case("output-is-folder", ("track", "{clip}", "-o", "{outdir}"), expect=r"is a folder; give a file path"),
     Case("output-under-a-file", ("bake", "{results}", "--glb", "{plainfile}/x.glb"), expect=r"is a file, not a folder"),
+    Case("bake-folder-missing", ("bake", "{results}", "--glb", "{root}/newdir/sub/x.glb"), expect=r"the folder of --glb: .*newdir/sub does not exist; create it first"),
     Case("output-folder-read-only", ("bake", "{results}", "--glb", "{ro}/x.glb"), expect=r"is not writable", extra={"ro": True}),
     Case("cache-is-a-file", ("track", "{clip}", "-o", "{root}/o17.npz", "--cache", "{plainfile}"), expect=r"--cache: .* is a file, not a folder", absent=("o17",)),
     Case("bake-nothing-to-write", ("bake", "{results}"), expect=r"nothing to write"),

@@ -175,7 +175,11 @@ def check_outputs(args, inputs: dict[str, Path]) -> None:
         seen[resolved] = flag
         if path.is_dir():
             raise PreflightError(f"{flag} {path} is a folder; give a file path")
-        check_folder_writable(path.parent if str(path.parent) else Path("."), f"the folder of {flag}")
+        folder = path.parent if str(path.parent) else Path(".")
+        check_folder_writable(folder, f"the folder of {flag}")
+        if getattr(args, "command", "") == "bake" and not folder.is_dir():
+            # Blender's writers do not create folders (core/bake_file refuses them too)
+            raise PreflightError(f"the folder of {flag}: {folder.absolute()} does not exist; create it first")
 
 
 def check_folder_writable(folder, what: str) -> None:
