@@ -241,8 +241,10 @@ def main(argv=None) -> int:
             print(json.dumps({"event": "error", "message": str(exc)}), file=sys.stderr)
         return 1
     except Exception as exc:  # a bug, not a user's mistake: still one line, never a traceback
-        print(f"error: internal error ({type(exc).__name__}: {' '.join(str(exc).split())[:300]}); "
-              "please report it", file=sys.stderr)
+        reason = f"internal error ({type(exc).__name__}: {' '.join(str(exc).split())[:300]}); please report it"
+        print(f"error: {reason}", file=sys.stderr)
+        if getattr(args, "progress", "none") == "json":
+            print(json.dumps({"event": "error", "message": reason}), file=sys.stderr)
         return 1
     print(message)
     return 0
