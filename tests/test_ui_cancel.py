@@ -112,10 +112,10 @@ class ModalDriver:
     def report(self, level, message):
         self.reports.append((set(level), message))
 
-    def run(self, context, escape_when=None, timeout: float = 120.0):
-        """Tick the timer every 0.1 s (Blender's timer period; pressing Esc once, at the first tick
-        where ``escape_when(props)`` holds — an event the job reported, never a fixed delay);
-        return the result, the status log and when Esc was pressed."""
+    def run(self, context, escape_when=None, timeout: float = 120.0, tick: float = 0.1):
+        """Tick the timer every ``tick`` s (Blender's timer period is 0.1 s; pressing Esc once, at
+        the first tick where ``escape_when(props)`` holds — an event the job reported, never a
+        fixed delay); return the result, the status log and when Esc was pressed."""
         from types import SimpleNamespace
 
         self._start(context)
@@ -131,15 +131,18 @@ class ModalDriver:
             seen.append((props.job_running, props.job_stage, props.job_progress))
             if result != {'RUNNING_MODAL'}:
                 return result, seen, escaped
-            time.sleep(0.1)
+            time.sleep(tick)
         raise AssertionError("the modal loop did not finish")
 
 
 def test_modal_loop_shows_progress_then_applies_the_result(tmp_path):
-    clip = support.write_clip(tmp_path / "clip.mp4", n_frames=12)
+    # A tick must land inside the job to see a partial fraction: 12 frames finished between two
+    # 0.1 s ticks on a loaded machine (flaky) and would on any fast CPU, so the clip is longer and
+    # the status is sampled every 20 ms (the operator handles any timer rate).
+    clip = support.write_clip(tmp_path / "clip.mp4", n_frames=60)
     bpy.ops.wham.import_clip(filepath=str(clip))
     driver = ModalDriver(bpy.types.WHAM_OT_track)
-    result, seen, _ = driver.run(bpy.context)
+    result, seen, _ = driver.run(bpy.context, tick=0.02)
     assert result == {'FINISHED'}
     assert any(running and stage == "track people" and 0 < frac < 1 for running, stage, frac in seen)
     props = bpy.context.scene.wham_capture
