@@ -13,7 +13,7 @@ ENGINE = REPO / "wham_blender"
 
 # Lower ranks never import higher ones. Entry points (cli, headless, batch, __main__) sit on top.
 RANKS = {"errors": 0, "progress": 0, "body": 1, "io": 2, "people": 3, "camera": 3, "solvers": 4, "world": 5,
-         "hands": 5, "settings": 6, "pipeline": 7, "batch": 8, "headless": 8, "cli": 9, "__main__": 9,
+         "hands": 5, "settings": 6, "pipeline": 7, "preflight": 7, "batch": 8, "headless": 8, "cli": 9, "__main__": 9,
          "training": 9, "__init__": 0, "models": 0}
 ENTRY_POINTS = {"cli", "__main__"}  # may start training (the `train` command)
 

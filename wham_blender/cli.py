@@ -12,6 +12,7 @@ import argparse
 import json
 import sys
 
+from . import preflight
 from . import progress as progress_mod
 from . import settings as settings_mod
 from .errors import CancelledError, WhamError
@@ -165,7 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    preflight.install_warnings()
     try:
+        preflight.check(args)  # options, paths, outputs, file contents: before any work
         message = args.func(args)
     except CancelledError:
         print("error: cancelled", file=sys.stderr)
@@ -174,6 +177,12 @@ def main(argv=None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         if getattr(args, "progress", "none") == "json":
             print(json.dumps({"event": "error", "message": str(exc)}), file=sys.stderr)
+        return 1
+    except Exception as exc:  # a bug, not a user's mistake: still one line, never a traceback
+        reason = f"internal error ({type(exc).__name__}: {' '.join(str(exc).split())[:300]}); please report it"
+        print(f"error: {reason}", file=sys.stderr)
+        if getattr(args, "progress", "none") == "json":
+            print(json.dumps({"event": "error", "message": reason}), file=sys.stderr)
         return 1
     print(message)
     return 0

@@ -8,6 +8,7 @@ HMR2.0 features, the add-on's per-step files) uses it. Entries are written with 
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -46,3 +47,33 @@ def cache_file(cache_dir, kind: str, **parts) -> str | None:
         return None
     os.makedirs(cache_dir, exist_ok=True)
     return str(Path(cache_dir) / f"{kind}-{digest(kind=kind, **parts)}.npz")
+
+
+
+
+class CacheWarning(UserWarning):
+    """A cache entry was damaged (a kill or a full disk mid-write before writes were atomic, or a
+    damaged disk) and is rebuilt."""
+
+
+def read_cache(path: str | os.PathLike | None, loader):
+    """``loader(path)`` for an existing cache entry, or None when there is none.
+
+    A damaged entry (truncated zip, ``BadZipFile``, a missing or unreadable array, any error of
+    the loader) is removed with a one-line :class:`CacheWarning`, and None is returned so the
+    caller rebuilds it; a damaged cache never stops a run.
+    """
+    import warnings
+    import zipfile
+
+    if path is None or not os.path.exists(path):
+        return None
+    try:
+        return loader(path)
+    except (zipfile.BadZipFile, OSError, ValueError, KeyError, EOFError, TypeError) as exc:
+        first = " ".join(str(exc).split())[:200] or type(exc).__name__
+        warnings.warn(CacheWarning(f"cache entry {path} is damaged ({first}); rebuilding it"),
+                      stacklevel=2)
+        with contextlib.suppress(OSError):
+            os.remove(path)
+        return None

@@ -41,6 +41,10 @@ from ..errors import InputError
 from .atomic import write_npz
 from .npzfile import read_npz
 
+# Size bounds checked from the array headers before anything is loaded: a day of 240 fps video
+# is 20.7 M frames; a results file that claims more, or more array data than this, is refused.
+MAX_FRAMES = 25_000_000
+
 SCHEMA = "wham_capture.results"
 SCHEMA_VERSION = 1
 CAMERA_SOURCES = ("static", "footage", "gyro", "colmap", "truth", "imported")
@@ -240,25 +244,67 @@ def validate(results: Results) -> None:
                                      f"and lie in 0..{results.n_frames - 1}")
 
 
+def _meta_number(meta: dict, key: str, kind=float):
+    value = meta.get(key)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or (
+            kind is int and float(value) != int(value)):
+        raise InputError(f"results key 'meta.{key}': expected a{'n integer' if kind is int else ' number'}, "
+                                 f"got {value!r}")
+    if kind is float and not np.isfinite(value):
+        raise InputError(f"results key 'meta.{key}': must be finite, got {value!r}")
+    return kind(value)
+
+
 def load(path: str | os.PathLike) -> Results:
-    """Read and validate a results file; errors name the offending key."""
-    def check(meta):
+    """Read and validate a results file; errors name the offending key.
+
+    The array headers are checked first (io/npzfile.check_headers, then the frame counts here), so
+    an oversized, forged or object-holding file is refused without loading its arrays.
+    """
+    def check_arrays(headers):
+        for name, (shape, _, _, _) in headers.items():
+            if shape and name.startswith(("video.", "person.")) and shape[0] > MAX_FRAMES:
+                raise InputError(f"results key '{name}': {shape[0]} frames is more than the "
+                                 f"{MAX_FRAMES} a results file may hold")
+
+    def check_meta(meta):
         if meta.get("schema") != SCHEMA:
             raise InputError(f"results key 'meta.schema': expected '{SCHEMA}', got {meta.get('schema')!r}")
-        if int(meta.get("schema_version", -1)) > SCHEMA_VERSION:
+        if _meta_number({"schema_version": meta.get("schema_version", -1)}, "schema_version", int) > SCHEMA_VERSION:
             raise InputError(f"results key 'meta.schema_version': file has version "
-                             f"{meta.get('schema_version')}, this WHAM Capture reads up to {SCHEMA_VERSION}")
+                                     f"{meta.get('schema_version')}, this WHAM Capture reads up to {SCHEMA_VERSION}")
         for key in ("fps", "n_frames", "width", "height", "camera_source"):
             if key not in meta:
                 raise InputError(f"results key 'meta.{key}' is missing")
+        _meta_number(meta, "fps")
+        _meta_number({"start_frame": meta.get("start_frame", 0)}, "start_frame", int)
+        n_frames, width, height = (_meta_number(meta, k, int) for k in ("n_frames", "width", "height"))
+        if not 0 <= n_frames <= MAX_FRAMES or width <= 0 or height <= 0:
+            raise InputError(f"results key 'meta': n_frames {n_frames} must lie in 0..{MAX_FRAMES} "
+                                     f"and width/height ({width}×{height}) be positive")
+        if not isinstance(meta["camera_source"], str):
+            raise InputError(f"results key 'meta.camera_source': expected text, got {meta['camera_source']!r}")
+        for key, kind in (("persons", dict), ("info", dict), ("software", dict), ("video_path", str)):
+            if key in meta and not isinstance(meta[key], kind):
+                raise InputError(f"results key 'meta.{key}': expected a JSON "
+                                         f"{'object' if kind is dict else 'string'}, got {type(meta[key]).__name__}")
 
-    meta, data = read_npz(path, "results file", check_meta=check)
+    meta, data = read_npz(path, "results file", check_meta=check_meta, check_arrays=check_arrays)
+    fps = _meta_number(meta, "fps")
+    n_frames, width, height = (_meta_number(meta, k, int) for k in ("n_frames", "width", "height"))
+    start_frame = _meta_number({"start_frame": meta.get("start_frame", 0)}, "start_frame", int)
     video = {name: data[f"video.{name}"] for name in _VIDEO_FIELDS if f"video.{name}" in data}
     for name, spec in _VIDEO_FIELDS.items():
         if spec[2] and name not in video:
             raise InputError(f"results key 'video.{name}' is missing")
     persons = {}
-    for tid_str, pm in meta.get("persons", {}).items():
+    person_meta = meta.get("persons", {})
+    for tid_str in person_meta:
+        if not (tid_str.isdigit() and len(tid_str) < 10):
+            raise InputError(f"results key 'meta.persons': person id {tid_str!r} is not a "
+                                     "non-negative integer")
+        if not isinstance(person_meta[tid_str], dict):
+            raise InputError(f"results key 'meta.persons.{tid_str}': expected a JSON object")
         fields = {}
         for name, spec in _PERSON_FIELDS.items():
             key = f"person.{tid_str}.{name}"
@@ -266,12 +312,13 @@ def load(path: str | os.PathLike) -> Results:
                 fields[name] = data[key]
             elif spec[2]:
                 raise InputError(f"results key '{key}' is missing")
+        pm = person_meta[tid_str]
         persons[int(tid_str)] = PersonResult(track_id=int(tid_str), model=pm.get("model", "unknown"),
                                              weights_sha256=pm.get("weights_sha256", ""),
                                              info=pm.get("info", {}), **fields)
-    results = Results(fps=float(meta["fps"]), n_frames=int(meta["n_frames"]), width=int(meta["width"]),
-                      height=int(meta["height"]), camera_source=meta["camera_source"],
-                      video_path=meta.get("video_path", ""), start_frame=int(meta.get("start_frame", 0)),
+    results = Results(fps=fps, n_frames=n_frames, width=width,
+                      height=height, camera_source=meta["camera_source"],
+                      video_path=meta.get("video_path", ""), start_frame=start_frame,
                       software=meta.get("software", {}), info=meta.get("info", {}),
                       persons=persons, **video)
     validate(results)

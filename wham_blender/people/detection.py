@@ -26,6 +26,13 @@ from .keypoints import MIN_CONFIDENT_JOINTS, coco_from_blazepose
 NUM_LANDMARKS = 33
 # Height of a person inside HOG's 64×128 detection window (Dalal & Triggs' training crops).
 HOG_PERSON_PIXELS = 96.0
+# OpenCV's default people detector window (w, h) and the padding used: an image smaller than
+# window + padding must never reach detectMultiScale (it corrupts the heap or segfaults).
+HOG_WINDOW = (64, 128)
+HOG_PADDING = (8, 8)
+# BlazePose is never given an image with a side shorter than this (nobody fits; MediaPipe's
+# native resampling is not meant for it).
+MIN_POSE_SIDE = 16
 # Painting a found person out of the frame: outline stroke as a fraction of their height, colour.
 PAINT_MARGIN = 0.12
 PAINT_GREY = (114, 114, 114)
@@ -145,8 +152,12 @@ class HogPersonDetector:
         scale = min(1.0, HOG_PERSON_PIXELS / max(1.0, self.min_height * height))
         small = cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) \
             if scale < 1.0 else rgb
-        rects, weights = self._hog.detectMultiScale(small, hitThreshold=self.threshold,
-                                                    winStride=(8, 8), padding=(8, 8), scale=1.08)
+        if small.shape[1] < HOG_WINDOW[0] or small.shape[0] < HOG_WINDOW[1]:
+            # no person fits HOG's window; the native detector must not see such an image
+            return np.zeros((0, 4), np.float32), np.zeros(0, np.float32)
+        rects, weights = self._hog.detectMultiScale(np.ascontiguousarray(small),
+                                                    hitThreshold=self.threshold, winStride=(8, 8),
+                                                    padding=HOG_PADDING, scale=1.08)
         if len(rects) == 0:
             return np.zeros((0, 4), np.float32), np.zeros(0, np.float32)
         rects = np.asarray(rects, np.float32).reshape(-1, 4)
@@ -195,6 +206,8 @@ class BlazePose:
             image, origin = _crop(rgb, region)
             image = paint_out(image, paint, origin)
         size = np.array([image.shape[1], image.shape[0]], np.float64)
+        if min(image.shape[:2]) < MIN_POSE_SIDE or image.ndim != 3 or image.shape[2] != 3:
+            return None  # nobody fits; never hand MediaPipe a degenerate image
         result = self._pose.process(np.ascontiguousarray(image))
         if result.pose_landmarks is None:
             return None
@@ -277,12 +290,15 @@ class FrameDetector:
     def __exit__(self, *exc):
         self.close()
 
-    def detect(self, rgb: np.ndarray, track_boxes=None) -> list[PoseEstimate]:
+    def detect(self, rgb: np.ndarray, track_boxes=None, lost_boxes=None) -> list[PoseEstimate]:
         """Pose estimates of the distinct people in one frame.
 
         Args:
             rgb: the upright frame, (H, W, 3) uint8.
             track_boxes: ``{track id: (4,) xyxy predicted box}`` of the live tracks (or None).
+            lost_boxes: ``{track id: (4,) xyxy predicted box}`` of tracks lost for too long to
+                keep a follower: each gets a still-mode look around its prediction in every
+                frame (a local search), after the followed tracks.
         Returns:
             one ``PoseEstimate`` per person; ``source`` is the id of the track whose follower
             found it, or −1 for the search.
@@ -291,6 +307,7 @@ class FrameDetector:
         for tid in [t for t in self._followers if t not in track_boxes]:
             self._followers.pop(tid).model.close()  # the track ended
         people = self._follow(rgb, track_boxes)
+        self._look_for_lost(rgb, dict(lost_boxes or {}), people)
         if self._count % max(1, self.settings.search_interval) == 0:
             self._search(rgb, people)
         self._count += 1
@@ -329,9 +346,10 @@ class FrameDetector:
         for tid in order:
             follower = self._followers.get(tid)
             box = np.asarray(track_boxes[tid], np.float32)
-            if follower is None or not _is_usable_box(box, rgb.shape):
+            if not _is_usable_box(box, rgb.shape):
                 continue
-            estimate = follower.model.estimate(rgb, follower.window(box), paint=found)
+            estimate = None if follower is None else \
+                follower.model.estimate(rgb, follower.window(box), paint=found)
             if estimate is not None and estimate.score >= self.settings.min_score:
                 estimate.source = tid
             else:
@@ -343,6 +361,15 @@ class FrameDetector:
                 continue  # it landed on someone already found
             found.append(estimate)
         return found
+
+    def _look_for_lost(self, rgb: np.ndarray, lost_boxes: dict, people: list) -> None:
+        """Local search: one still-mode look around each lost track's predicted box (largest
+        first), keeping only people not found yet."""
+        order = sorted(lost_boxes, key=lambda t: -float(lost_boxes[t][3] - lost_boxes[t][1]))
+        for tid in order:
+            box = np.asarray(lost_boxes[tid], np.float32)
+            if _is_usable_box(box, rgb.shape):
+                self._add_new(people, self._look_again(rgb, box, people))
 
     def _look_again(self, rgb: np.ndarray, box: np.ndarray, found) -> PoseEstimate | None:
         """A follower lost its person: one still-mode look through a wide window around the
