@@ -56,3 +56,33 @@ def test_sample_clip_focal_estimate(sample):
     assert abs(motion.intrinsics[0, 0] / K[0, 0] - 1) < 0.02
     rel, ab = rotation_errors_deg(motion.cam_R, truth)
     assert np.median(rel) <= 0.05 and ab.max() <= 0.5
+
+
+def test_one_decode_feeds_tracking_and_the_camera_together(sample, tmp_path):
+    """A capture decodes the clip once: the camera runs beside the tracker on the frames it has
+    just tracked, masking the boxes it found there. The tracks are the tracker's own, and the
+    camera is as accurate as when it runs alone on the finished tracks (same thresholds)."""
+    from wham_blender import pipeline
+    from wham_blender.people.tracking import track_people
+    from wham_blender.settings import CaptureSettings
+
+    clip, truth, K, _ = sample
+    settings = CaptureSettings(focal_px=float(K[0, 0]))
+    video = pipeline.probe_clip(clip)
+    assert pipeline._shares_decode(pipeline.STAGES, settings, {}, video)
+    decoded = []
+    alone = track_people(clip, video_info=video, on_frame=lambda i, rgb, boxes: decoded.append(i))
+    out = pipeline.run_stages(clip, settings, stages=pipeline.STAGES[:2])
+    assert decoded == list(range(video.n_frames))
+    assert sorted(out["tracks"].tracks) == sorted(alone.tracks)
+    for tid, track in alone.tracks.items():
+        assert np.array_equal(out["tracks"].tracks[tid].keypoints, track.keypoints)
+    rel, ab = rotation_errors_deg(out["camera"].cam_R, truth)
+    assert np.median(rel) <= 0.05 and ab.max() <= 0.5
+    # a cached tracking result decodes nothing: the camera then runs alone, masking the cached tracks
+    cached = CaptureSettings(focal_px=float(K[0, 0]), cache_dir=str(tmp_path))
+    first = pipeline.run_stages(clip, cached, stages=pipeline.STAGES[:2])
+    again = pipeline.run_stages(clip, cached, stages=pipeline.STAGES[:2])
+    assert np.allclose(first["camera"].cam_R, out["camera"].cam_R)
+    rel, ab = rotation_errors_deg(again["camera"].cam_R, truth)
+    assert np.median(rel) <= 0.05 and ab.max() <= 0.5

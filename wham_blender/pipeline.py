@@ -32,8 +32,11 @@ def probe_clip(video_path):
     return probe_video(str(video_path))
 
 
-def run_tracking(video_path, settings: CaptureSettings = CaptureSettings(), progress=None, video=None):
-    """Stage 1: detect and track people, with 2D keypoints (cached per clip and settings)."""
+def run_tracking(video_path, settings: CaptureSettings = CaptureSettings(), progress=None, video=None,
+                 on_frame=None):
+    """Stage 1: detect and track people, with 2D keypoints (cached per clip and settings).
+
+    ``on_frame(index, rgb, boxes)`` sees every decoded frame (see ``_track_and_camera``)."""
     from .people import tracking
     from .people.detection import DetectionSettings
     from .people.official import refine_keypoints_with_vitpose, yolo_proposer
@@ -48,6 +51,7 @@ def run_tracking(video_path, settings: CaptureSettings = CaptureSettings(), prog
     detection = DetectionSettings(search_interval=settings.search_interval, hog_proposals=settings.hog_proposals)
     tracks = tracking.track_people(
         str(video_path), progress=progress, cache_dir=settings.cache_dir or None, detector=detector, video_info=video,
+        on_frame=on_frame,
         settings=tracking.TrackingSettings(start=settings.frame_start, stop=settings.frame_stop, stride=settings.stride,
                                            min_track_frames=settings.min_track_frames, detection=detection))
     if models.vitpose:
@@ -63,17 +67,22 @@ def camera_intrinsics(width: int, height: int, settings: CaptureSettings) -> np.
                              sensor_width_mm=settings.sensor_mm, fov_deg=settings.fov_deg)
 
 
+def _camera_choice(settings: CaptureSettings, video):
+    """(camera mode, K, footage settings) of a capture."""
+    from .camera import footage
+
+    mode = "gyro" if settings.camera == "auto" and settings.gyro_path else settings.camera
+    K = camera_intrinsics(video.width, video.height, settings)
+    return mode, K, footage.FootageSettings(estimate_focal=settings.estimate_focal,
+                                            segment_people=settings.segment_people)
+
+
 def run_camera(video_path, tracks=None, settings: CaptureSettings = CaptureSettings(), progress=None, video=None):
     """Stage 2: camera rotation per frame (static / footage / gyro / colmap)."""
     from .camera import footage
 
     video = video or probe_clip(video_path)
-    K = camera_intrinsics(video.width, video.height, settings)
-    footage_settings = footage.FootageSettings(estimate_focal=settings.estimate_focal,
-                                               segment_people=settings.segment_people)
-    mode = settings.camera
-    if mode == "auto" and settings.gyro_path:
-        mode = "gyro"
+    mode, K, footage_settings = _camera_choice(settings, video)
     if mode == "gyro":
         from .camera import gyro
 
@@ -87,6 +96,78 @@ def run_camera(video_path, tracks=None, settings: CaptureSettings = CaptureSetti
                                      offset=settings.gyro_offset, footage_motion=from_footage, intrinsics=K)
     return footage.estimate_camera(str(video_path), intrinsics=K, tracks=tracks, method=mode,
                                    progress=progress, settings=footage_settings, video_info=video)
+
+
+def _shares_decode(stages, settings: CaptureSettings, done: dict, video) -> bool:
+    """Tracking and the footage camera can run together on one decode of the whole clip."""
+    names = [s.name for s in stages]
+    if not ("track" in names and "camera" in names) or "tracks" in done or "camera" in done:
+        return False
+    whole_clip = settings.frame_start == 0 and settings.frame_stop is None and settings.stride == 1
+    return whole_clip and _camera_choice(settings, video)[0] in ("auto", "footage")
+
+
+def _track_and_camera(video_path, settings: CaptureSettings, progress, video):
+    """Stages 1 and 2 at once: the clip is decoded once; each frame goes to the tracker here and, with
+    the people boxes the tracker found in it, to the camera tracker in a second thread (bounded
+    queue), so both cores work and no frame is decoded twice. Tracks from the cache leave the
+    camera with no frames: it then runs on its own, masking with the cached tracks."""
+    import queue
+    import threading
+
+    from .camera import footage
+
+    mode, K, footage_settings = _camera_choice(settings, video)
+    frames_in: queue.Queue = queue.Queue(maxsize=16)
+    live_boxes: dict[int, list] = {}
+    end = object()
+    state = {"motion": None, "error": None, "frames": 0}
+
+    def frames():
+        while (item := frames_in.get()) is not end:
+            state["frames"] += 1
+            yield item
+
+    def camera_worker():
+        try:
+            state["motion"] = footage.estimate_camera(str(video_path), intrinsics=K, method=mode,
+                                                      settings=footage_settings, video_info=video,
+                                                      frames=frames(), live_boxes=live_boxes)
+        except BaseException as exc:  # re-raised in the caller's thread
+            state["error"] = exc
+
+    worker = threading.Thread(target=camera_worker, name="wham-camera", daemon=True)
+
+    def on_frame(index, rgb, boxes):
+        live_boxes[index] = boxes
+        while worker.is_alive():
+            try:
+                frames_in.put((index, rgb), timeout=0.1)
+                return
+            except queue.Full:
+                continue
+        if state["error"] is not None and state["frames"]:
+            raise state["error"]
+
+    def finish():
+        while worker.is_alive():
+            try:
+                frames_in.put(end, timeout=0.1)
+                break
+            except queue.Full:
+                continue
+        worker.join()
+
+    worker.start()
+    try:
+        tracks = run_tracking(video_path, settings, progress, video, on_frame=on_frame)
+    finally:
+        finish()
+    if state["frames"] == 0:  # the tracks came from the cache: nothing was decoded here
+        return tracks, run_camera(video_path, tracks, settings, progress, video)
+    if state["error"] is not None:
+        raise state["error"]
+    return tracks, state["motion"]
 
 
 def select_track_ids(tracks, person) -> list[int]:
@@ -265,6 +346,9 @@ def run_stages(video_path, settings: CaptureSettings = CaptureSettings(), progre
     settings = settings.validated()
     video = probe_clip(video_path)
     out = dict(done or {})
+    if _shares_decode(stages, settings, out, video):
+        out["tracks"], out["camera"] = _track_and_camera(video_path, settings, progress, video)
+        stages = [s for s in stages if s.name not in ("track", "camera")]
     for stage in stages:
         out[stage.result] = stage.run(video_path, *(out.get(n) for n in stage.inputs), settings=settings,
                                       progress=progress, video=video)

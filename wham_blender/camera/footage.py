@@ -90,12 +90,16 @@ class FootageSettings:
 def estimate_camera(video_path, intrinsics=None, tracks=None, method: str = "auto", progress=None,
                     start: int = 0, stop: int | None = None,
                     settings: FootageSettings | None = None,
-                    colmap_settings: ColmapSettings | None = None, video_info=None) -> CameraMotion:
+                    colmap_settings: ColmapSettings | None = None, video_info=None,
+                    frames=None, live_boxes: dict | None = None) -> CameraMotion:
     """Camera rotation of frames ``start``..``stop`` of ``video_path`` (see the module docstring).
 
     ``intrinsics`` (3, 3) pixels of the upright frame (default: WHAM's √(W²+H²) focal length);
     ``tracks``: people to mask out (``tracking.Tracks``, or a dict ``{frame: [(x0, y0, x1, y1), ...]}``).
     ``video_info``: the clip's ``io.video.VideoInfo`` when the caller has probed it already.
+    ``frames``: ``(index, RGB)`` pairs decoded elsewhere (the capture's one decode) instead of
+    reading the clip; ``live_boxes``: a ``{frame: [(x0, y0, x1, y1), ...]}`` dict that is filled
+    while the frames arrive (each frame's boxes are in it before the frame is handed over).
     Returns a CameraMotion with one row per frame in the range (row 0 = frame ``start``).
     """
     if method not in METHODS:
@@ -111,8 +115,9 @@ def estimate_camera(video_path, intrinsics=None, tracks=None, method: str = "aut
     if method == "static":
         return static_motion(stop - start, info.fps, K, {"method": "static", "start": start},
                              timestamps=stamps)
-    boxes = person_boxes_by_frame(tracks)
-    frames = prefetch(iter_frames(str(path), start, stop, 1))
+    boxes = live_boxes if live_boxes is not None else person_boxes_by_frame(tracks)
+    if frames is None:
+        frames = prefetch(iter_frames(str(path), start, stop, 1))
     if method == "colmap":
         from .colmap import reconstruct_camera
 

@@ -224,7 +224,7 @@ class Tracks:
 
 
 def track_people(video_path, settings: TrackingSettings | None = None, progress=None,
-                 cache_dir=None, detector=None, video_info: VideoInfo | None = None) -> Tracks:
+                 cache_dir=None, detector=None, video_info: VideoInfo | None = None, on_frame=None) -> Tracks:
     """Detect and track everyone in a clip.
 
     Args:
@@ -237,6 +237,8 @@ def track_people(video_path, settings: TrackingSettings | None = None, progress=
             ``detect(rgb) -> (boxes (N, 4) xyxy, scores (N,))`` and a ``cache_key`` str, e.g.
             ``onnx_detector.OnnxPersonDetector``).
         video_info: the clip's VideoInfo when the caller has probed it already.
+        on_frame: ``on_frame(index, rgb, person boxes xyxy)`` after each decoded frame is tracked
+            (not called when the tracks come from the cache).
     Returns:
         ``Tracks`` with ids 0, 1, … in order of first appearance.
     Raises:
@@ -256,7 +258,7 @@ def track_people(video_path, settings: TrackingSettings | None = None, progress=
     if cached is not None:
         sink.update("track people", 1, 1, "loaded from cache")
         return Tracks(info, cached.tracks, cached.settings)
-    result = _run_tracking(info, settings, sink, detector)
+    result = _run_tracking(info, settings, sink, detector, on_frame)
     if cache_file is not None:
         result.save(cache_file)
     return result
@@ -509,7 +511,7 @@ class _Collected:
     colour_count: int = 0
 
 
-def _run_tracking(info: VideoInfo, settings: TrackingSettings, sink, detector) -> Tracks:
+def _run_tracking(info: VideoInfo, settings: TrackingSettings, sink, detector, on_frame=None) -> Tracks:
     fps = info.fps / settings.stride
     tracker = ByteTracker(settings, fps)
     collected: dict[int, _Collected] = {}
@@ -525,6 +527,8 @@ def _run_tracking(info: VideoInfo, settings: TrackingSettings, sink, detector) -
             ids = tracker.update(np.array([p.box for p in people]).reshape(-1, 4),
                                  np.array([p.score for p in people], np.float32))
             finder.adopt(rgb, people, ids)
+            if on_frame is not None:  # e.g. the camera stage, fed from this one decode
+                on_frame(index, rgb, [tuple(map(float, p.box)) for p in people])
             for person, tid in zip(people, ids):
                 if tid >= 0 and is_valid_detection(person.keypoints):
                     _collect(collected.setdefault(int(tid), _Collected()), index, person, rgb)
