@@ -32,9 +32,9 @@ ROOT_ITEMS = (
     ("root_bone", "Root Bone", "A ground-level root bone carries the motion (game-engine root motion)"),
 )
 PRESET_ITEMS = (
-    ("generic", "Generic", "Blender's FBX defaults: Z-up, metres"),
-    ("unity", "Unity", "Y-up, 1 unit = 1 m, no leaf bones"),
-    ("unreal", "Unreal", "Z-up, centimetres, root bone at the origin"),
+    ("generic", "Generic", "Z-up, metres, identity nodes, camera included"),
+    ("unity", "Unity", "Y-up, metres, one root per character, no leaf bones"),
+    ("unreal", "Unreal", "Z-up, centimetres, ground root bone, node named Armature"),
 )
 
 

@@ -227,7 +227,7 @@ def bake_file(results_path, blend=None, fbx=None, glb=None, preset="generic",
         export.export_fbx_files(fbx, capture, preset)
     if glb:
         progress.update("export", 1, 3, "GLB")
-        export.export_glb(glb, capture)
+        export.export_glb(glb, capture, preset)
     if blend:
         progress.update("export", 2, 3, ".blend")
         export.save_blend(blend)

@@ -95,7 +95,29 @@ def create_mesh_object(name: str, collection, armature_obj, verts: np.ndarray, f
     _assign_weights(obj, weights)
     mod = obj.modifiers.new("Armature", "ARMATURE")
     mod.object = armature_obj
+    mesh.materials.append(body_material())
     return obj
+
+
+BODY_MATERIAL = "WHAM body"
+_BODY_COLOUR = (0.62, 0.52, 0.45, 1.0)   # a neutral clay tone, linear RGB
+
+
+def body_material():
+    """The body's material (shared by all bodies of a file): a Principled BSDF in a clay tone.
+
+    Engines and glTF viewers then get a named, lit material instead of their "no material" default.
+    """
+    mat = bpy.data.materials.get(BODY_MATERIAL)
+    if mat is None:
+        mat = bpy.data.materials.new(BODY_MATERIAL)
+        mat.diffuse_color = _BODY_COLOUR            # Workbench and the viewport's solid mode
+        mat.use_nodes = True
+        bsdf = mat.node_tree.nodes.get("Principled BSDF")
+        if bsdf is not None:
+            bsdf.inputs["Base Color"].default_value = _BODY_COLOUR
+            bsdf.inputs["Roughness"].default_value = 0.7
+    return mat
 
 
 def _assign_weights(obj, weights: np.ndarray) -> None:

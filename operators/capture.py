@@ -94,7 +94,7 @@ class WHAM_OT_capture(EngineStepMixin, Operator):
 
         preset = capture_props(context).export_preset
         writers = {"fbx": lambda tmp: export_fbx(tmp, baked, preset),
-                   "glb": lambda tmp: export_glb(tmp, baked),
+                   "glb": lambda tmp: export_glb(tmp, baked, preset),
                    "blend": lambda tmp: bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True)}
         written = {}
         try:

@@ -91,15 +91,18 @@ class WHAM_OT_export_fbx(_ExportBase, Operator):
 
 
 class WHAM_OT_export_glb(_ExportBase, Operator):
-    """Export the baked capture as binary glTF (.glb)"""
+    """Export the baked capture as binary glTF (.glb) with the preset's root bone and camera choice"""
 
     bl_idname = "wham.export_glb"
     bl_label = "Export GLB"
     ext = ".glb"
 
     filter_glob: StringProperty(default="*.glb", options={'HIDDEN'})
+    preset: EnumProperty(name="Preset", items=(("SCENE", "From Panel", "The Export panel's preset"),) + PRESET_ITEMS,
+                         default='SCENE')
 
     def write(self, path, capture):
         from ..core.export import export_glb
 
-        export_glb(path, capture)
+        preset = capture_props(bpy.context).export_preset if self.preset == 'SCENE' else self.preset
+        export_glb(path, capture, preset)
