@@ -8,6 +8,23 @@ VENV=.venv
 STAMP=$VENV/.wham_capture_pins
 want=$(cat scripts/requirements.txt scripts/constraints.txt | sha256sum | cut -c1-16)
 
+# External clients the export tests read files with (idempotent; each step skips when present):
+# assimp 5.2.5 (Debian assimp-utils), node (Debian nodejs/npm) and the Khronos glTF-Validator,
+# pinned, under .tools/ (git-ignored).
+GLTF_VALIDATOR=2.0.0-dev.3.10
+if ! command -v assimp >/dev/null || ! command -v node >/dev/null || ! command -v npm >/dev/null; then
+  if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
+    echo "setup: installing assimp-utils, nodejs and npm from Debian"
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq assimp-utils nodejs npm >/dev/null
+  else
+    echo "setup: note: install assimp-utils, nodejs and npm (Debian) for the export client tests"
+  fi
+fi
+if command -v npm >/dev/null && [ "$(node -p "require('./.tools/node_modules/gltf-validator/package.json').version" 2>/dev/null)" != "$GLTF_VALIDATOR" ]; then
+  echo "setup: installing gltf-validator@$GLTF_VALIDATOR under .tools/"
+  npm install --prefix .tools --no-audit --no-fund --silent "gltf-validator@$GLTF_VALIDATOR"
+fi
+
 if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$want" ] && "$VENV/bin/python" -c "import bpy, torch, cv2, mediapipe, pycolmap" 2>/dev/null; then
   echo "setup: $VENV is up to date (pins $want); nothing to do"
   exit 0
