@@ -140,6 +140,8 @@ def check_writable(path) -> Path:
 
 
 def _capture_objects(capture, types: set[str]) -> list:
+    if getattr(capture, "objects", None):      # a retargeted rig (core.retarget.RigExport)
+        return [o for o in capture.objects if o.type in types]
     coll = bpy.data.collections.get(capture.collection_name)
     if coll is None:
         raise ExportError(f"capture collection {capture.collection_name!r} is not in this file (bake it first)")
