@@ -84,6 +84,7 @@ class RetargetResult:
     leg_scale: float
     mapped: list[str]
     pinned_frames: int
+    person_id: int = 0
 
 
 # --- maps -----------------------------------------------------------------------------------
@@ -369,7 +370,13 @@ def solve(arm, source: Source, bone_map: BoneMap, feet: str = "follow") -> tuple
             # pelvis), a sliding one slides no more than scaled, and the leg keeps its direction.
             src_hip = source.joints[:, joint - 6]                   # SMPL hips 1/2 for ankles 7/8
             hip_world = heads[:, ids[0]] @ world[:3, :3].T + world[:3, 3]
-            goal = hip_world + scale * (source.joints[:, joint] - src_hip)
+            relative = hip_world + scale * (source.joints[:, joint] - src_hip)
+            # Within each contact, the scaled world path plus that interval's mean offset to the
+            # hip-relative goal: the foot slides exactly as much as the scaled source's.
+            world_path = scale * source.joints[:, joint]
+            goal = relative.copy()
+            for start, stop in _intervals(planted, source.frame_ids):
+                goal[start:stop] = world_path[start:stop] + (relative[start:stop] - world_path[start:stop]).mean(axis=0)
             weight = _contact_weights(planted, source.frame_ids, goal, feet == "pin")
             goal_arm = (goal - world[:3, 3]) @ inv.T
             pinned += _pin_foot(rig, rot, heads, ids, weight, goal_arm)
@@ -528,7 +535,7 @@ def retarget(results, arm, bone_map: str | BoneMap = "auto", person_id: int | No
         arm["wham_person"] = int(pid)
         scene.frame_set(int(frames[0]))
     return RetargetResult(arm.name, writer.action.name, bmap, (int(frames[0]), int(frames[-1])), scale,
-                          mapped, pinned)
+                          mapped, pinned, pid)
 
 
 # --- loading the user's rig -----------------------------------------------------------------

@@ -1,7 +1,7 @@
 """Thin operators under ``wham.``: validate, call core/engine, report in one line.
 
 One module per concern: clip, track, camera (and gyro), solve, bake, export, capture (all
-steps), preview, cancel, setup_check; ``base`` holds the modal-timer/background job runner they
+steps), preview, cancel, setup_check, retarget; ``base`` holds the modal-timer/background job runner they
 share.
 """
 import bpy
@@ -13,6 +13,7 @@ from .capture import WHAM_OT_capture
 from .clip import WHAM_OT_import_clip
 from .export import WHAM_OT_export_fbx, WHAM_OT_export_glb
 from .preview import WHAM_OT_render_preview
+from .retarget import WHAM_OT_retarget, WHAMRetargetSettings, register_settings, unregister_settings
 from .setup_check import WHAM_OT_check_setup
 from .solve import WHAM_OT_solve
 from .track import WHAM_OT_select_tracks, WHAM_OT_track
@@ -21,14 +22,17 @@ CLASSES = (
     WHAM_OT_import_clip, WHAM_OT_track, WHAM_OT_select_tracks, WHAM_OT_estimate_camera,
     WHAM_OT_import_gyro, WHAM_OT_solve, WHAM_OT_bake, WHAM_OT_export_fbx, WHAM_OT_export_glb,
     WHAM_OT_capture, WHAM_OT_render_preview, WHAM_OT_cancel, WHAM_OT_check_setup,
+    WHAMRetargetSettings, WHAM_OT_retarget,
 )
 
 
 def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
+    register_settings()
 
 
 def unregister():
+    unregister_settings()
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

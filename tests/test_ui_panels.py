@@ -88,14 +88,16 @@ def test_panels_form_the_workflow_in_order_under_one_tab():
     from wham_capture import panels
 
     labels = [cls.bl_label for cls in panels.CLASSES if cls.__name__.startswith("VIEW3D_PT_")]
-    assert labels == ["Capture from Video", "Clip", "People", "Camera", "Solve", "Bake", "Export"]
+    assert labels == ["Capture from Video", "Clip", "People", "Camera", "Solve", "Bake", "Export", "Retarget"]
     subs = [cls for cls in panels.CLASSES if getattr(cls, "bl_parent_id", "")]
     assert {cls.bl_parent_id for cls in subs} == {"VIEW3D_PT_wham_capture"}
 
 
 def test_every_panel_draws_real_properties_and_registered_operators():
     layouts = {name: _draw(f"VIEW3D_PT_wham_{name}") for name in
-               ("capture", "clip", "people", "camera", "solve", "bake", "export")}
+               ("capture", "clip", "people", "camera", "solve", "bake", "export", "retarget")}
+    assert "wham.retarget" in layouts["retarget"].names("operator")
+    assert {"target", "bone_map", "person", "feet"} <= set(layouts["retarget"].names("prop"))
     assert "wham.capture" in layouts["capture"].names("operator")
     assert "clip_path" in layouts["clip"].names("prop") and "wham.import_clip" in layouts["clip"].names("operator")
     assert layouts["people"].names("list") == ["WHAM_UL_tracks"] and "wham.track" in layouts["people"].names("operator")

@@ -1,4 +1,4 @@
-"""Command line: ``python -m wham_blender {track,camera,solve,capture,bake,check} ...``.
+"""Command line: ``python -m wham_blender {track,camera,solve,capture,bake,retarget,check} ...``.
 
 Every subcommand exits 0 on success and 1 with a one-line ``error: <reason>`` on stderr on any
 failure a user can cause; ``--progress json`` streams JSON lines (stage, done, total, message,
@@ -172,6 +172,27 @@ def cmd_bake(args) -> str:
     return f"baked {len(capture.armature_names)} armature(s), frames {capture.frame_range[0]}–{capture.frame_range[1]} → {outputs}"
 
 
+def cmd_retarget(args) -> str:
+    from .io.results import load
+
+    load(args.results)  # validate the file before starting Blender-side work
+    if not (args.blend or args.fbx or args.glb):
+        raise WhamError("nothing to write: give --blend, --fbx and/or --glb")
+    if importlib.util.find_spec("bpy") is None:
+        raise WhamError("retarget needs Blender's Python module: run it with the .venv (pip install bpy==5.0.1) or inside Blender")
+    package = load_extension_package()
+    retarget = importlib.import_module(f"{package.__name__}.core.retarget")
+    try:
+        result, written = retarget.retarget_file(args.results, args.rig, armature_name=args.armature,
+                                                 bone_map=args.map, person_id=args.person, blend=args.blend,
+                                                 fbx=args.fbx, glb=args.glb, preset=args.preset, save_map=args.save_map)
+    except package.wham_blender.errors.WhamError as exc:   # the extension's copy of the error classes
+        raise WhamError(str(exc)) from exc
+    return (f"retargeted person {result.person_id} onto {result.armature_name} "
+            f"(map {result.bone_map.name}, {len(result.bone_map.bones)} bones, leg scale {result.leg_scale:.3f}), "
+            f"frames {result.frame_range[0]}–{result.frame_range[1]} → {', '.join(written)}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m wham_blender",
                                      description="WHAM Capture engine: world-grounded motion capture from video.")
@@ -217,6 +238,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clip", default="", help="clip for the camera background (default: the one in the results)")
     p.add_argument("--progress", choices=("none", "json"), default="none")
     p.set_defaults(func=cmd_bake)
+
+    p = sub.add_parser("retarget", help="bake RESULT.npz onto your own rig (.blend/.fbx/.glb) and export it (runs through bpy)")
+    p.add_argument("results")
+    p.add_argument("--rig", required=True, help="rig file: .blend, .fbx or .glb")
+    p.add_argument("--armature", default="", help="armature object in the rig file (needed when it holds several)")
+    p.add_argument("--map", default="auto", help="bone map: auto, mixamo, rigify, rigify_generated, unreal, cmu, or a .json file")
+    p.add_argument("--person", type=int, default=None, help="track id to retarget (default: the longest track)")
+    p.add_argument("--blend", default="", help=".blend file to save")
+    p.add_argument("--fbx", default="", help="FBX file to export")
+    p.add_argument("--glb", default="", help="glTF binary file to export")
+    p.add_argument("--preset", default="generic", choices=("unity", "unreal", "generic"), help="export preset")
+    p.add_argument("--save-map", default="", help="also write the bone map used as JSON (to edit and pass to --map)")
+    p.add_argument("--progress", choices=("none", "json"), default="none")
+    p.set_defaults(func=cmd_retarget)
 
     p = sub.add_parser("check", help="list what the engine finds and what is missing")
     p.add_argument("--smpl", default="")

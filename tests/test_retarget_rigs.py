@@ -1,0 +1,250 @@
+"""Retarget round trips onto Blender's own Rigify human metarig and onto a Mixamo-named armature
+with other proportions, checked in real bpy scenes by evaluating the posed bones frame by frame:
+limb directions follow the source, travel scales with leg length, planted feet slide no more
+than the source's (scaled), unmapped bones stay at rest; then the CLI path and the exports of a
+retargeted rig through the external clients."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import clients
+import conftest
+from test_bake_data import walk_results
+
+bpy = pytest.importorskip("bpy")
+pkg = conftest.load_extension()
+import addon_utils  # noqa: E402
+from mathutils import Vector  # noqa: E402
+
+from wham_capture.core import export, retarget  # noqa: E402
+
+pytestmark = pytest.mark.usefixtures("empty_scene")
+
+DIRECTION_TOL_DEG = 10.0   # issue 16; measured max 1.48° (metarig) and 0.82° (Mixamo-named), walk
+TRAVEL_TOL = 0.15          # issue 16; measured 0.0 % (both rigs)
+SLIDE_MARGIN_M = 0.002     # over the walk, on top of the scaled source slide (measured equal to 0.1 mm)
+
+# SMPL joint pairs (bone head → child) per limb, and the bone that should point the same way.
+LIMBS = {"left_hip": 4, "left_knee": 7, "right_hip": 5, "right_knee": 8,
+         "left_shoulder": 18, "left_elbow": 20, "right_shoulder": 19, "right_elbow": 21, "spine3": 12}
+J = {n: i for i, n in enumerate(("pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
+                                 "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck",
+                                 "left_collar", "right_collar", "head", "left_shoulder", "right_shoulder",
+                                 "left_elbow", "right_elbow", "left_wrist", "right_wrist", "left_hand",
+                                 "right_hand"))}
+
+
+def metarig():
+    if not hasattr(bpy.types, "RIGIFY_OT_get_frame_range"):   # rigify ships inside bpy; enable it once
+        addon_utils.enable("rigify", default_set=False)
+    bpy.ops.object.armature_human_metarig_add()
+    return bpy.context.object
+
+
+def mixamo_rig(leg=1.25, arm=0.85, name="Character"):
+    """A Mixamo-named armature in T-pose: legs ×``leg``, arms ×``arm`` of a 1.75 m body, odd rolls."""
+    data = bpy.data.armatures.new(name)
+    obj = bpy.data.objects.new(name, data)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    hip_z = 0.08 + leg * 0.86
+    pts = {"Hips": ((0, 0, hip_z), (0, 0, hip_z + 0.1)), "Spine": ((0, 0, hip_z + 0.1), (0, 0, hip_z + 0.22)),
+           "Spine1": ((0, 0, hip_z + 0.22), (0, 0, hip_z + 0.34)), "Spine2": ((0, 0, hip_z + 0.34), (0, 0, hip_z + 0.48)),
+           "Neck": ((0, 0, hip_z + 0.48), (0, 0, hip_z + 0.58)), "Head": ((0, 0, hip_z + 0.58), (0, 0, hip_z + 0.78)),
+           "HeadTop_End": ((0, 0, hip_z + 0.78), (0, 0, hip_z + 0.8))}
+    sh_z = hip_z + 0.45
+    for side, sx in (("Left", 1.0), ("Right", -1.0)):
+        pts.update({
+            f"{side}UpLeg": ((sx * 0.09, 0, hip_z - 0.02), (sx * 0.09, 0, 0.08 + leg * 0.44)),
+            f"{side}Leg": ((sx * 0.09, 0, 0.08 + leg * 0.44), (sx * 0.09, 0.01, 0.08)),
+            f"{side}Foot": ((sx * 0.09, 0.01, 0.08), (sx * 0.09, -0.12, 0.02)),
+            f"{side}ToeBase": ((sx * 0.09, -0.12, 0.02), (sx * 0.09, -0.19, 0.02)),
+            f"{side}Shoulder": ((sx * 0.04, 0, sh_z), (sx * 0.17, 0, sh_z + 0.01)),
+            f"{side}Arm": ((sx * 0.17, 0, sh_z + 0.01), (sx * (0.17 + arm * 0.29), 0, sh_z + 0.01)),
+            f"{side}ForeArm": ((sx * (0.17 + arm * 0.29), 0, sh_z + 0.01), (sx * (0.17 + arm * 0.54), 0, sh_z + 0.01)),
+            f"{side}Hand": ((sx * (0.17 + arm * 0.54), 0, sh_z + 0.01), (sx * (0.17 + arm * 0.62), 0, sh_z + 0.01)),
+            f"{side}HandMiddle1": ((sx * (0.17 + arm * 0.62), 0, sh_z + 0.01), (sx * (0.17 + arm * 0.66), 0, sh_z + 0.01)),
+        })
+    parents = {"Spine": "Hips", "Spine1": "Spine", "Spine2": "Spine1", "Neck": "Spine2", "Head": "Neck",
+               "HeadTop_End": "Head"}
+    for side in ("Left", "Right"):
+        parents.update({f"{side}UpLeg": "Hips", f"{side}Leg": f"{side}UpLeg", f"{side}Foot": f"{side}Leg",
+                        f"{side}ToeBase": f"{side}Foot", f"{side}Shoulder": "Spine2", f"{side}Arm": f"{side}Shoulder",
+                        f"{side}ForeArm": f"{side}Arm", f"{side}Hand": f"{side}ForeArm",
+                        f"{side}HandMiddle1": f"{side}Hand"})
+    rng = np.random.default_rng(16)
+    bones = {}
+    for short, (head, tail) in pts.items():
+        b = data.edit_bones.new(f"mixamorig:{short}")
+        b.head, b.tail = Vector(head), Vector(tail)
+        b.roll = float(rng.uniform(-np.pi, np.pi))           # rolls unlike the source's
+        bones[short] = b
+    for child, parent in parents.items():
+        bones[child].parent = bones[parent]
+        bones[child].use_connect = (bones[child].head - bones[parent].tail).length < 1e-6
+    bpy.ops.object.mode_set(mode="OBJECT")
+    return obj
+
+
+def sample(arm, frames, bones):
+    """World heads and tails (F, B, 3) of the posed ``bones``."""
+    heads, tails = [], []
+    for f in frames:
+        bpy.context.scene.frame_set(int(f))
+        heads.append([np.array(arm.matrix_world @ arm.pose.bones[b].head) for b in bones])
+        tails.append([np.array(arm.matrix_world @ arm.pose.bones[b].tail) for b in bones])
+    return np.array(heads), np.array(tails)
+
+
+def slide(points, mask):
+    """Horizontal path length (m) of ``points`` (F, 3) between consecutive frames both in ``mask``."""
+    step = np.linalg.norm(np.diff(points[:, :2], axis=0), axis=1)
+    return float(step[mask[1:] & mask[:-1]].sum())
+
+
+def check_round_trip(arm, res, result):
+    _, src = retarget.source_motion(res, result.person_id)
+    bmap = result.bone_map.bones
+    frames = np.arange(result.frame_range[0], result.frame_range[1] + 1)
+    limbs = [j for j in LIMBS if j in bmap]
+    names = [bmap[j] for j in limbs] + [bmap["pelvis"], bmap["left_ankle"], bmap["right_ankle"]]
+    heads, tails = sample(arm, frames, names)
+    worst = 0.0
+    for k, joint in enumerate(limbs):
+        got = tails[:, k] - heads[:, k]
+        want = src.joints[:, LIMBS[joint]] - src.joints[:, J[joint]]
+        cos = np.sum(got * want, 1) / np.linalg.norm(got, axis=1) / np.linalg.norm(want, axis=1)
+        worst = max(worst, float(np.degrees(np.arccos(np.clip(cos, -1, 1))).max()))
+    assert worst < DIRECTION_TOL_DEG, worst
+    hips = heads[:, len(limbs)]
+    travel = np.linalg.norm(hips[-1, :2] - hips[0, :2]) / np.linalg.norm(src.joints[-1, 0, :2] - src.joints[0, 0, :2])
+    assert abs(travel / result.leg_scale - 1) < TRAVEL_TOL, (travel, result.leg_scale)
+    for k, (joint, contacts) in enumerate(((7, [0, 1]), (8, [2, 3]))):
+        planted = (src.contact[:, contacts] > 0.5).any(axis=1)
+        assert planted.sum() > 5
+        got = slide(heads[:, len(limbs) + 1 + k], planted)
+        assert got <= result.leg_scale * slide(src.joints[:, joint], planted) + SLIDE_MARGIN_M
+    return worst
+
+
+def test_metarig_round_trip_auto_maps_rigify_and_keeps_unmapped_bones_at_rest():
+    arm = metarig()
+    assert len(arm.data.bones) == 159 and arm.data.bones["upper_arm.L"].vector.z < 0   # A-pose
+    res = walk_results(gap=None)
+    result = retarget.retarget(res, arm, "auto", capture_name="WHAM walk")
+    assert result.bone_map.name == "rigify" and len(result.bone_map.bones) == 22
+    assert arm.animation_data.action.name == result.action_name == f"WHAM walk P{result.person_id} retarget"
+    check_round_trip(arm, res, result)
+    bpy.context.scene.frame_set(20)
+    for name in ("heel.02.L", "breast.L", "f_index.01.L", "nose", "spine.005", "palm.01.R"):
+        np.testing.assert_allclose(np.array(arm.pose.bones[name].matrix_basis), np.eye(4), atol=1e-6)
+
+
+def test_mixamo_named_rig_with_other_proportions():
+    arm = mixamo_rig()
+    res = walk_results(gap=None)
+    result = retarget.retarget(res, arm, "auto")
+    assert result.bone_map.name == "mixamo" and len(result.bone_map.bones) == 24
+    assert 1.2 < result.leg_scale < 1.4                      # the legs are 25 % longer
+    check_round_trip(arm, res, result)
+    # "pin" holds planted ankles still where the leg can reach: on this walk (whose source feet
+    # slide 1.6 m while planted) the pinned slide is < 10 % of the followed one (measured 6.6 %).
+    frames = np.arange(result.frame_range[0], result.frame_range[1] + 1)
+    planted = (retarget.source_motion(res, None)[1].contact[:, [0, 1]] > 0.5).any(axis=1)
+    followed = slide(sample(arm, frames, ["mixamorig:LeftFoot"])[0][:, 0], planted)
+    retarget.retarget(res, arm, "mixamo", feet="pin")
+    pinned = slide(sample(arm, frames, ["mixamorig:LeftFoot"])[0][:, 0], planted)
+    assert pinned < 0.1 * followed, (pinned, followed)
+
+
+def test_maps_save_load_and_auto_map_by_names_and_sides(tmp_path):
+    arm = mixamo_rig()
+    bpy.ops.object.mode_set(mode="EDIT")
+    rename = {"Hips": "Pelvis", "LeftUpLeg": "Thigh.Left", "LeftLeg": "Shin.Left", "LeftFoot": "Ankle.Left",
+              "RightUpLeg": "Thigh.Right", "RightLeg": "Shin.Right", "RightFoot": "Ankle.Right",
+              "LeftArm": "UpperArm.Left", "LeftForeArm": "LowerArm.Left", "RightArm": "UpperArm.Right",
+              "RightForeArm": "LowerArm.Right", "Spine": "Torso1", "Spine1": "Torso2", "Spine2": "Torso3",
+              "Neck": "Neck", "Head": "Head"}
+    for old, new in rename.items():
+        arm.data.edit_bones[f"mixamorig:{old}"].name = new
+    bpy.ops.object.mode_set(mode="OBJECT")
+    bmap = retarget.auto_map(arm)
+    assert bmap.name == "auto"
+    want = {"pelvis": "Pelvis", "left_hip": "Thigh.Left", "left_knee": "Shin.Left", "left_ankle": "Ankle.Left",
+            "right_hip": "Thigh.Right", "right_knee": "Shin.Right", "left_shoulder": "UpperArm.Left",
+            "right_elbow": "LowerArm.Right", "spine1": "Torso1", "spine3": "Torso3", "head": "Head"}
+    assert {k: bmap.bones.get(k) for k in want} == want
+    path = bmap.save(tmp_path / "mine.json")
+    loaded = retarget.load_map(str(path))
+    assert loaded.bones == bmap.bones
+    result = retarget.retarget(walk_results(gap=None), arm, str(path))
+    assert result.bone_map.bones == bmap.bones
+    (tmp_path / "bad.json").write_text(json.dumps({"bones": {"elbow": "x"}}))
+    with pytest.raises(retarget.RetargetError, match="not SMPL joints"):
+        retarget.load_map(str(tmp_path / "bad.json"))
+    for name in retarget.BUILTIN_MAPS:             # every shipped map names SMPL joints only
+        assert len(retarget.load_map(name).bones) >= 22
+
+
+def test_bad_inputs_leave_the_rig_untouched():
+    arm = mixamo_rig()
+    before = [np.array(pb.matrix_basis) for pb in arm.pose.bones]
+    res = walk_results(gap=None)
+    with pytest.raises(retarget.RetargetError, match="finds only"):
+        retarget.retarget(res, arm, "rigify")
+    with pytest.raises(retarget.RetargetError, match="person id 7"):
+        retarget.retarget(res, arm, "auto", person_id=7)
+    assert arm.animation_data is None and not bpy.data.actions
+    assert all(np.allclose(np.array(pb.matrix_basis), b) for pb, b in zip(arm.pose.bones, before))
+
+
+def test_cli_retargets_a_blend_rig_and_exports_clean_files(tmp_path):
+    metarig()
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "rig.blend"))
+    res_path = walk_results(gap=None).save(tmp_path / "walk.npz")
+    out = {k: tmp_path / f"walk_on_rig.{k}" for k in ("fbx", "glb", "blend")}
+    cmd = [sys.executable, "-m", "wham_blender", "retarget", str(res_path), "--rig", str(tmp_path / "rig.blend"),
+           "--fbx", str(out["fbx"]), "--glb", str(out["glb"]), "--blend", str(out["blend"]), "--preset", "unreal",
+           "--save-map", str(tmp_path / "used.json")]
+    done = subprocess.run(cmd, cwd=conftest.REPO, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "onto metarig (map rigify, 22 bones" in done.stdout
+    assert json.loads((tmp_path / "used.json").read_text())["name"] == "rigify"
+    clients.assert_glb_clean(out["glb"])
+    scene = clients.assimp_read(out["fbx"])
+    top = scene["rootnode"]["children"]
+    assert [c["name"] for c in top] == ["Armature"]
+    np.testing.assert_allclose(clients.node_matrix(top[0]), np.eye(4), atol=1e-6)
+    assert [c["name"] for c in top[0]["children"]] == ["root"] and top[0]["children"][0]["children"][0]["name"] == "spine"
+    anims = clients.animations(scene)
+    assert [a["name"] for a in anims] == ["WHAM walk P1 retarget"]
+    assert abs(anims[0]["start_s"]) < 1e-6 and abs(anims[0]["end_s"] - 47 / 30) < 2e-3
+    glb = clients.assimp_read(out["glb"])
+    assert [a["name"] for a in clients.animations(glb)] == ["WHAM walk P1 retarget"]
+    bad = subprocess.run(cmd[:7] + ["--map", "nosuch", "--glb", str(tmp_path / "x.glb")], cwd=conftest.REPO,
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 1 and bad.stderr.strip().splitlines()[-1].startswith("error: bone map 'nosuch'")
+    assert len(bad.stderr.strip().splitlines()) == 1 and not (tmp_path / "x.glb").exists()
+
+
+@pytest.mark.parametrize("preset", ["unity", "generic"])
+def test_retargeted_mixamo_rig_exports_with_presets(tmp_path, preset):
+    arm = mixamo_rig()
+    result = retarget.retarget(walk_results(gap=None), arm, "auto", capture_name="WHAM walk")
+    target = retarget.rig_export(arm, result)
+    fbx = export.export_fbx(str(tmp_path / f"{preset}.fbx"), target, preset)
+    glb = export.export_glb(str(tmp_path / f"{preset}.glb"), target, preset)
+    clients.assert_glb_clean(glb)
+    for path in (fbx, glb):
+        scene = clients.assimp_read(path)
+        for child in scene["rootnode"]["children"]:   # object nodes; a rig without mesh may start at Hips in glTF
+            if not child["name"].startswith("mixamorig:"):
+                np.testing.assert_allclose(clients.node_matrix(child), np.eye(4), atol=1e-6, err_msg=child["name"])
+        assert [a["name"] for a in clients.animations(scene)] == [result.action_name]
+    assert arm.animation_data.action.name == result.action_name and arm.name == "Character"
