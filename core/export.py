@@ -272,6 +272,7 @@ class _ExportScene:
             self.view_layer = s.view_layers[0]
             self.view_layer.update()
             self._reauthor()
+            self.view_layer.update()          # the exporters read the evaluated (re-authored) copies
         except BaseException:
             self.__exit__(None, None, None)
             raise
@@ -344,6 +345,8 @@ class _ExportScene:
         arms = [self.copies[a] for a in self.armatures]
         meshes = [o for s, o in self.copies.items() if s.type == "MESH"]
         cams = [o for s, o in self.copies.items() if s.type == "CAMERA"]
+        for arm in arms:
+            self._apply_object_transform(arm, meshes)
         if st.ground_root:
             for arm in arms:
                 if ROOT_BONE not in arm.data.bones:
@@ -353,9 +356,10 @@ class _ExportScene:
             self.scene.unit_settings.scale_length = 0.01
             scale = Matrix.Scale(100.0, 4)
             for obj in arms + meshes + cams:
-                if obj.type in ("ARMATURE", "MESH"):
+                if obj.type == "ARMATURE":
                     obj.data.transform(scale)
-                    _scale_shape_keys(obj, 100.0)
+                elif obj.type == "MESH":
+                    obj.data.transform(scale, shape_keys=True)
                 obj.location = obj.location * 100.0
                 _scale_location_keys(obj, 100.0)
         if st.character_empty and not self.glb:
@@ -369,8 +373,7 @@ class _ExportScene:
                 arm.parent = empty
                 for mesh in meshes:
                     if _deforming_armature(mesh) == arm:
-                        mesh.data.transform(fix)
-                        _rotate_shape_keys(mesh, fix)
+                        mesh.data.transform(fix, shape_keys=True)
                         mesh.parent = empty
                         mesh.matrix_parent_inverse.identity()
         if st.rename_armature_to and not self.glb:
@@ -392,6 +395,32 @@ class _ExportScene:
             ad.action = None
             if hasattr(strip, "action_slot") and strip.action_slot is None and action.slots:
                 strip.action_slot = action.slots[0]
+
+    def _apply_object_transform(self, arm, meshes) -> None:
+        """Move a rig's object transform (an FBX import's 0.01 scale and 90° X) into its data.
+
+        Bones and the meshes it deforms are transformed by the object matrix, the object becomes
+        identity, and bone location keys are scaled by the object's (uniform) scale, so the pose
+        in the world is unchanged and the file gets no transform nodes above the skeleton.
+        """
+        world = arm.matrix_world.copy()
+        if arm.parent is not None or np.allclose(np.array(world), np.eye(4), atol=1e-9):
+            return
+        scale = world.to_scale()
+        if max(scale) - min(scale) > 1e-6 * max(scale):
+            raise ExportError(f"{arm.name} has a non-uniform object scale {tuple(scale)}: apply it before exporting")
+        ours = [m for m in meshes if _deforming_armature(m) == arm]
+        mesh_worlds = [m.matrix_world.copy() for m in ours]
+        arm.data.transform(world)
+        arm.matrix_world = Matrix.Identity(4)
+        _scale_location_keys(arm, float(scale[0]), bones_only=True)
+        for mesh, mw in zip(ours, mesh_worlds):
+            mesh.parent = None
+            mesh.data.transform(mw, shape_keys=True)
+            mesh.matrix_world = Matrix.Identity(4)
+            if not (self.glb or self.settings.character_empty):
+                mesh.parent = arm
+                mesh.matrix_parent_inverse.identity()
 
     def _add_ground_root(self, arm) -> None:
         """Give a pelvis-mode copy a ground ``root`` bone and move travel and heading onto it."""
@@ -466,35 +495,14 @@ def _replace_bone_keys(bag, arm, bone: str, frames: np.ndarray, basis: np.ndarra
         bake.write_keys(bag.fcurves.new(f"{base}.rotation_quaternion", index=i), frames, quats[:, i], linear)
 
 
-def _scale_location_keys(obj, factor: float) -> None:
+def _scale_location_keys(obj, factor: float, bones_only: bool = False) -> None:
     for fc in action_fcurves(obj):
-        if fc.data_path == "location" or fc.data_path.endswith(".location"):
+        if (fc.data_path == "location" and not bones_only) or fc.data_path.endswith(".location"):
             co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
             fc.keyframe_points.foreach_get("co", co)
             co[1::2] *= factor
             fc.keyframe_points.foreach_set("co", co)
             fc.update()
-
-
-def _scale_shape_keys(obj, factor: float) -> None:
-    keys = getattr(obj.data, "shape_keys", None)
-    if keys is None:
-        return
-    for block in keys.key_blocks[1:]:       # the basis followed data.transform already
-        co = np.empty(3 * len(block.data), dtype=np.float32)
-        block.data.foreach_get("co", co)
-        block.data.foreach_set("co", co * factor)
-
-
-def _rotate_shape_keys(obj, matrix) -> None:
-    keys = getattr(obj.data, "shape_keys", None)
-    if keys is None:
-        return
-    r = np.array(matrix.to_3x3(), dtype=np.float32)
-    for block in keys.key_blocks[1:]:
-        co = np.empty(3 * len(block.data), dtype=np.float32)
-        block.data.foreach_get("co", co)
-        block.data.foreach_set("co", (co.reshape(-1, 3) @ r.T).ravel())
 
 
 # --- public API -----------------------------------------------------------------------------

@@ -248,3 +248,46 @@ def test_retargeted_mixamo_rig_exports_with_presets(tmp_path, preset):
                 np.testing.assert_allclose(clients.node_matrix(child), np.eye(4), atol=1e-6, err_msg=child["name"])
         assert [a["name"] for a in clients.animations(scene)] == [result.action_name]
     assert arm.animation_data.action.name == result.action_name and arm.name == "Character"
+
+
+def test_object_transformed_rig_round_trips_and_exports_without_transform_nodes(tmp_path):
+    """A rig as Mixamo's FBX imports it (cm bones, object scale 0.01 and 90° about X) follows the
+    source like the plain one, and the export moves that transform into the data."""
+    from mathutils import Matrix
+    arm = mixamo_rig()
+    res = walk_results(gap=None)
+    plain = retarget.retarget(res, arm, "auto")
+    _, _, limbs_plain = None, None, check_round_trip(arm, res, plain)
+    arm.data.transform(Matrix.Rotation(-np.pi / 2, 4, "X") @ Matrix.Scale(100, 4))
+    arm.matrix_world = Matrix.Rotation(np.pi / 2, 4, "X") @ Matrix.Scale(0.01, 4)
+    result = retarget.retarget(res, arm, "auto", capture_name="WHAM walk")
+    assert abs(result.leg_scale - plain.leg_scale) < 1e-6
+    assert abs(check_round_trip(arm, res, result) - limbs_plain) < 0.1
+    target = retarget.rig_export(arm, result)
+    for preset in ("unreal", "unity"):
+        path = export.export_fbx(str(tmp_path / f"{preset}.fbx"), target, preset)
+        scene = clients.assimp_read(path)
+        for node, _, depth in clients.walk_nodes(scene["rootnode"]):
+            np.testing.assert_allclose(clients.node_scales(node), 1.0, atol=1e-4, err_msg=node["name"])
+            if depth == 1:
+                np.testing.assert_allclose(clients.node_matrix(node), np.eye(4), atol=1e-6, err_msg=node["name"])
+    glb = export.export_glb(str(tmp_path / "rig.glb"), target, "generic")
+    clients.assert_glb_clean(glb)
+    np.testing.assert_allclose(np.array(arm.matrix_world), np.array(Matrix.Rotation(np.pi / 2, 4, "X") @
+                                                                    Matrix.Scale(0.01, 4)), atol=1e-6)
+
+
+def test_cli_reads_fbx_and_glb_rigs(tmp_path):
+    arm = mixamo_rig()
+    bpy.ops.export_scene.fbx(filepath=str(tmp_path / "rig.fbx"), object_types={"ARMATURE"}, add_leaf_bones=False)
+    bpy.ops.export_scene.gltf(filepath=str(tmp_path / "rig.glb"), export_format="GLB")
+    res_path = walk_results(gap=None).save(tmp_path / "walk.npz")
+    for rig in ("rig.fbx", "rig.glb"):
+        out = tmp_path / f"out_{rig}.glb"
+        done = subprocess.run([sys.executable, "-m", "wham_blender", "retarget", str(res_path), "--rig",
+                               str(tmp_path / rig), "--glb", str(out), "--preset", "unity"],
+                              cwd=conftest.REPO, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr[-2000:]
+        assert "(map mixamo, 24 bones" in done.stdout, done.stdout
+        clients.assert_glb_clean(out)
+        assert [a["name"] for a in clients.animations(clients.assimp_read(out))] == ["WHAM walk P1 retarget"]
