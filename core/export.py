@@ -332,6 +332,9 @@ class _ExportScene:
             for mod in obj.modifiers:
                 if mod.type == "ARMATURE":
                     mod.object = arm
+                # The exporters sample every frame through the depsgraph; evaluating the skin
+                # there is wasted work (modifiers are not applied, the skin goes as weights).
+                mod.show_viewport = mod.show_render = False
             if self.glb or self.settings.character_empty:
                 obj.parent = None            # glTF: a skinned mesh must be a root node
                 obj.matrix_world = src.matrix_world.copy()

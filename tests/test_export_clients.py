@@ -71,7 +71,9 @@ def test_assimp_reads_identity_nodes_named_takes_from_zero(exported, preset, fmt
     for a in anims:
         assert abs(a["start_s"]) < 1e-6 and abs(a["end_s"] - length) < 2e-3, a
     assert "WHAM body" in clients.material_names(scene)
-    verts = np.array(next(m for m in scene["meshes"] if m["name"].startswith(mesh_name))["vertices"]).reshape(-1, 3)
+    body = next(m for m in scene["meshes"] if m["name"].startswith(mesh_name))
+    assert len(body["bones"]) >= 24                                           # skinned to the skeleton
+    verts = np.array(body["vertices"]).reshape(-1, 3)
     has_root = clients.find_node(root, "root")[0] is not None
     if fmt == "fbx" and preset == "unreal":
         assert sorted(top) == sorted(["Armature", mesh_name])
