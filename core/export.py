@@ -352,8 +352,7 @@ class _ExportScene:
             self._apply_object_transform(arm, meshes)
         if st.ground_root:
             for arm in arms:
-                if ROOT_BONE not in arm.data.bones:
-                    self._add_ground_root(arm)
+                self._add_ground_root(arm)
         if st.centimetres and not self.glb:
             self.scene.unit_settings.system = "METRIC"
             self.scene.unit_settings.scale_length = 0.01
@@ -426,19 +425,52 @@ class _ExportScene:
                 mesh.matrix_parent_inverse.identity()
 
     def _add_ground_root(self, arm) -> None:
-        """Give a pelvis-mode copy a ground ``root`` bone and move travel and heading onto it."""
+        """Make sure a ground ``root`` bone carries the travel and heading of the copy.
+
+        A rig without ``root`` (a pelvis-mode bake, Mixamo, Rigify) gets one at the origin above
+        its top bones; a rig whose ``root`` exists but is not animated (a retargeted UE5
+        Mannequin) keeps it. Either way the hips' horizontal travel and heading move onto the
+        root (smoothed like the bake's root mode) and the hips keep the rest, so the pose in the
+        world is unchanged.
+        """
+        bones = arm.data.bones
+        keyed = {fc.data_path.split('"')[1] for fc in action_fcurves(arm) if fc.data_path.startswith("pose.bones")}
+        if ROOT_BONE in bones:
+            if ROOT_BONE in keyed:
+                return                                            # a root that already moves
+            movers = [b.name for b in bones[ROOT_BONE].children if b.name in keyed]
+            if not movers:
+                return
+            hips, children = movers[0], None
+        else:
+            children = [b.name for b in bones if b.parent is None]
+            hips = next((n for n in children if n in keyed), children[0])
         frames = _frames_of(self.capture)
-        sampled = sample_pose_channels(arm, frames)
-        tops = [b.name for b in arm.data.bones if b.parent is None]
-        pelvis = tops[0]
-        rest_p = np.array(arm.data.bones[pelvis].matrix_local)
-        loc, quat = sampled[pelvis]
+        loc, quat = sample_pose_channels(arm, frames)[hips]
+        rest_p = np.array(bones[hips].matrix_local)
         basis = np.tile(np.eye(4), (len(frames), 1, 1))
         basis[:, :3, :3] = quaternions_to_matrices(quat)
         basis[:, :3, 3] = loc
-        m_p = rest_p[None] @ basis                                    # pelvis in armature space
+        m_p = rest_p[None] @ basis          # hips in armature space (a root above them is at rest)
+        # Heading: the rest front (−Y) carried by the hips' rotation from their rest.
+        facing = np.zeros((len(frames), 3, 3))
+        facing[:, :, 2] = (m_p[:, :3, :3] @ rest_p[:3, :3].T) @ np.array([0.0, -1.0, 0.0])
         fps = self.scene.render.fps / self.scene.render.fps_base
-        root_rot, root_pos = bake.root_motion(m_p[:, :3, :3], m_p[:, :3, 3], fps)
+        root_rot, root_pos = bake.root_motion(facing, m_p[:, :3, 3], fps)
+        if children is not None:
+            self._new_root_bone(arm, children)
+        rest_r = np.array(arm.data.bones[ROOT_BONE].matrix_local)
+        m_r = np.tile(np.eye(4), (len(frames), 1, 1))
+        m_r[:, :3, :3] = root_rot @ rest_r[:3, :3]
+        m_r[:, :3, 3] = root_pos
+        basis_r = np.linalg.inv(rest_r)[None] @ m_r
+        basis_p = np.linalg.inv(rest_p)[None] @ rest_r[None] @ np.linalg.inv(m_r) @ m_p
+        bag = _channelbag(arm)
+        _replace_bone_keys(bag, arm, ROOT_BONE, frames, basis_r)
+        _replace_bone_keys(bag, arm, hips, frames, basis_p)
+
+    def _new_root_bone(self, arm, children) -> None:
+        from mathutils import Vector
         self.view_layer.objects.active = arm
         with bpy.context.temp_override(scene=self.scene, view_layer=self.view_layer, active_object=arm,
                                        object=arm, selected_objects=[arm]):
@@ -448,23 +480,12 @@ class _ExportScene:
             try:
                 eb = arm.data.edit_bones
                 root = eb.new(ROOT_BONE)
-                root.head, root.tail = (0.0, 0.0, 0.0), (0.0, -0.25, 0.0)
-                root.roll = 0.0
-                from mathutils import Vector
+                root.head, root.tail = (0.0, 0.0, 0.0), (0.0, -0.25, 0.0)   # on the ground, facing front
                 root.align_roll(Vector((0.0, 0.0, 1.0)))
-                for name in tops:
+                for name in children:
                     eb[name].parent = root
             finally:
                 bpy.ops.object.mode_set(mode="OBJECT")
-        rest_r = np.array(arm.data.bones[ROOT_BONE].matrix_local)
-        m_r = np.tile(np.eye(4), (len(frames), 1, 1))
-        m_r[:, :3, :3] = root_rot @ rest_r[:3, :3]
-        m_r[:, :3, 3] = root_pos
-        basis_r = np.linalg.inv(rest_r)[None] @ m_r
-        basis_p = np.linalg.inv(rest_p)[None] @ rest_r[None] @ np.linalg.inv(m_r) @ m_p
-        writer_bag = _channelbag(arm)
-        _replace_bone_keys(writer_bag, arm, ROOT_BONE, frames, basis_r)
-        _replace_bone_keys(writer_bag, arm, pelvis, frames, basis_p)
 
 
 def _deforming_armature(mesh):

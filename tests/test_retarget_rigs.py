@@ -291,3 +291,55 @@ def test_cli_reads_fbx_and_glb_rigs(tmp_path):
         assert "(map mixamo, 24 bones" in done.stdout, done.stdout
         clients.assert_glb_clean(out)
         assert [a["name"] for a in clients.animations(clients.assimp_read(out))] == ["WHAM walk P1 retarget"]
+
+
+def ue_rig():
+    """A UE5-Mannequin-named rig: ``root`` on the ground above ``pelvis``, an IK helper, the
+    Mixamo test rig's bones renamed (``spine_01/03/05``; ``spine_02/04`` absent)."""
+    arm = mixamo_rig(name="SK_Mannequin")
+    names = {"Hips": "pelvis", "Spine": "spine_01", "Spine1": "spine_03", "Spine2": "spine_05", "Neck": "neck_01",
+             "Head": "head", "HeadTop_End": "head_end"}
+    for side, s in (("Left", "l"), ("Right", "r")):
+        names.update({f"{side}UpLeg": f"thigh_{s}", f"{side}Leg": f"calf_{s}", f"{side}Foot": f"foot_{s}",
+                      f"{side}ToeBase": f"ball_{s}", f"{side}Shoulder": f"clavicle_{s}", f"{side}Arm": f"upperarm_{s}",
+                      f"{side}ForeArm": f"lowerarm_{s}", f"{side}Hand": f"hand_{s}", f"{side}HandMiddle1": f"middle_01_{s}"})
+    bpy.ops.object.mode_set(mode="EDIT")
+    eb = arm.data.edit_bones
+    for old, new in names.items():
+        eb[f"mixamorig:{old}"].name = new
+    root = eb.new("root")
+    root.head, root.tail = Vector((0, 0, 0)), Vector((0, 0.25, 0))
+    eb["pelvis"].parent = root
+    ik = eb.new("ik_foot_root")
+    ik.head, ik.tail, ik.parent = Vector((0, 0, 0)), Vector((0, 0, 0.1)), root
+    bpy.ops.object.mode_set(mode="OBJECT")
+    return arm
+
+
+def test_ue5_named_rig_exports_its_travel_on_the_root_bone(tmp_path):
+    arm = ue_rig()
+    res = walk_results(gap=None)
+    result = retarget.retarget(res, arm, "auto", capture_name="WHAM walk")
+    assert result.bone_map.name == "unreal" and len(result.bone_map.bones) == 24
+    check_round_trip(arm, res, result)
+    bpy.context.scene.frame_set(30)
+    np.testing.assert_allclose(np.array(arm.pose.bones["root"].matrix_basis), np.eye(4), atol=1e-9)  # unmapped
+    frames = np.arange(result.frame_range[0], result.frame_range[1] + 1)
+    names = ["pelvis", "foot_l", "hand_r", "head"]
+    before = sample(arm, frames, names)[0]
+    path = export.export_fbx(str(tmp_path / "ue.fbx"), retarget.rig_export(arm, result), "unreal")
+    scene = clients.assimp_read(path)
+    top = scene["rootnode"]["children"]
+    assert [c["name"] for c in top] == ["Armature"]
+    assert [c["name"] for c in top[0]["children"]] == ["root"]
+    assert sorted(c["name"] for c in top[0]["children"][0]["children"]) == ["ik_foot_root", "pelvis"]
+    anim = scene["animations"][0]
+    root_keys = np.array([k[1] for ch in anim["channels"] if ch["name"] == "root" for k in ch["positionkeys"]])
+    # The root follows the hips over the ground (smoothed, σ = 0.1 s, like the bake's root mode).
+    under = np.linalg.norm(root_keys[:, :2] - 100 * before[:, 0, :2], axis=1)
+    assert len(root_keys) == len(frames) and under.max() < 8.0      # measured 6.0 cm (at the clip's ends)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.import_scene.fbx(filepath=path)
+    back = next(o for o in bpy.data.objects if o.type == "ARMATURE")
+    after = sample(back, frames, names)[0]
+    assert np.abs(after - before).max() < 1e-4                # the same pose in the world
