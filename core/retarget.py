@@ -494,6 +494,57 @@ def bases(rig: _Rig, rot: np.ndarray, heads: np.ndarray) -> tuple[np.ndarray, np
     return quats, locs
 
 
+def _constrained(arm, mapped: list[str]) -> bool:
+    """Whether a mapped bone or one of its ancestors has constraints (a generated control rig)."""
+    for name in mapped:
+        pb = arm.pose.bones[name]
+        while pb is not None:
+            if pb.constraints:
+                return True
+            pb = pb.parent
+    return False
+
+
+def bases_evaluated(arm, rig: _Rig, rot: np.ndarray, heads: np.ndarray, mapped: list[str]):
+    """Pose bases through Blender's own evaluation, for rigs whose parents are constrained.
+
+    For each frame the mapped bones are set parents first with ``PoseBone.matrix`` (which reads
+    the evaluated parent, constraints included) and the view layer is updated in between; the
+    resulting ``matrix_basis`` are returned like :func:`bases`. Slower (one update per bone depth
+    and frame), but exact where a pure hierarchy is not (Rigify controls: MCH parents that follow
+    the torso in location only, IK/FK switches).
+    """
+    from mathutils import Matrix
+    index = {n: i for i, n in enumerate(rig.names)}
+    order = sorted(mapped, key=lambda n: len(arm.pose.bones[n].parent_recursive))
+    n = rot.shape[0]
+    quats = np.tile(np.array([1.0, 0.0, 0.0, 0.0]), (n, len(rig.names), 1))
+    locs = np.zeros((n, len(rig.names), 3))
+    view_layer = bpy.context.view_layer
+    for pb in arm.pose.bones:
+        pb.rotation_mode = "QUATERNION"
+        pb.matrix_basis = Matrix.Identity(4)
+    levels: dict[int, list[str]] = {}
+    for name in order:       # bones at one depth are set together, then evaluated once
+        levels.setdefault(len(arm.pose.bones[name].parent_recursive), []).append(name)
+    for f in range(n):
+        for depth in sorted(levels):
+            for name in levels[depth]:
+                b = index[name]
+                target = np.eye(4)
+                target[:3, :3], target[:3, 3] = rot[f, b], heads[f, b]
+                arm.pose.bones[name].matrix = Matrix(target.tolist())
+            view_layer.update()
+        for name in order:
+            basis = arm.pose.bones[name].matrix_basis
+            b = index[name]
+            quats[f, b] = basis.to_quaternion()
+            locs[f, b] = basis.to_translation()
+    for pb in arm.pose.bones:
+        pb.matrix_basis = Matrix.Identity(4)
+    return quats, locs
+
+
 # --- Blender side ---------------------------------------------------------------------------
 
 def retarget(results, arm, bone_map: str | BoneMap = "auto", person_id: int | None = None,
@@ -509,9 +560,12 @@ def retarget(results, arm, bone_map: str | BoneMap = "auto", person_id: int | No
     pid, source = source_motion(results, person_id)
     scene = scene or bpy.context.scene
     rig, rot, heads, scale, pinned = solve(arm, source, bmap, feet)
-    quats, locs = bases(rig, rot, heads)
     index = {n: i for i, n in enumerate(rig.names)}
     mapped = [b for b in rig.names if b in bmap.bones.values()]
+    if _constrained(arm, mapped):
+        quats, locs = bases_evaluated(arm, rig, rot, heads, mapped)
+    else:
+        quats, locs = bases(rig, rot, heads)
     hips = bmap.bones["pelvis"]
     frames = (frame_start + source.frame_ids).astype(np.float64)
     interp = bake.key_interpolation(source.frame_ids, interpolate_gaps=True)
@@ -530,6 +584,10 @@ def retarget(results, arm, bone_map: str | BoneMap = "auto", person_id: int | No
             pb.scale = (1.0, 1.0, 1.0)
         if arm.animation_data is not None:
             arm.animation_data.action = None
+        if bmap.name == "rigify_generated":      # the FK controls only drive the limbs in FK
+            for pb in arm.pose.bones:
+                if "IK_FK" in pb.keys():
+                    pb["IK_FK"] = 1.0
         writer = bake.keyframe_channels(arm, channels, frames, interp, action_name)
         arm["wham_retarget_map"] = json.dumps(bmap.to_json())
         arm["wham_person"] = int(pid)

@@ -41,7 +41,7 @@ J = {n: i for i, n in enumerate(("pelvis", "left_hip", "right_hip", "spine1", "l
 
 def metarig():
     if not hasattr(bpy.types, "RIGIFY_OT_get_frame_range"):   # rigify ships inside bpy; enable it once
-        addon_utils.enable("rigify", default_set=False)
+        bpy.ops.preferences.addon_enable(module="rigify")    # (as a preference: generation needs it)
     bpy.ops.object.armature_human_metarig_add()
     return bpy.context.object
 
@@ -343,3 +343,24 @@ def test_ue5_named_rig_exports_its_travel_on_the_root_bone(tmp_path):
     back = next(o for o in bpy.data.objects if o.type == "ARMATURE")
     after = sample(back, frames, names)[0]
     assert np.abs(after - before).max() < 1e-4                # the same pose in the world
+
+
+def test_generated_rigify_rig_is_driven_through_its_fk_controls():
+    """The metarig generated into a Rigify control rig (706 bones): keys go on the FK controls,
+    the limbs' IK/FK switches go to FK, and the deform bones follow the source."""
+    meta = metarig()
+    bpy.ops.pose.rigify_generate()
+    rig = next(o for o in bpy.data.objects if o.type == "ARMATURE" and o != meta)
+    assert len(rig.data.bones) == 706
+    res = walk_results(n_frames=24, gap=None)
+    result = retarget.retarget(res, rig, "rigify_generated")
+    assert len(result.bone_map.bones) == 22 and rig.pose.bones["thigh_parent.L"]["IK_FK"] == 1.0
+    _, src = retarget.source_motion(res, result.person_id)
+    frames = np.arange(result.frame_range[0], result.frame_range[1] + 1)
+    pairs = {"DEF-thigh.L": (1, 4), "DEF-shin.L": (4, 7), "DEF-upper_arm.R": (17, 19), "DEF-forearm.R": (19, 21),
+             "DEF-spine.003": (9, 12)}
+    heads, tails = sample(rig, frames, list(pairs))
+    for k, (a, b) in enumerate(pairs.values()):
+        got, want = tails[:, k] - heads[:, k], src.joints[:, b] - src.joints[:, a]
+        cos = np.sum(got * want, 1) / np.linalg.norm(got, axis=1) / np.linalg.norm(want, axis=1)
+        assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < DIRECTION_TOL_DEG   # measured ≤ 2.8°
