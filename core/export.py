@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import os
 import tempfile
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import bpy
@@ -39,7 +39,7 @@ from mathutils import Matrix
 
 from ..wham_blender.body.rotations import make_continuous, matrices_to_quaternions
 from ..wham_blender.errors import InputError, WhamError
-from . import bake, coords
+from . import bake
 
 ROOT_BONE = "root"
 

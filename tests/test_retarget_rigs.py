@@ -18,7 +18,6 @@ from test_bake_data import walk_results
 
 bpy = pytest.importorskip("bpy")
 pkg = conftest.load_extension()
-import addon_utils  # noqa: E402
 from mathutils import Vector  # noqa: E402
 
 from wham_capture.core import export, retarget  # noqa: E402
@@ -278,7 +277,7 @@ def test_object_transformed_rig_round_trips_and_exports_without_transform_nodes(
 
 
 def test_cli_reads_fbx_and_glb_rigs(tmp_path):
-    arm = mixamo_rig()
+    mixamo_rig()                     # the only object in the scene: both exporters write it
     bpy.ops.export_scene.fbx(filepath=str(tmp_path / "rig.fbx"), object_types={"ARMATURE"}, add_leaf_bones=False)
     bpy.ops.export_scene.gltf(filepath=str(tmp_path / "rig.glb"), export_format="GLB")
     res_path = walk_results(gap=None).save(tmp_path / "walk.npz")
