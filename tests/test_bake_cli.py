@@ -6,6 +6,7 @@ import sys
 
 import pytest
 
+import clients
 import conftest
 
 SAMPLE = conftest.REPO / "samples" / "sample_truth.npz"
@@ -27,6 +28,13 @@ def test_cli_bakes_the_sample_to_every_format(tmp_path):
     assert "baked 1 armature(s), frames 1–180" in proc.stdout
     assert all(p.stat().st_size > 10_000 for p in out.values())
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in out.values())
+    clients.assert_glb_clean(out["glb"])
+    for path in (out["fbx"], out["glb"]):      # Unreal: ground root bone, one take from t = 0
+        scene = clients.assimp_read(path)
+        assert clients.find_node(scene["rootnode"], "root")[0] is not None
+        anims = clients.animations(scene)
+        assert [a["name"] for a in anims] == ["WHAM sample P0 motion"]
+        assert abs(anims[0]["start_s"]) < 1e-6 and abs(anims[0]["end_s"] - 179 / 30) < 2e-3
 
 
 def test_cli_reports_a_bad_results_file_in_one_line(tmp_path):

@@ -6,6 +6,7 @@ import os
 import numpy as np
 import pytest
 
+import clients
 import conftest
 from test_bake_data import walk_results
 
@@ -78,6 +79,9 @@ def test_round_trip_keeps_world_matrices(tmp_path, fmt, preset, root_mode):
     assert arm.name == cap.armature_names[0]            # the originals keep their names
     helpers = [lc for lc in bpy.context.view_layer.layer_collection.children[0].children]
     assert helpers and not any(lc.exclude for lc in helpers)   # footprints stay in the view layer
+    if fmt == "glb":
+        clients.assert_glb_clean(path)
+    assert [a["start_s"] for a in clients.animations(clients.assimp_read(path))][0] == 0.0
     arms, cams2, new = reimport(path, take=f"{arm.name} motion")
     with_camera = preset == "generic"
     assert len(arms) == 1 and len(cams2) == int(with_camera)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import pytest
 
+import clients
 import conftest
 from test_bake_data import walk_results, write_clip
 from test_foreign_results import wham_layout
@@ -27,6 +28,9 @@ def test_bake_file_bakes_a_wham_pkl_and_writes_every_output(tmp_path):
                               settings=bake_file.BakeSettings(clip_path=str(clip)))
     assert len(cap.armature_names) == 2 and cap.frame_range == (1, 48)
     assert all(p.stat().st_size > 1000 for p in out.values())
+    clients.assert_glb_clean(out["glb"])
+    top = clients.assimp_read(out["fbx"])["rootnode"]["children"]       # Unity: one root per character
+    assert sorted(c["name"] for c in top) == sorted(f"{a} character" for a in cap.armature_names)
     cam = bpy.data.objects[cap.camera_name]
     assert cam.data.background_images[0].clip is not None
     bpy.ops.wm.open_mainfile(filepath=str(out["blend"]))
