@@ -221,8 +221,7 @@ def create_mesh_object(name: str, collection, armature_obj, verts: np.ndarray, f
     mesh = bpy.data.meshes.new(name)
     mesh.from_pydata(verts.tolist(), [], np.asarray(faces).tolist())
     mesh.validate(clean_customdata=False)
-    for poly in mesh.polygons:
-        poly.use_smooth = True
+    mesh.polygons.foreach_set("use_smooth", np.ones(len(mesh.polygons), dtype=bool))
     obj = bpy.data.objects.new(name, mesh)
     collection.objects.link(obj)
     obj.parent = armature_obj
