@@ -12,12 +12,16 @@ want=$(cat scripts/requirements.txt scripts/constraints.txt | sha256sum | cut -c
 # assimp 5.2.5 (Debian assimp-utils), node (Debian nodejs/npm) and the Khronos glTF-Validator,
 # pinned, under .tools/ (git-ignored).
 GLTF_VALIDATOR=2.0.0-dev.3.10
-if ! command -v assimp >/dev/null || ! command -v node >/dev/null || ! command -v npm >/dev/null; then
+missing=""
+command -v assimp >/dev/null || missing="$missing assimp-utils"
+command -v node >/dev/null || missing="$missing nodejs"
+command -v npm >/dev/null || missing="$missing npm"      # a NodeSource node brings its own npm
+if [ -n "$missing" ]; then
   if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
-    echo "setup: installing assimp-utils, nodejs and npm from Debian"
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq assimp-utils nodejs npm >/dev/null
+    echo "setup: installing$missing from Debian"
+    apt-get update -qq >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $missing >/dev/null
   else
-    echo "setup: note: install assimp-utils, nodejs and npm (Debian) for the export client tests"
+    echo "setup: note: install$missing (Debian) for the export client tests"
   fi
 fi
 if command -v npm >/dev/null && [ "$(node -p "require('./.tools/node_modules/gltf-validator/package.json').version" 2>/dev/null)" != "$GLTF_VALIDATOR" ]; then
