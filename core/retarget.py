@@ -15,9 +15,12 @@ How each frame is made (all in the target's armature space, numpy, then keyed in
    bone points and twists with it. Unmapped bones keep their rest pose relative to their parent.
 3. **Root motion.** The mapped hips bone follows the source pelvis scaled by the leg-length ratio
    ``s = target (thigh + shin) / source (thigh + shin)``: travel × s, height offset × s.
-4. **Planted feet.** Where the source reports a foot contact, the target's ankle is pinned to the
-   contact's mean position and the thigh and shin are re-solved with an analytic two-bone IK
-   (knee stays in its bend plane), blending in and out over ``BLEND_FRAMES``.
+4. **Planted feet.** Where the source reports a foot contact, an analytic two-bone IK (thigh and
+   shin; the knee stays in its bend plane) puts the target's ankle on the source ankle's path
+   scaled by ``s`` (``feet="follow"``: a planted foot stays planted, a sliding one slides ``s`` ×
+   as far), or holds it at the contact's mean (``"pin"``), blending over ``BLEND_FRAMES``.
+   Rigs whose parents are constrained (generated Rigify controls) get their bases through
+   Blender's own evaluation (:func:`bases_evaluated`).
 5. The result is keyed into a new Action on the target (``<capture> P<id> retarget``), so it
    exports with the presets of core/export.py.
 """
