@@ -144,7 +144,11 @@ def auto_map(arm) -> BoneMap:
             best = found
     if best is not None and len(best.bones) >= MIN_MAPPED:
         return best
-    return heuristic_map(arm)
+    by_name = heuristic_map(arm)
+    if all(j in by_name.bones for j in REQUIRED) and len(by_name.bones) >= MIN_MAPPED:
+        return by_name
+    by_shape = topology_map(arm)
+    return by_shape if len(by_shape.bones) > len(by_name.bones) else by_name
 
 
 _KEYWORDS = {   # joint (without side) → name fragments, most specific first
@@ -211,6 +215,79 @@ def heuristic_map(arm) -> BoneMap:
             taken.add(result[joint])
     return BoneMap("auto", result, "matched by bone names and body side", [j for j in skeleton.JOINT_NAMES
                                                                               if j not in result])
+
+
+def _follow(bone, count: int, going) -> list:
+    """``bone`` and up to ``count - 1`` descendants, each time the child that best follows ``going``."""
+    out = [bone]
+    while len(out) < count and out[-1].children:
+        out.append(max(out[-1].children, key=lambda c: going(c) + 1e-3 * len(c.children_recursive)))
+    return out
+
+
+def topology_map(arm) -> BoneMap:
+    """Map by the skeleton's shape alone (for rigs named ``Bone.001`` …): in the rest pose.
+
+    The hips are the highest-up bone with a branch going up and two going down; each leg is
+    the downward branch (an extra hip-joint bone is skipped when its child goes down further),
+    followed to the toe; the spine goes up to the first bone with three branches (the chest),
+    whose sideways branches are the arms (collar, upper arm, forearm, hand) and whose upward one
+    is the neck and head. Sides come from the bone's side of the body (+X = left).
+    """
+    def head(b):
+        return np.array(b.head_local)
+
+    def down(b):
+        return -(np.array(b.tail_local) - head(b))[2]
+
+    def spread(b):
+        return len(b.children_recursive)
+
+    def side(b):
+        return "left" if np.array(b.tail_local)[0] > head(b)[0] else "right"
+
+    def branch_end(b):
+        return np.array(max([b] + list(b.children_recursive), key=lambda x: -np.array(x.tail_local)[2]).tail_local)
+
+    result = {}
+    for hips in sorted(arm.data.bones, key=lambda b: len(b.parent_recursive)):
+        kids = list(hips.children)
+        legs = [k for k in kids if branch_end(k)[2] < head(hips)[2] - 0.3 * max(head(hips)[2], 1e-6)]
+        ups = [k for k in kids if k not in legs and spread(k) >= 3]
+        if len(legs) >= 2 and ups:
+            break
+    else:
+        return BoneMap("topology", {}, "no hips with a spine and two legs found")
+    result["pelvis"] = hips.name
+    for leg in sorted(legs, key=lambda k: branch_end(k)[2])[:2]:
+        chain = _follow(leg, 5, down)
+        if len(chain) > 4 or (len(chain) > 1 and down(chain[0]) < 0.5 * down(chain[1])):
+            chain = chain[1:]                                   # a hip-joint bone (CMU's LHipJoint)
+        s = "left" if np.mean([np.array(b.tail_local)[0] for b in chain]) > head(hips)[0] else "right"
+        for joint, bone in zip(("hip", "knee", "ankle", "foot"), chain):
+            result[f"{s}_{joint}"] = bone.name
+    spine = [max(ups, key=spread)]
+    while spine[-1].children and len(spine[-1].children) < 3 and len(spine) < 6:
+        spine.append(max(spine[-1].children, key=spread))
+    chest = spine[-1]
+    body = spine[:-1] if len(spine) > 1 else spine
+    for joint, k in zip(("spine1", "spine2", "spine3"), (0, len(body) // 2, len(spine) - 1)):
+        result.setdefault(joint, spine[min(k, len(spine) - 1)].name)
+    branches = list(chest.children)
+    if len(branches) >= 3:
+        neck = max(branches, key=lambda b: -down(b))
+        chain = [neck]             # up the neck through single children that go on (not end bones)
+        while len(chain[-1].children) == 1 and chain[-1].children[0].children and len(chain) < 6:
+            chain.append(chain[-1].children[0])
+        top = max(chain[1:] or chain, key=lambda b: np.array(b.tail_local)[2])   # the crown is highest
+        result["neck"], result["head"] = neck.name, top.name
+        for arm_root in [b for b in branches if b is not neck]:
+            chain = _follow(arm_root, 4, lambda b: abs(np.array(b.tail_local)[0] - np.array(b.head_local)[0]))
+            s = side(chain[-1])
+            for joint, bone in zip(("collar", "shoulder", "elbow", "wrist"), chain):
+                result.setdefault(f"{s}_{joint}", bone.name)
+    return BoneMap("topology", result, "matched by the skeleton's shape in the rest pose",
+                   [j for j in skeleton.JOINT_NAMES if j not in result])
 
 
 def choose_map(arm, spec: str = "auto") -> BoneMap:

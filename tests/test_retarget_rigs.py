@@ -363,3 +363,23 @@ def test_generated_rigify_rig_is_driven_through_its_fk_controls():
         got, want = tails[:, k] - heads[:, k], src.joints[:, b] - src.joints[:, a]
         cos = np.sum(got * want, 1) / np.linalg.norm(got, axis=1) / np.linalg.norm(want, axis=1)
         assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < DIRECTION_TOL_DEG   # measured ≤ 2.8°
+
+
+@pytest.mark.parametrize("build, builtin", [("mixamo_rig", "mixamo"), ("metarig", "rigify")])
+def test_auto_map_by_topology_alone_on_anonymous_bone_names(build, builtin):
+    """Bones renamed Bone.000 …: the skeleton's shape alone finds the same 22 body bones as the
+    named map (hands excepted), on a T-pose and on the A-pose metarig with its face and fingers."""
+    arm = globals()[build]()
+    bpy.ops.object.mode_set(mode="EDIT")
+    original = {}
+    for i, bone in enumerate(list(arm.data.edit_bones)):
+        original[f"Bone.{i:03d}"] = bone.name
+        bone.name = f"Bone.{i:03d}"
+    bpy.ops.object.mode_set(mode="OBJECT")
+    bmap = retarget.auto_map(arm)
+    assert bmap.name == "topology"
+    named = retarget.load_map(builtin).bones
+    got = {joint: original[bone] for joint, bone in bmap.bones.items()}
+    assert {j: named[j] for j in got} == got and len(got) == 22
+    result = retarget.retarget(walk_results(gap=None), arm, bmap)
+    check_round_trip(arm, walk_results(gap=None), result)
