@@ -662,13 +662,18 @@ def retarget(results, arm, bone_map: str | BoneMap = "auto", person_id: int | No
             pb.rotation_quaternion = (1.0, 0.0, 0.0, 0.0)
             pb.rotation_euler = (0.0, 0.0, 0.0)
             pb.scale = (1.0, 1.0, 1.0)
+        previous = None
         if arm.animation_data is not None:
+            previous = arm.animation_data.action
             arm.animation_data.action = None
         if bmap.name == "rigify_generated":      # the FK controls only drive the limbs in FK
             for pb in arm.pose.bones:
                 if "IK_FK" in pb.keys():
                     pb["IK_FK"] = 1.0
         writer = bake.keyframe_channels(arm, channels, frames, interp, action_name)
+        if previous is not None and previous.name == action_name and previous.users == 0:
+            bpy.data.actions.remove(previous)       # a re-run replaces its own earlier result
+            writer.action.name = action_name
         arm["wham_retarget_map"] = json.dumps(bmap.to_json())
         arm["wham_person"] = int(pid)
         scene.frame_set(int(frames[0]))

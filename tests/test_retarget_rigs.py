@@ -157,7 +157,8 @@ def test_mixamo_named_rig_with_other_proportions():
     frames = np.arange(result.frame_range[0], result.frame_range[1] + 1)
     planted = (retarget.source_motion(res, None)[1].contact[:, [0, 1]] > 0.5).any(axis=1)
     followed = slide(sample(arm, frames, ["mixamorig:LeftFoot"])[0][:, 0], planted)
-    retarget.retarget(res, arm, "mixamo", feet="pin")
+    again = retarget.retarget(res, arm, "mixamo", feet="pin")
+    assert again.action_name == result.action_name and len(bpy.data.actions) == 1   # a re-run replaces it
     pinned = slide(sample(arm, frames, ["mixamorig:LeftFoot"])[0][:, 0], planted)
     assert pinned < 0.1 * followed, (pinned, followed)
 
