@@ -95,7 +95,7 @@ class WHAM_OT_capture(EngineStepMixin, Operator):
 
         preset = capture_props(context).export_preset
         writers = {"fbx": lambda tmp: export_fbx(tmp, baked, preset),
-                   "glb": lambda tmp: export_glb(tmp, baked),
+                   "glb": lambda tmp: export_glb(tmp, baked, preset),
                    "blend": lambda tmp: bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True)}
         with contextlib.ExitStack() as stack:  # all files move into place at the end, or none does
             for kind, path in self._outputs.items():

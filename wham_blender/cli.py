@@ -1,4 +1,4 @@
-"""Command line: ``python -m wham_blender {track,camera,solve,capture,bake,batch,check} ...``.
+"""Command line: ``python -m wham_blender {track,camera,solve,capture,bake,retarget,batch,check} ...``.
 
 The stage commands come from ``pipeline.STAGES`` and their options from the one flag table in
 ``settings.py`` (the add-on builds an engine subprocess's argv from the same table). Every
@@ -95,6 +95,17 @@ def cmd_bake(args) -> str:
             f"{capture.frame_range[1]} → {outputs}")
 
 
+def cmd_retarget(args) -> str:
+    from . import headless
+
+    result, written = headless.retarget(args.results, args.rig, armature_name=args.armature, bone_map=args.map,
+                                        person_id=args.person, blend=args.blend, fbx=args.fbx, glb=args.glb,
+                                        preset=args.preset, save_map=args.save_map)
+    return (f"retargeted person {result.person_id} onto {result.armature_name} "
+            f"(map {result.bone_map.name}, {len(result.bone_map.bones)} bones, leg scale {result.leg_scale:.3f}), "
+            f"frames {result.frame_range[0]}–{result.frame_range[1]} → {', '.join(written)}")
+
+
 def _progress_flag(p: argparse.ArgumentParser) -> None:
     p.add_argument("--progress", choices=("none", "json"), default="none", help="progress output on stderr")
 
@@ -146,6 +157,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clip", default="", help="clip for the camera background (default: the one in the results)")
     _progress_flag(p)
     p.set_defaults(func=cmd_bake)
+
+    p = sub.add_parser("retarget", help="bake RESULT.npz onto your own rig (.blend/.fbx/.glb) and export it (runs through bpy)")
+    p.add_argument("results")
+    p.add_argument("--rig", required=True, help="rig file: .blend, .fbx or .glb")
+    p.add_argument("--armature", default="", help="armature object in the rig file (needed when it holds several)")
+    p.add_argument("--map", default="auto", help="bone map: auto, mixamo, rigify, rigify_generated, unreal, cmu, or a .json file")
+    p.add_argument("--person", type=int, default=None, help="track id to retarget (default: the longest track)")
+    p.add_argument("--blend", default="", help=".blend file to save")
+    p.add_argument("--fbx", default="", help="FBX file to export")
+    p.add_argument("--glb", default="", help="glTF binary file to export")
+    p.add_argument("--preset", default="generic", choices=("unity", "unreal", "generic"), help="export preset")
+    p.add_argument("--save-map", default="", help="also write the bone map used as JSON (to edit and pass to --map)")
+    _progress_flag(p)
+    p.set_defaults(func=cmd_retarget)
 
     p = sub.add_parser("batch", help="every clip in a folder → .npz/.blend/.fbx/.glb per clip (local or on Ray)")
     from .batch import add_batch_options

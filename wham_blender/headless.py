@@ -101,3 +101,18 @@ def bake(results, blend: str = "", fbx: str = "", glb: str = "", preset: str = "
                                       clip_path=clip or "")
     return bake_file.bake_file(results, blend=blend or None, fbx=fbx or None, glb=glb or None, preset=preset,
                                settings=settings, progress=progress, keep_backup=existing)
+
+
+def retarget(results, rig, blend: str = "", fbx: str = "", glb: str = "", preset: str = "generic", **options):
+    """Bake a results file onto the user's rig (``.blend`` / ``.fbx`` / ``.glb``) and write the files asked
+    (``core/retarget.py``); ``options``: armature_name, bone_map, person_id, save_map.
+    Returns ``(RetargetResult, written paths)``."""
+    if not (blend or fbx or glb):
+        raise InputError("nothing to write: give --blend, --fbx and/or --glb")
+    if Path(results).suffix.lower() == ".npz":
+        from .io.results import load
+
+        load(results)  # validate the file before starting Blender-side work
+    _bpy()
+    core_retarget = importlib.import_module(f"{load_extension().__name__}.core.retarget")
+    return core_retarget.retarget_file(results, rig, blend=blend, fbx=fbx, glb=glb, preset=preset, **options)
