@@ -21,7 +21,6 @@ Engine work never touches bpy; a failed or cancelled step's scene changes are ro
 from __future__ import annotations
 
 import importlib.util
-import json
 import os
 import signal
 import subprocess
@@ -34,6 +33,7 @@ from pathlib import Path
 from typing import Callable
 
 from ..wham_blender.errors import BusyError, CancelledError, CaptureError, MissingAssetError, WhamError
+from ..wham_blender import progress as progress_mod
 from ..wham_blender.progress import Progress
 
 EXTENSION_ROOT = Path(__file__).resolve().parent.parent
@@ -234,24 +234,18 @@ class SubprocessJob(Job):
         return self.load()
 
     def _read_line(self, line: str) -> None:
-        if not line:
+        kind, value = progress_mod.read_line(line)
+        if kind == "progress":
+            p = self.progress  # plain field writes: update() would raise in this reader thread
+            p.stage, p.done, p.total = value["stage"], float(value["done"]), float(value["total"])
+            p.message = value.get("message", "")
+            self.remote_eta = value.get("eta")
             return
-        if line.startswith("{"):
-            try:
-                msg = json.loads(line)
-            except ValueError:
-                msg = None
-            if isinstance(msg, dict) and "stage" in msg:
-                p = self.progress  # plain field writes: update() would raise in this reader thread
-                p.stage, p.done, p.total = msg["stage"], float(msg["done"]), float(msg["total"])
-                p.message = msg.get("message", "")
-                self.remote_eta = msg.get("eta")
-                return
-            if isinstance(msg, dict) and msg.get("event") == "error":
-                return
-        if line.startswith("error: "):
-            self.error_line = line
-        self.last_line = line
+        if kind in ("", "error_event"):
+            return
+        if kind == "error":
+            self.error_line = line.strip()
+        self.last_line = line.strip()
 
     def poll(self) -> JobStatus:
         status = super().poll()

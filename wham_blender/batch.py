@@ -39,6 +39,7 @@ from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from . import progress as progress_mod
 from .errors import CaptureError, InputError
 from .io.cache import content_key
 from .settings import STAGE_NAMES, settings_from_args, to_argv
@@ -279,24 +280,17 @@ def run_child(argv: list[str], on_line=None, cancel: _Cancel | None = None, cwd=
             _terminate(proc)
     error_line = last_line = ""
     try:
-        for line in proc.stderr:
-            line = line.strip()
-            if not line:
+        for raw in proc.stderr:
+            kind, value = progress_mod.read_line(raw)
+            if kind == "progress":
+                if on_line is not None:
+                    on_line(value)
                 continue
-            if line.startswith("{"):
-                try:
-                    msg = json.loads(line)
-                except ValueError:
-                    msg = None
-                if isinstance(msg, dict) and "stage" in msg:
-                    if on_line is not None:
-                        on_line(msg)
-                    continue
-                if isinstance(msg, dict) and msg.get("event") == "error":
-                    continue
-            if line.startswith("error: "):
-                error_line = line.removeprefix("error: ")
-            last_line = line
+            if kind in ("", "error_event"):
+                continue
+            if kind == "error":
+                error_line = value
+            last_line = raw.strip()
         try:
             _, wait_status, usage = os.wait4(proc.pid, 0)     # like proc.wait(), plus the child's usage
             proc.returncode = os.waitstatus_to_exitcode(wait_status)

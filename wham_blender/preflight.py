@@ -67,6 +67,9 @@ def check(args) -> None:
             check_smpl_folder(args.smpl)
         return
     check_numbers(args)
+    if command == "batch":  # -o is a folder; the batch checks its clips folder and options itself
+        check_folder_writable(args.output, "-o/--output")
+        return
     inputs = check_inputs(args)
     check_outputs(args, inputs)
     cache = getattr(args, "cache", "")

@@ -90,3 +90,26 @@ class JsonLinesProgress(Progress):
 def ensure(progress: Progress | None) -> Progress:
     """Return ``progress`` or a NullProgress when None was given."""
     return progress if progress is not None else NullProgress()
+
+
+def read_line(line: str) -> tuple[str, object]:
+    """What one stderr line of ``python -m wham_blender … --progress json`` is:
+
+    ``("progress", {"stage", "done", "total", …})``, ``("error_event", {...})`` (the JSON twin of
+    the ``error:`` line), ``("error", reason)`` for the CLI's ``error: <reason>`` line, ``("text",
+    line)`` for anything else (library warnings), or ``("", "")`` for a blank line."""
+    line = line.strip()
+    if not line:
+        return "", ""
+    if line.startswith("{"):
+        try:
+            msg = json.loads(line)
+        except ValueError:
+            msg = None
+        if isinstance(msg, dict) and "stage" in msg:
+            return "progress", msg
+        if isinstance(msg, dict) and msg.get("event") == "error":
+            return "error_event", msg
+    if line.startswith("error: "):
+        return "error", line.removeprefix("error: ")
+    return "text", line

@@ -1,13 +1,6 @@
-"""Camera rotation per video frame, and WHAM's angular-velocity encoding of it.
+"""Camera rotation per video frame from the footage.
 
-Conventions (shared with gyro.py and the results contract):
-
-- ``cam_R[t]`` (T, 3, 3) is the **world-to-camera** rotation of video frame t. The world is the
-  camera frame of the first processed frame (OpenCV axes: x right, y down, z forward), so
-  ``cam_R[0] = I``. A bearing ``b`` seen in frame 0 is seen as ``cam_R[t] @ b`` in frame t.
-- ``cam_angvel`` (T, 6) is WHAM's encoding (spec wham-network.md §3.5): the relative rotation
-  ``cam_R[t] @ cam_R[t+1]ᵀ`` as its first two rows, minus the identity's [1, 0, 0, 0, 1, 0],
-  times fps; the last row repeats row 0 (the official code's quirk).
+Conventions (world-to-camera ``cam_R``, WHAM's ``cam_angvel``): see camera/motion.py.
 
 Methods of :func:`estimate_camera`:
 
