@@ -90,7 +90,11 @@ def bake_results(results_or_path, settings: BakeSettings = BakeSettings(), conte
         if old is not None:
             scene_mod.remove_capture(scene, old, old_markers)
         coll.name = name
-        scene_mod.settle_names(coll)
+        renamed = scene_mod.settle_names(coll)
+        capture.armature_names = [renamed.get(n, n) for n in capture.armature_names]
+        capture.mesh_names = [renamed.get(n, n) for n in capture.mesh_names]
+        if capture.camera_name:
+            capture.camera_name = renamed.get(capture.camera_name, capture.camera_name)
         capture.collection_name = coll.name
         coll["wham_fps"] = float(results.fps)
         coll["wham_ground_height"] = ground

@@ -158,10 +158,11 @@ class Transaction:
             bpy.context.view_layer.objects.active = self._active
 
 
-def settle_names(collection) -> None:
+def settle_names(collection) -> dict[str, str]:
     """Give a re-baked capture the names of the one it replaced: Blender named the new datablocks
     ``<name>.001`` (and names built from them, ``<name>.001 footprints``) while the old ones still
-    existed; once those are gone, the suffix is dropped everywhere, custom-property links included."""
+    existed; once those are gone, the suffix is dropped everywhere, custom-property links included.
+    Returns {old name: new name}."""
     blocks = [(c, bpy.data.collections) for c in [collection, *collection.children_recursive]]
     for obj in collection.all_objects:
         blocks.append((obj, bpy.data.objects))
@@ -185,7 +186,9 @@ def settle_names(collection) -> None:
     for block, pool in blocks:
         name = settled(block.name)
         if name != block.name and name not in pool:
+            renamed[block.name] = name
             block.name = name
     for obj in collection.all_objects:
         for key in [k for k in obj.keys() if isinstance(obj[k], str)]:
             obj[key] = settled(obj[key])
+    return {old: settled(new) for old, new in renamed.items()}

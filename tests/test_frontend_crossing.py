@@ -169,6 +169,7 @@ def test_saved_file_has_per_track_arrays_and_metadata(tmp_path, tracks):
             assert raw[f"track_{tid}/frame_ids"].dtype == np.int64
             assert raw[f"track_{tid}/keypoints"].shape == (len(track), 17, 3)
             assert raw[f"track_{tid}/bbox"].shape == (len(track), 3)
-        assert json.loads(str(raw["video"]))["fps"] == pytest.approx(30.0)
+        meta = json.loads(str(raw["meta"]))  # one JSON entry: format, video, settings
+        assert meta["format"] == "wham-capture-tracks/1" and meta["video"]["fps"] == pytest.approx(30.0)
     back = Tracks.load(path)
     assert back.subject_id() == tracks.subject_id()

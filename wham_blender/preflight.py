@@ -60,11 +60,10 @@ def check(args) -> None:
         WhamError: the first problem found, one line naming the option and the fix.
     """
     command = getattr(args, "command", "")
-    if command == "check":  # `check` lists what is missing; only present files are looked into
+    if command == "check":  # `check` lists what is missing (an incomplete SMPL folder too);
+        # only a checkpoint file given explicitly is looked into, so a 62-byte pickle is never "ok"
         if getattr(args, "checkpoint", "") and Path(args.checkpoint).is_file():
             check_checkpoint_contents(args.checkpoint)
-        if getattr(args, "smpl", "") and Path(args.smpl).exists():
-            check_smpl_folder(args.smpl)
         return
     check_numbers(args)
     if command == "batch":  # -o is a folder; the batch checks its clips folder and options itself
