@@ -1,0 +1,270 @@
+"""Hand keypoints per tracked person: MediaPipe's hand landmark model on crops around the body's hands.
+
+For every tracked person and frame, each hand's square crop is found from the person's BlazePose
+wrist, index and pinky points (as MediaPipe Holistic re-crops hands from the pose), cut out and
+scaled to :attr:`HandSettings.crop_px`, and given to MediaPipe Hands (the legacy solution with the
+``hand_landmark_full`` / ``palm_detection_full`` models bundled in the wheel; nothing is
+downloaded). One Hands tracker runs per person and side in tracking mode, so after the first
+frame only the landmark model runs: the cost is bounded per person, whatever the frame size.
+
+A detection is kept only when its wrist lies near the body's wrist (otherwise the crop held the
+other hand or somebody else's); its confidence is MediaPipe's hand score. Results are cached
+(``io.cache``) by the clip's content, the tracks' landmarks and these settings.
+
+Output per person (:class:`HandTrack`): ``image`` (F, 2, 21, 3) pixels (x, y) and relative depth
+(z, pixels) in the upright frame, ``world`` (F, 2, 21, 3) MediaPipe's 3D hand landmarks (metres,
+origin near the hand's centre, axes of the image: x right, y down, z away from the camera),
+``confidence`` (F, 2) (0 = not found); hand 0 is the person's left, 1 the right. Rows where a
+hand was not found are NaN.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .. import progress as progress_mod
+from ..errors import InputError, MissingAssetError
+from ..io.atomic import write_npz
+from ..io.cache import cache_file
+from ..io.npzfile import read_npz
+
+SIDES = ("left", "right")
+# BlazePose landmark indices per side: wrist, pinky, index, thumb (hand points), shoulder, hip.
+_POSE_POINTS = {"left": (15, 17, 19, 21, 11, 23), "right": (16, 18, 20, 22, 12, 24)}
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class HandSettings:
+    """How hand crops are found and how MediaPipe Hands runs on them."""
+
+    crop_px: int = 256             # side of the square crop given to MediaPipe
+    box_scale: float = 3.6         # crop side / wrist-to-knuckle distance of the pose
+    box_torso: float = 0.45        # ... and at least this fraction of the torso length
+    box_min_px: float = 40.0       # never smaller than this
+    box_shift: float = 0.7         # crop centre = wrist + shift × (knuckles − wrist)
+    min_pose_visibility: float = 0.3
+    min_detection: float = 0.5     # MediaPipe palm detection confidence
+    min_tracking: float = 0.5      # MediaPipe landmark presence for keeping the tracked hand
+    max_wrist_offset: float = 0.6  # detected wrist within this × crop side of the body's wrist
+    model_complexity: int = 1      # 1 = hand_landmark_full (bundled); 0 = lite
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class HandTrack:
+    """Both hands of one tracked person, on the person's frames."""
+
+    track_id: int
+    frame_ids: np.ndarray
+    image: np.ndarray
+    world: np.ndarray
+    confidence: np.ndarray
+    boxes: np.ndarray  # (F, 2, 3) crop centre x, y and side, px (NaN: no crop)
+
+    def __len__(self) -> int:
+        return len(self.frame_ids)
+
+
+@dataclass
+class HandTracks:
+    """Hands of every tracked person of one clip, plus the cost of finding them."""
+
+    hands: dict[int, HandTrack]
+    settings: dict = field(default_factory=dict)
+    seconds: float = 0.0           # time spent in cropping and MediaPipe Hands
+    person_frames: int = 0         # person-frames processed
+
+    def save(self, path) -> None:
+        import json
+        arrays = {"meta": np.array(json.dumps({"kind": "wham_capture.hands", "version": FORMAT_VERSION,
+                                                "settings": self.settings, "seconds": self.seconds,
+                                                "person_frames": self.person_frames,
+                                                "ids": sorted(self.hands)}))}
+        for tid, h in self.hands.items():
+            for name in ("frame_ids", "image", "world", "confidence", "boxes"):
+                arrays[f"{tid}.{name}"] = np.asarray(getattr(h, name))
+        write_npz(path, arrays)
+
+    @classmethod
+    def load(cls, path) -> "HandTracks":
+        def check(meta):
+            if meta.get("kind") != "wham_capture.hands" or int(meta.get("version", -1)) != FORMAT_VERSION:
+                raise InputError(f"{path} is not a hand keypoint file of this version")
+
+        meta, data = read_npz(path, "hand keypoint file", check_meta=check)
+        hands = {}
+        for tid in meta["ids"]:
+            hands[int(tid)] = HandTrack(int(tid), *(data[f"{tid}.{n}"] for n in
+                                                     ("frame_ids", "image", "world", "confidence", "boxes")))
+        return cls(hands, meta.get("settings", {}), float(meta.get("seconds", 0.0)),
+                   int(meta.get("person_frames", 0)))
+
+
+def hand_boxes(landmarks_2d: np.ndarray, settings: HandSettings = HandSettings()) -> np.ndarray:
+    """Square crops (F, 2, 3): centre x, y and side in pixels per frame and side; NaN = no crop.
+
+    ``landmarks_2d`` (F, 33, 3) BlazePose pixels + visibility."""
+    lm = np.asarray(landmarks_2d, np.float64)
+    out = np.full((len(lm), 2, 3), np.nan)
+    for s, side in enumerate(SIDES):
+        wi, pi, ii, ti, si, hi = _POSE_POINTS[side]
+        wrist = lm[:, wi, :2]
+        knuckles = (lm[:, pi, :2] + lm[:, ii, :2]) / 2
+        vis = np.minimum(lm[:, wi, 2], np.maximum(lm[:, pi, 2], lm[:, ii, 2]))
+        reach = np.linalg.norm(knuckles - wrist, axis=1)
+        shoulders = (lm[:, 11, :2] + lm[:, 12, :2]) / 2
+        hips = (lm[:, 23, :2] + lm[:, 24, :2]) / 2
+        torso = np.linalg.norm(shoulders - hips, axis=1)
+        size = np.maximum.reduce([settings.box_scale * reach, settings.box_torso * torso,
+                                  np.full(len(lm), settings.box_min_px)])
+        centre = wrist + settings.box_shift * (knuckles - wrist)
+        ok = vis >= settings.min_pose_visibility
+        out[ok, s, :2] = centre[ok]
+        out[ok, s, 2] = size[ok]
+    return out
+
+
+def crop_square(rgb: np.ndarray, cx: float, cy: float, side: float, out_px: int) -> np.ndarray:
+    """The square (cx, cy, side) of ``rgb`` resampled to (out_px, out_px, 3); outside = black."""
+    import cv2
+
+    scale = out_px / side
+    M = np.array([[scale, 0, out_px / 2 - scale * cx], [0, scale, out_px / 2 - scale * cy]], np.float64)
+    return cv2.warpAffine(rgb, M, (out_px, out_px), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+
+
+class _HandRunner:
+    """One MediaPipe Hands tracker for one person's one hand."""
+
+    def __init__(self, settings: HandSettings):
+        try:
+            from mediapipe.python.solutions import hands as mp_hands
+        except ImportError as exc:
+            raise MissingAssetError("MediaPipe is not installed: run `.venv/bin/pip install --no-deps "
+                                    "mediapipe==0.10.21` (see scripts/requirements.txt)") from exc
+        self._module = mp_hands
+        self.settings = settings
+        self._hands = None
+
+    def _ensure(self):
+        if self._hands is None:
+            s = self.settings
+            self._hands = self._module.Hands(static_image_mode=False, max_num_hands=1,
+                                             model_complexity=s.model_complexity,
+                                             min_detection_confidence=s.min_detection,
+                                             min_tracking_confidence=s.min_tracking)
+        return self._hands
+
+    def reset(self) -> None:
+        if self._hands is not None:
+            self._hands.close()
+            self._hands = None
+
+    def run(self, crop: np.ndarray):
+        result = self._ensure().process(crop)
+        if not result.multi_hand_landmarks:
+            return None
+        norm = np.array([(p.x, p.y, p.z) for p in result.multi_hand_landmarks[0].landmark], np.float64)
+        world = np.array([(p.x, p.y, p.z) for p in result.multi_hand_world_landmarks[0].landmark], np.float64)
+        score = float(result.multi_handedness[0].classification[0].score)
+        return norm, world, score
+
+
+def _tracks_key(tracks) -> str:
+    h = hashlib.sha256()
+    for tid in sorted(tracks.tracks):
+        t = tracks.tracks[tid]
+        h.update(str(tid).encode())
+        h.update(np.ascontiguousarray(t.frame_ids).tobytes())
+        if t.landmarks_2d is not None:
+            h.update(np.ascontiguousarray(t.landmarks_2d, dtype=np.float32).tobytes())
+    return h.hexdigest()
+
+
+def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), progress=None,
+                 cache_dir=None, track_ids=None) -> HandTracks:
+    """Hand landmarks of every tracked person (or of ``track_ids``) in one pass over the clip."""
+    from ..io.video import file_sha256, iter_frames
+
+    sink = progress_mod.ensure(progress)
+    ids = sorted(tracks.tracks) if track_ids is None else sorted(track_ids)
+    cache = cache_file(cache_dir, "hands", clip=file_sha256(str(video_path)), tracks=_tracks_key(tracks),
+                       ids=ids, settings=settings.to_dict(), version=FORMAT_VERSION)
+    if cache is not None and os.path.exists(cache):
+        return HandTracks.load(cache)
+    per = {}
+    for tid in ids:
+        t = tracks.tracks[tid]
+        F = len(t.frame_ids)
+        lm2d = t.landmarks_2d
+        boxes = np.full((F, 2, 3), np.nan) if lm2d is None else hand_boxes(lm2d, settings)
+        per[tid] = dict(track=t, boxes=boxes, row={int(f): i for i, f in enumerate(t.frame_ids)},
+                        image=np.full((F, 2, 21, 3), np.nan), world=np.full((F, 2, 21, 3), np.nan),
+                        conf=np.zeros((F, 2)), runners=[_HandRunner(settings), _HandRunner(settings)])
+    frames = sorted({int(f) for tid in ids for f in tracks.tracks[tid].frame_ids})
+    seconds, person_frames = 0.0, 0
+    if frames:
+        stride = int(getattr(tracks, "settings", {}).get("stride", 1) or 1)
+        wanted = set(frames)
+        total = len(frames)
+        done = 0
+        for index, rgb in iter_frames(str(video_path), frames[0], frames[-1] + 1, max(stride, 1)):
+            if index not in wanted:
+                continue
+            start = time.perf_counter()
+            for tid in ids:
+                p = per[tid]
+                i = p["row"].get(index)
+                if i is None:
+                    continue
+                person_frames += 1
+                for s in range(2):
+                    _detect_one(rgb, p, i, s, settings)
+            seconds += time.perf_counter() - start
+            done += 1
+            if done % 10 == 0 or done == total:
+                sink.update("find hands", done, total, f"frame {index}")
+        for p in per.values():
+            for r in p["runners"]:
+                r.reset()
+    hands = {tid: HandTrack(tid, np.asarray(per[tid]["track"].frame_ids, np.int64),
+                            per[tid]["image"].astype(np.float32), per[tid]["world"].astype(np.float32),
+                            per[tid]["conf"].astype(np.float32), per[tid]["boxes"].astype(np.float32))
+             for tid in ids}
+    result = HandTracks(hands, settings.to_dict(), seconds, person_frames)
+    if cache is not None:
+        result.save(cache)
+    return result
+
+
+def _detect_one(rgb: np.ndarray, p: dict, i: int, s: int, settings: HandSettings) -> None:
+    cx, cy, side = p["boxes"][i, s]
+    runner = p["runners"][s]
+    if not np.isfinite(side):
+        runner.reset()
+        return
+    crop = crop_square(rgb, cx, cy, side, settings.crop_px)
+    found = runner.run(crop)
+    if found is None:
+        return
+    norm, world, score = found
+    scale = side / settings.crop_px
+    px = np.empty((21, 3))
+    px[:, 0] = cx + (norm[:, 0] * settings.crop_px - settings.crop_px / 2) * scale
+    px[:, 1] = cy + (norm[:, 1] * settings.crop_px - settings.crop_px / 2) * scale
+    px[:, 2] = norm[:, 2] * side
+    wi = _POSE_POINTS[SIDES[s]][0]
+    body_wrist = p["track"].landmarks_2d[i, wi, :2]
+    if np.linalg.norm(px[0, :2] - body_wrist) > settings.max_wrist_offset * side:
+        runner.reset()  # tracking the wrong hand: start over with a palm search next frame
+        return
+    p["image"][i, s] = px
+    p["world"][i, s] = world
+    p["conf"][i, s] = score
