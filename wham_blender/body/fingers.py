@@ -176,11 +176,20 @@ def _limits(finger: str, k: int) -> np.ndarray:
     return np.radians(np.asarray(LIMITS_DEG["thumb" if finger == "thumb" else "finger"][k]))
 
 
-def solve_frame_angles(side: str, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Flexion and spread (N, 15) radians, clamped, and the hand rotation (N, 3, 3) of landmarks (N, 21, 3)."""
+def solve_frame_angles(side: str, landmarks: np.ndarray, view: np.ndarray | None = (0.0, 0.0, 1.0),
+                       flip_below_deg: float = -5.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flexion and spread (N, 15) radians, clamped, and the hand rotation (N, 3, 3) of landmarks (N, 21, 3).
+
+    ``view``: the camera's viewing direction in the landmarks' frame (MediaPipe: +z), or None.
+    Landmarks from one view cannot tell a finger segment bending towards the camera from one
+    bending away by the same angle (the depth of the segment's tip has two solutions); where the
+    measured flexion is a hyperextension below ``flip_below_deg`` and the segment mirrored in depth
+    flexes more, the mirrored segment is taken (fingers curl, they rarely bend backwards)."""
     lm = np.asarray(landmarks, float)
     R = palm_rotation(side, lm)
     P = np.einsum("nba,nkb->nka", R, lm - lm[:, :1])  # landmarks in the rest hand frame
+    vw = None if view is None else np.einsum("nba,b->na", R, _unit(np.asarray(view, float)))
+    flip_below = np.radians(flip_below_deg)
     frames = joint_frames(side)
     n = len(lm)
     flex, spread = np.zeros((n, 15)), np.zeros((n, 15))
@@ -190,7 +199,13 @@ def solve_frame_angles(side: str, landmarks: np.ndarray) -> tuple[np.ndarray, np
         for k in range(3):
             j = f * 3 + k
             fr = frames[j]
-            v = np.einsum("nba,nb->na", G, _unit(P[:, chain[k + 1]] - P[:, chain[k]]))  # in the parent frame
+            d = _unit(P[:, chain[k + 1]] - P[:, chain[k]])
+            v = np.einsum("nba,nb->na", G, d)  # in the parent frame
+            if vw is not None:
+                d2 = d - 2 * np.sum(d * vw, axis=1, keepdims=True) * vw
+                v2 = np.einsum("nba,nb->na", G, d2)
+                t1, t2 = np.arctan2(v @ fr.e2, v @ fr.e1), np.arctan2(v2 @ fr.e2, v2 @ fr.e1)
+                v = np.where(((t1 < flip_below) & (t2 > t1))[:, None], v2, v)
             lo, hi, slo, shi = _limits(finger, k)
             if shi > slo:
                 s = np.clip(-np.arcsin(np.clip(v @ fr.e3, -1, 1)), slo, shi)

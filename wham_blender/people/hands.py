@@ -51,6 +51,10 @@ class HandSettings:
     min_detection: float = 0.5     # MediaPipe palm detection confidence
     min_tracking: float = 0.5      # MediaPipe landmark presence for keeping the tracked hand
     max_wrist_offset: float = 0.6  # detected wrist within this × crop side of the body's wrist
+    track_scale: float = 2.0       # crop side / extent of last frame's hand points
+    search: bool = True            # search the person's box when the pose lost a hand
+    search_reach: float = 2.4      # search crop (centred on the shoulder) side / torso length
+    search_px: int = 384
     model_complexity: int = 1      # 1 = hand_landmark_full (bundled); 0 = lite
 
     def to_dict(self) -> dict:
@@ -207,7 +211,8 @@ def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), pr
         boxes = np.full((F, 2, 3), np.nan) if lm2d is None else hand_boxes(lm2d, settings)
         per[tid] = dict(track=t, boxes=boxes, row={int(f): i for i, f in enumerate(t.frame_ids)},
                         image=np.full((F, 2, 21, 3), np.nan), world=np.full((F, 2, 21, 3), np.nan),
-                        conf=np.zeros((F, 2)), runners=[_HandRunner(settings), _HandRunner(settings)])
+                        conf=np.zeros((F, 2)), runners=[_HandRunner(settings), _HandRunner(settings)],
+                        prev=[None, None], source=np.zeros((F, 2), np.int8), search=None)
     frames = sorted({int(f) for tid in ids for f in tracks.tracks[tid].frame_ids})
     seconds, person_frames = 0.0, 0
     if frames:
@@ -234,6 +239,8 @@ def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), pr
         for p in per.values():
             for r in p["runners"]:
                 r.reset()
+            if p["search"] is not None:
+                p["search"].close()
     hands = {tid: HandTrack(tid, np.asarray(per[tid]["track"].frame_ids, np.int64),
                             per[tid]["image"].astype(np.float32), per[tid]["world"].astype(np.float32),
                             per[tid]["conf"].astype(np.float32), per[tid]["boxes"].astype(np.float32))
@@ -244,27 +251,99 @@ def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), pr
     return result
 
 
+def _landmark_box(px: np.ndarray, settings: HandSettings) -> np.ndarray:
+    """Crop (cx, cy, side) around last frame's 21 hand points (MediaPipe's own tracking ROI)."""
+    lo, hi = px[:, :2].min(0), px[:, :2].max(0)
+    return np.array([*(lo + hi) / 2, max(settings.track_scale * float(np.max(hi - lo)), settings.box_min_px)])
+
+
 def _detect_one(rgb: np.ndarray, p: dict, i: int, s: int, settings: HandSettings) -> None:
-    cx, cy, side = p["boxes"][i, s]
+    """One hand of one person in one frame: crop from last frame's hand, else the pose, else search."""
+    t = p["track"]
+    side_name = SIDES[s]
     runner = p["runners"][s]
-    if not np.isfinite(side):
-        runner.reset()
+    pose_box = p["boxes"][i, s]
+    prev = p["prev"][s]
+    wi = _POSE_POINTS[side_name][0]
+    pose_wrist = None if t.landmarks_2d is None or t.landmarks_2d[i, wi, 2] < 0.5 else t.landmarks_2d[i, wi, :2]
+    box, anchor = None, None
+    if prev is not None:
+        box = _landmark_box(prev, settings)
+        anchor = prev[0, :2]
+        if pose_wrist is not None and np.linalg.norm(pose_wrist - anchor) > box[2]:
+            box, prev = None, None  # the body says the hand went elsewhere: follow the body
+    if box is None and np.isfinite(pose_box[2]):
+        box, anchor = pose_box, pose_wrist
+    if box is None:
+        found = _search(rgb, p, i, s, settings)
+        if found is not None:
+            _store(p, i, s, *found)
+        else:
+            p["prev"][s] = None
         return
+    cx, cy, side = box
     crop = crop_square(rgb, cx, cy, side, settings.crop_px)
     found = runner.run(crop)
     if found is None:
+        p["prev"][s] = None
         return
     norm, world, score = found
-    scale = side / settings.crop_px
-    px = np.empty((21, 3))
-    px[:, 0] = cx + (norm[:, 0] * settings.crop_px - settings.crop_px / 2) * scale
-    px[:, 1] = cy + (norm[:, 1] * settings.crop_px - settings.crop_px / 2) * scale
-    px[:, 2] = norm[:, 2] * side
-    wi = _POSE_POINTS[SIDES[s]][0]
-    body_wrist = p["track"].landmarks_2d[i, wi, :2]
-    if np.linalg.norm(px[0, :2] - body_wrist) > settings.max_wrist_offset * side:
+    px = _to_pixels(norm, cx, cy, side, settings)
+    if anchor is not None and np.linalg.norm(px[0, :2] - anchor) > settings.max_wrist_offset * side:
         runner.reset()  # tracking the wrong hand: start over with a palm search next frame
+        p["prev"][s] = None
         return
+    _store(p, i, s, px, world, score)
+
+
+def _to_pixels(norm: np.ndarray, cx: float, cy: float, side: float, settings: HandSettings) -> np.ndarray:
+    px = np.empty((21, 3))
+    px[:, 0] = cx + (norm[:, 0] - 0.5) * side
+    px[:, 1] = cy + (norm[:, 1] - 0.5) * side
+    px[:, 2] = norm[:, 2] * side
+    return px
+
+
+def _store(p: dict, i: int, s: int, px: np.ndarray, world: np.ndarray, score: float) -> None:
     p["image"][i, s] = px
     p["world"][i, s] = world
     p["conf"][i, s] = score
+    p["prev"][s] = px
+    p["source"][i, s] = 1
+
+
+def _search(rgb: np.ndarray, p: dict, i: int, s: int, settings: HandSettings):
+    """Both hands searched in the person's box (the pose lost this hand): the one MediaPipe calls
+    this side (its labels are mirrored: "Right" is the person's left in an unmirrored image)."""
+    if not settings.search:
+        return None
+    t = p["track"]
+    cx, cy, scale = t.bbox[i]
+    side = float(scale) * 200.0
+    if t.landmarks_2d is not None:  # within arm's reach of this side's shoulder
+        lm = t.landmarks_2d[i]
+        torso = np.linalg.norm((lm[11, :2] + lm[12, :2]) / 2 - (lm[23, :2] + lm[24, :2]) / 2)
+        if torso > 0:
+            cx, cy = lm[_POSE_POINTS[SIDES[s]][4], :2]
+            side = settings.search_reach * torso
+    if not side > 0:
+        return None
+    crop = crop_square(rgb, cx, cy, side, settings.search_px)
+    if p["search"] is None:
+        from mediapipe.python.solutions import hands as mp_hands
+        p["search"] = mp_hands.Hands(static_image_mode=True, max_num_hands=2, model_complexity=settings.model_complexity,
+                                     min_detection_confidence=settings.min_detection)
+    result = p["search"].process(crop)
+    want = "Right" if SIDES[s] == "left" else "Left"
+    other = p["prev"][1 - s] if p["source"][i, 1 - s] else None
+    for lm, wl, hd in zip(result.multi_hand_landmarks or [], result.multi_hand_world_landmarks or [],
+                          result.multi_handedness or []):
+        label = hd.classification[0]
+        if label.label != want:
+            continue
+        norm = np.array([(q.x, q.y, q.z) for q in lm.landmark])
+        px = _to_pixels(norm, cx, cy, side, settings)
+        if other is not None and np.linalg.norm(px[0, :2] - other[0, :2]) < 0.3 * _landmark_box(px, settings)[2]:
+            continue  # the other side's hand
+        return px, np.array([(q.x, q.y, q.z) for q in wl.landmark]), float(label.score)
+    return None
