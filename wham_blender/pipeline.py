@@ -143,6 +143,10 @@ def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSet
                                        None if features is None else features[tid])
         else:
             persons[tid] = _solve_one(solver, track, camera, cam_R, tracks.fps, info)
+    if settings.hands:
+        from .solvers.hands import attach_hands
+
+        attach_hands(video_path, tracks, persons, settings, progress)
     sink.update("solve", len(ids), len(ids), "done")
     cam_position = _world_cam_position(camera)
     timestamps = getattr(info, "timestamps", None)

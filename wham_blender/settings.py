@@ -57,6 +57,7 @@ class CaptureSettings:
     frame_stop: int | None = None
     stride: int = 1
     cache_dir: str = ""
+    hands: bool = True              # hand keypoints and finger rotations (wham_blender/solvers/hands.py)
 
     def validated(self) -> "CaptureSettings":
         """Return self, or raise InputError / MissingAssetError naming the bad setting."""
@@ -204,6 +205,7 @@ FLAGS: tuple[Flag, ...] = (
          choices=OPEN_SOLVERS),
     Flag("--device", "device", frozenset({SOLVE}), "torch device, e.g. cpu or cuda"),
     Flag("--no-flip-test", "flip_test", frozenset({SOLVE}), "turn the flip test off for the WHAM checkpoint", kind="false"),
+    Flag("--no-hands", "hands", frozenset({SOLVE}), "do not find hands or solve finger rotations", kind="false"),
     Flag("--hmr2", "hmr2_checkpoint", frozenset({SOLVE}), "HMR2.0 checkpoint (hmr2a.ckpt) for image features and initialisation"),
 )
 _DEFAULTS = CaptureSettings()

@@ -303,7 +303,7 @@ def angle_errors_deg(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
 
 
 def refine_wrists(pose: np.ndarray, hand_rot_cam: np.ndarray, weight: np.ndarray, root_cam: np.ndarray | None = None,
-                  max_change_deg: float = 60.0, limit_deg: float = 90.0) -> np.ndarray:
+                  max_change_deg: float = 180.0, limit_deg: float = 90.0) -> np.ndarray:
     """Body pose (F, 24, 3, 3) with the wrists turned towards the hands' orientation.
 
     ``pose`` is the pose_cam chain (joint 0 = root in the camera frame); ``hand_rot_cam``

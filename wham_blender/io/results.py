@@ -21,7 +21,10 @@ metadata entry and plain arrays:
                                               right heel, right toe
 optional per person: ``keypoints_2d`` (F, 17, 3) COCO pixels + score, ``bbox`` (F, 3) (cx, cy, s),
 ``rest_joints`` (24, 3) rest skeleton the rotations were solved on (pelvis at origin),
-``joints_world`` (F, 24, 3) solved joint positions.
+``joints_world`` (F, 24, 3) solved joint positions; since schema version 2: ``pose_hands``
+(F, 30, 3, 3) local finger rotations, SMPL-H order and names (wham_blender/body/fingers.py: left
+index1..3, middle, pinky, ring, thumb, then right), parents the wrists; ``hand_confidence`` (F, 2)
+left, right in [0, 1] (1 = solved in this frame, fading to 0 while a lost hand is held, 0 = rest).
 
 Frames: world is **y-up** (gravity along −y), metres; camera frames are OpenCV (x right,
 y down, z forward); so a world point p maps to the camera as ``cam_R[t] @ (p - cam_position[t])``.
@@ -42,7 +45,7 @@ from .atomic import write_npz
 from .npzfile import read_npz
 
 SCHEMA = "wham_capture.results"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: optional pose_hands / hand_confidence per person (version 1 files still load)
 CAMERA_SOURCES = ("static", "footage", "gyro", "colmap", "truth", "imported")
 
 # field -> (shape with symbols, dtype kind). "F"/"T" are frame counts, checked for consistency.
@@ -65,6 +68,8 @@ _PERSON_FIELDS = {
     "bbox": (("F", 3), np.float32, False),
     "rest_joints": ((24, 3), np.float32, False),
     "joints_world": (("F", 24, 3), np.float32, False),
+    "pose_hands": (("F", 30, 3, 3), np.float32, False),
+    "hand_confidence": (("F", 2), np.float32, False),
 }
 
 
@@ -86,6 +91,8 @@ class PersonResult:
     bbox: np.ndarray | None = None
     rest_joints: np.ndarray | None = None
     joints_world: np.ndarray | None = None
+    pose_hands: np.ndarray | None = None
+    hand_confidence: np.ndarray | None = None
     info: dict = field(default_factory=dict)
 
     @property
