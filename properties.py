@@ -107,6 +107,9 @@ class WHAMCaptureSettings(PropertyGroup):
                                 description="Timeline markers where a foot touches the ground", update=_inputs_changed)
     with_camera: BoolProperty(name="Camera", default=True, description="Animated camera with the clip as background", update=_inputs_changed)
     with_trajectory: BoolProperty(name="Trajectory", default=True, description="The pelvis path as a curve", update=_inputs_changed)
+    with_hands: BoolProperty(name="Hands and Fingers", default=True,
+                             description="Find the hands, solve the finger rotations and bake 30 finger bones "
+                             "(off: rigid hands, and the solve skips the hands)", update=_inputs_changed)
     interpolate_gaps: BoolProperty(name="Interpolate Gaps", default=False,
                                    description="Blend across frames where the person was not tracked "
                                    "(off: hold the last pose and hide the body)", update=_inputs_changed)

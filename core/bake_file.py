@@ -38,6 +38,7 @@ class BakeSettings:
     smpl_dir: str = ""               # SMPL model folder; "" = default skeleton and mesh
     clip_path: str = ""              # override of results.video_path for the background
     frame_start: int = 1             # scene frame of video frame 0
+    with_hands: bool = True          # 30 finger bones keyed from pose_hands (core/fingers.py)
 
 
 @dataclass
@@ -129,6 +130,12 @@ def _bake_person(scene, coll, name, results, person, rest, geometry, ground, smp
         capture.mesh_names.append(mesh.name)
     else:
         _key_visibility(writer, all_frames, shown, constant)
+    if settings.with_hands and person.pose_hands is not None:  # finger bones, keys and capsules
+        from . import fingers
+        hands = fingers.bake_fingers(arm, person, frames, interp, writer, coll, settings.with_mesh)
+        if hands is not None:
+            _key_visibility(bake.ChannelWriter(hands, f"{hands.name} visibility"), all_frames, shown, constant)
+            capture.mesh_names.append(hands.name)
     if settings.with_contacts:
         intervals = markers.contact_intervals(person.contact, person.frame_ids)
         names = markers.add_markers(scene, label, settings.frame_start, person.frame_ids,

@@ -93,12 +93,13 @@ def settings_from_props(props, prefs) -> StepSettings:
         focal_mm=props.focal_mm or None, sensor_mm=props.sensor_mm if props.focal_mm else None,
         frame_start=int(props.frame_start), frame_stop=int(props.frame_stop) or None,
         stride=int(props.stride), cache_dir=engine.cache_dir, hmr2_checkpoint=official.get("hmr2", ""),
-        vitpose_checkpoint=official.get("vitpose", ""), yolo_weights=official.get("yolo", ""))
+        vitpose_checkpoint=official.get("vitpose", ""), yolo_weights=official.get("yolo", ""),
+        hands=bool(props.with_hands))
     bake = BakeSettings(root_mode=props.root_mode, with_mesh=props.with_mesh,
                         with_contacts=props.with_contacts, with_camera=props.with_camera,
                         with_trajectory=props.with_trajectory, interpolate_gaps=props.interpolate_gaps,
                         person_ids=person_ids, smpl_dir=engine.smpl_dir, clip_path=clip,
-                        frame_start=int(props.scene_frame_start))
+                        frame_start=int(props.scene_frame_start), with_hands=bool(props.with_hands))
     return StepSettings(clip_path=clip, capture=capture, bake=bake, engine=engine,
                         export_preset=props.export_preset, export_path=_abspath(props.export_path))
 
@@ -160,7 +161,8 @@ def step_keys(props, prefs, clip_path: str | None = None) -> dict[str, str]:
                    props.gyro_orientation, round(props.focal_mm, 3), round(props.sensor_mm, 3)),
         "solve": (props.model, engine.checkpoint if props.model == 'CHECKPOINT' else "", engine.smpl_dir,
                   props.flip_test, engine.device, props.person_mode,
-                  tuple(t.track_id for t in props.tracks if t.use) if props.person_mode == 'SELECTED' else ()),
+                  tuple(t.track_id for t in props.tracks if t.use) if props.person_mode == 'SELECTED' else (),
+                  props.with_hands),
         "bake": (props.root_mode, props.with_mesh, props.with_contacts, props.with_camera,
                  props.with_trajectory, props.interpolate_gaps, props.scene_frame_start),
     }

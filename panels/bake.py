@@ -11,6 +11,7 @@ def draw_bake(layout, props) -> None:
     col.prop(props, "with_contacts")
     col.prop(props, "with_camera")
     col.prop(props, "with_trajectory")
+    col.prop(props, "with_hands")
     col.prop(props, "interpolate_gaps")
     layout.prop(props, "scene_frame_start")
     layout.operator("wham.bake", icon='ACTION')

@@ -88,6 +88,7 @@ def cmd_bake(args) -> str:
 
     capture = headless.bake(args.results, blend=args.blend, fbx=args.fbx, glb=args.glb, preset=args.preset,
                             root_mode=args.root_mode, with_mesh=not args.no_mesh, smpl_dir=args.smpl,
+                            with_hands=not args.no_hands,
                             clip=args.clip, progress=_sink(args))
     outputs = ", ".join(p for p in (args.blend, args.fbx, args.glb) if p)
     return (f"baked {len(capture.armature_names)} armature(s), frames {capture.frame_range[0]}–"
@@ -132,6 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--root-mode", default="pelvis", choices=("pelvis", "root_bone"),
                    help="translation on the pelvis, or a ground 'root' bone for engine root motion")
     p.add_argument("--no-mesh", action="store_true", help="bake the armature without a body mesh")
+    p.add_argument("--no-hands", action="store_true", help="bake without the finger bones")
     p.add_argument("--smpl", default="", help="SMPL model folder for the SMPL rest pose and mesh")
     p.add_argument("--clip", default="", help="clip for the camera background (default: the one in the results)")
     _progress_flag(p)

@@ -71,7 +71,7 @@ def _bpy():
 
 def bake(results, blend: str = "", fbx: str = "", glb: str = "", preset: str = "generic",
          root_mode: str = "pelvis", with_mesh: bool = True, smpl_dir: str = "", clip: str = "",
-         progress=None, empty_scene: bool = True):
+         progress=None, empty_scene: bool = True, with_hands: bool = True):
     """Bake a results file (or a WHAM ``.pkl`` / GVHMR ``.pt``) into a scene and write the files asked.
 
     Starts from an empty file (not Blender's default cube scene) unless ``empty_scene`` is False.
@@ -97,7 +97,7 @@ def bake(results, blend: str = "", fbx: str = "", glb: str = "", preset: str = "
                              f"({str(exc).strip().splitlines()[-1]}); choose another --blend path") from None
     elif empty_scene:
         bpy.ops.wm.read_factory_settings(use_empty=True)
-    settings = bake_file.BakeSettings(root_mode=root_mode, with_mesh=with_mesh, smpl_dir=smpl_dir,
+    settings = bake_file.BakeSettings(root_mode=root_mode, with_mesh=with_mesh, smpl_dir=smpl_dir, with_hands=with_hands,
                                       clip_path=clip or "")
     return bake_file.bake_file(results, blend=blend or None, fbx=fbx or None, glb=glb or None, preset=preset,
                                settings=settings, progress=progress, keep_backup=existing)
