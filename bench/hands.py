@@ -28,7 +28,7 @@ import numpy as np
 
 CLIPS = (  # name, view, width, height, frames, distance
     ("front_480p", "front", 854, 480, 48, 1.6),
-    ("side_720p", "side", 1280, 720, 48, 1.6),
+    ("side_720p", "side", 1280, 720, 48, 2.2),
     ("front_1080p", "front", 1920, 1080, 32, 2.4),
 )
 MIN_HAND_PX = 60.0
@@ -64,15 +64,20 @@ def evaluate(video: Path, settings=None) -> dict:
     t1 = time.perf_counter()
     pose_hands, _, weight = fg.solve_hands(h.world, h.confidence, fps)
     solve_s = time.perf_counter() - t1
-    frames = h.frame_ids
-    pts = truth["points_2d"][frames]                                   # (F, 2, 21, 2)
-    extent = np.max(pts.max(2) - pts.min(2), axis=-1)                  # (F, 2) px
-    eligible = truth["visible"][frames] & (extent >= MIN_HAND_PX)
-    detected = h.confidence >= fg.HandSolveSettings().min_confidence
-    err = fg.angle_errors_deg(pose_hands.reshape(len(frames), 2, 15, 3, 3),
-                              truth["pose_hands"][frames].reshape(len(frames), 2, 15, 3, 3))  # (F, 2, 15)
-    rest_err = fg.angle_errors_deg(np.eye(3), truth["pose_hands"][frames].reshape(len(frames), 2, 15, 3, 3))
     n_video = len(truth["visible"])
+    frames = np.arange(n_video)  # every frame of the clip: untracked frames count as misses, at rest
+    full = np.tile(np.eye(3), (n_video, 30, 1, 1))
+    full[h.frame_ids] = pose_hands
+    conf = np.zeros((n_video, 2))
+    conf[h.frame_ids] = h.confidence
+    pose_hands = full
+    pts = truth["points_2d"]                                           # (F, 2, 21, 2)
+    extent = np.max(pts.max(2) - pts.min(2), axis=-1)                  # (F, 2) px
+    eligible = truth["visible"] & (extent >= MIN_HAND_PX)
+    detected = conf >= fg.HandSolveSettings().min_confidence
+    err = fg.angle_errors_deg(pose_hands.reshape(n_video, 2, 15, 3, 3),
+                              truth["pose_hands"].reshape(n_video, 2, 15, 3, 3))  # (F, 2, 15)
+    rest_err = fg.angle_errors_deg(np.eye(3), truth["pose_hands"].reshape(n_video, 2, 15, 3, 3))
     out = {"clip": video.stem, "view": str(truth["view"]), "frames": n_video, "tracked_frames": int(len(frames)),
            "track_s_per_frame": track_s / n_video,
            "hands_s_per_person_frame": found.seconds / max(found.person_frames, 1),
@@ -98,15 +103,19 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, help="folder for the clips and results.json")
     ap.add_argument("--quick", action="store_true", help="only the 480p front clip")
+    ap.add_argument("--lite", action="store_true", help="MediaPipe's lite hand models (model_complexity 0)")
     a = ap.parse_args(argv)
+    from wham_blender.people.hands import HandSettings
+    settings = HandSettings(model_complexity=0 if a.lite else 1)
     out_dir = Path(a.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     rows = []
     for clip in CLIPS[:1] if a.quick else CLIPS:
         video = render(out_dir, *clip)
-        rows.append(evaluate(video))
+        rows.append(evaluate(video, settings))
+        rows[-1]["model_complexity"] = settings.model_complexity
         print(json.dumps(rows[-1]), flush=True)
-    (out_dir / "results.json").write_text(json.dumps(rows, indent=1))
+    (out_dir / f"results_c{settings.model_complexity}.json").write_text(json.dumps(rows, indent=1))
     return 0
 
 

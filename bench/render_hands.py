@@ -247,7 +247,8 @@ def _animate(obj, hb: HandBody, deform: np.ndarray) -> None:
 def camera_for(clip: HandClip, hb: HandBody) -> tuple[np.ndarray, np.ndarray]:
     from .render_camera import look_at
 
-    target = np.array([0.0, hb.body.rest_joints[skeleton.JOINT_NAMES.index("left_shoulder"), 1] + 0.28, 0.0])
+    lift = 0.28 if clip.view == "front" else 0.0  # the side view also shows the torso (for the body tracker)
+    target = np.array([0.0, hb.body.rest_joints[skeleton.JOINT_NAMES.index("left_shoulder"), 1] + lift, 0.0])
     offset = np.array([0, 0, clip.distance]) if clip.view == "front" else np.array([clip.distance, 0, 0])
     pos = np.tile(target + offset, (clip.n_frames, 1))
     return pos, look_at(pos, np.tile(target, (clip.n_frames, 1)))

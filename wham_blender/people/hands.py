@@ -36,6 +36,8 @@ SIDES = ("left", "right")
 # BlazePose landmark indices per side: wrist, pinky, index, thumb (hand points), shoulder, hip.
 _POSE_POINTS = {"left": (15, 17, 19, 21, 11, 23), "right": (16, 18, 20, 22, 12, 24)}
 FORMAT_VERSION = 1
+# MediaPipe Hands labels hands as if the image were mirrored (selfie view).
+_MP_LABEL = {"left": "Right", "right": "Left"}
 
 
 @dataclass(frozen=True)
@@ -54,6 +56,7 @@ class HandSettings:
     track_scale: float = 2.0       # crop side / extent of last frame's hand points
     search: bool = True            # search the person's box when the pose lost a hand
     search_reach: float = 2.4      # search crop (centred on the shoulder) side / torso length
+    search_every: int = 10         # a lost hand is searched for at most every N frames (bounded cost)
     search_px: int = 384
     model_complexity: int = 1      # 1 = hand_landmark_full (bundled); 0 = lite
 
@@ -177,8 +180,8 @@ class _HandRunner:
             return None
         norm = np.array([(p.x, p.y, p.z) for p in result.multi_hand_landmarks[0].landmark], np.float64)
         world = np.array([(p.x, p.y, p.z) for p in result.multi_hand_world_landmarks[0].landmark], np.float64)
-        score = float(result.multi_handedness[0].classification[0].score)
-        return norm, world, score
+        label = result.multi_handedness[0].classification[0]
+        return norm, world, float(label.score), label.label
 
 
 def _tracks_key(tracks) -> str:
@@ -212,7 +215,8 @@ def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), pr
         per[tid] = dict(track=t, boxes=boxes, row={int(f): i for i, f in enumerate(t.frame_ids)},
                         image=np.full((F, 2, 21, 3), np.nan), world=np.full((F, 2, 21, 3), np.nan),
                         conf=np.zeros((F, 2)), runners=[_HandRunner(settings), _HandRunner(settings)],
-                        prev=[None, None], source=np.zeros((F, 2), np.int8), search=None)
+                        prev=[None, None], source=np.zeros((F, 2), np.int8), search=None,
+                        searched=[-10 ** 9, -10 ** 9])
     frames = sorted({int(f) for tid in ids for f in tracks.tracks[tid].frame_ids})
     seconds, person_frames = 0.0, 0
     if frames:
@@ -266,12 +270,13 @@ def _detect_one(rgb: np.ndarray, p: dict, i: int, s: int, settings: HandSettings
     prev = p["prev"][s]
     wi = _POSE_POINTS[side_name][0]
     pose_wrist = None if t.landmarks_2d is None or t.landmarks_2d[i, wi, 2] < 0.5 else t.landmarks_2d[i, wi, :2]
-    box, anchor = None, None
+    box, anchor, strict = None, None, False
     if prev is not None:
         box = _landmark_box(prev, settings)
         anchor = prev[0, :2]
-        if pose_wrist is not None and np.linalg.norm(pose_wrist - anchor) > box[2]:
-            box, prev = None, None  # the body says the hand went elsewhere: follow the body
+        # the body says the hand went elsewhere: keep following the hand only while MediaPipe
+        # still calls it this side's hand (BlazePose does lose raised arms with high visibility)
+        strict = pose_wrist is not None and np.linalg.norm(pose_wrist - anchor) > box[2]
     if box is None and np.isfinite(pose_box[2]):
         box, anchor = pose_box, pose_wrist
     if box is None:
@@ -287,7 +292,11 @@ def _detect_one(rgb: np.ndarray, p: dict, i: int, s: int, settings: HandSettings
     if found is None:
         p["prev"][s] = None
         return
-    norm, world, score = found
+    norm, world, score, label = found
+    if strict and label != _MP_LABEL[side_name]:
+        runner.reset()
+        p["prev"][s] = None
+        return
     px = _to_pixels(norm, cx, cy, side, settings)
     if anchor is not None and np.linalg.norm(px[0, :2] - anchor) > settings.max_wrist_offset * side:
         runner.reset()  # tracking the wrong hand: start over with a palm search next frame
@@ -315,8 +324,9 @@ def _store(p: dict, i: int, s: int, px: np.ndarray, world: np.ndarray, score: fl
 def _search(rgb: np.ndarray, p: dict, i: int, s: int, settings: HandSettings):
     """Both hands searched in the person's box (the pose lost this hand): the one MediaPipe calls
     this side (its labels are mirrored: "Right" is the person's left in an unmirrored image)."""
-    if not settings.search:
+    if not settings.search or i - p["searched"][s] < settings.search_every:
         return None
+    p["searched"][s] = i
     t = p["track"]
     cx, cy, scale = t.bbox[i]
     side = float(scale) * 200.0
@@ -334,7 +344,7 @@ def _search(rgb: np.ndarray, p: dict, i: int, s: int, settings: HandSettings):
         p["search"] = mp_hands.Hands(static_image_mode=True, max_num_hands=2, model_complexity=settings.model_complexity,
                                      min_detection_confidence=settings.min_detection)
     result = p["search"].process(crop)
-    want = "Right" if SIDES[s] == "left" else "Left"
+    want = _MP_LABEL[SIDES[s]]
     other = p["prev"][1 - s] if p["source"][i, 1 - s] else None
     for lm, wl, hd in zip(result.multi_hand_landmarks or [], result.multi_hand_world_landmarks or [],
                           result.multi_handedness or []):
