@@ -78,7 +78,9 @@ def evaluate(video: Path, settings=None) -> dict:
     err = fg.angle_errors_deg(pose_hands.reshape(n_video, 2, 15, 3, 3),
                               truth["pose_hands"].reshape(n_video, 2, 15, 3, 3))  # (F, 2, 15)
     rest_err = fg.angle_errors_deg(np.eye(3), truth["pose_hands"].reshape(n_video, 2, 15, 3, 3))
-    out = {"clip": video.stem, "view": str(truth["view"]), "frames": n_video, "tracked_frames": int(len(frames)),
+    tracked = np.zeros(n_video, bool)
+    tracked[h.frame_ids] = True
+    out = {"clip": video.stem, "view": str(truth["view"]), "frames": n_video, "tracked_frames": int(tracked.sum()),
            "track_s_per_frame": track_s / n_video,
            "hands_s_per_person_frame": found.seconds / max(found.person_frames, 1),
            "solve_s_per_person_frame": solve_s / max(len(frames), 1), "hands": {}}
@@ -91,6 +93,7 @@ def evaluate(video: Path, settings=None) -> dict:
         out["hands"][side] = {
             "eligible": int(e.sum()), "extent_px": float(np.median(extent[e, s])),
             "detection_rate": float(detected[e, s].mean()),
+            "detection_rate_tracked": float(detected[e & tracked, s].mean()) if (e & tracked).any() else None,
             "angle_error_deg": float(err[e, s].mean()),
             "angle_error_detected_deg": float(err[e & detected[:, s], s].mean()) if (e & detected[:, s]).any() else None,
             "rest_pose_error_deg": float(rest_err[e, s].mean()),
@@ -103,10 +106,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, help="folder for the clips and results.json")
     ap.add_argument("--quick", action="store_true", help="only the 480p front clip")
-    ap.add_argument("--lite", action="store_true", help="MediaPipe's lite hand models (model_complexity 0)")
+    ap.add_argument("--full", action="store_true", help="MediaPipe's full hand models (model_complexity 1)")
     a = ap.parse_args(argv)
     from wham_blender.people.hands import HandSettings
-    settings = HandSettings(model_complexity=0 if a.lite else 1)
+    settings = HandSettings(model_complexity=1 if a.full else 0)
     out_dir = Path(a.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     rows = []

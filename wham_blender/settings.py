@@ -18,7 +18,8 @@ from pathlib import Path
 from .errors import InputError, MissingAssetError
 
 CAMERA_MODES = ("auto", "static", "footage", "gyro", "colmap")
-OPEN_SOLVERS = ("", "baseline", "open_wham")  # "" = pipeline.default_solver()
+OPEN_SOLVERS = ("", "baseline", "open_wham")
+HAND_MODELS = ("lite", "full")  # "" = pipeline.default_solver()
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 # File names the official releases use; a detector-models folder is searched for these.
 MODEL_FILE_NAMES = {"hmr2": ("hmr2a.ckpt",), "vitpose": ("vitpose-h-multi-coco.pth", "vitpose-h-coco.pth"),
@@ -58,6 +59,7 @@ class CaptureSettings:
     stride: int = 1
     cache_dir: str = ""
     hands: bool = True              # hand keypoints and finger rotations (wham_blender/solvers/hands.py)
+    hand_model: str = "lite"        # MediaPipe hand models bundled in the wheel: "lite" or "full" (docs/hands.md)
 
     def validated(self) -> "CaptureSettings":
         """Return self, or raise InputError / MissingAssetError naming the bad setting."""
@@ -89,6 +91,8 @@ class CaptureSettings:
             raise InputError("frame_start must be ≥ 0 and stride ≥ 1")
         if self.frame_stop is not None and self.frame_stop <= self.frame_start:
             raise InputError(f"frame_stop ({self.frame_stop}) must be after frame_start ({self.frame_start})")
+        if self.hand_model not in HAND_MODELS:
+            raise InputError(f"hand model '{self.hand_model}' is not one of {', '.join(HAND_MODELS)}")
         parse_person(self.person)
         return self
 
@@ -206,6 +210,8 @@ FLAGS: tuple[Flag, ...] = (
     Flag("--device", "device", frozenset({SOLVE}), "torch device, e.g. cpu or cuda"),
     Flag("--no-flip-test", "flip_test", frozenset({SOLVE}), "turn the flip test off for the WHAM checkpoint", kind="false"),
     Flag("--no-hands", "hands", frozenset({SOLVE}), "do not find hands or solve finger rotations", kind="false"),
+    Flag("--hand-model", "hand_model", frozenset({SOLVE}), "MediaPipe hand models: lite (default, half the cost) or full",
+         choices=HAND_MODELS),
     Flag("--hmr2", "hmr2_checkpoint", frozenset({SOLVE}), "HMR2.0 checkpoint (hmr2a.ckpt) for image features and initialisation"),
 )
 _DEFAULTS = CaptureSettings()

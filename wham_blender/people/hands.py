@@ -58,7 +58,7 @@ class HandSettings:
     search_reach: float = 2.4      # search crop (centred on the shoulder) side / torso length
     search_every: int = 10         # a lost hand is searched for at most every N frames (bounded cost)
     search_px: int = 384
-    model_complexity: int = 1      # 1 = hand_landmark_full (bundled); 0 = lite
+    model_complexity: int = 0      # 0 = hand_landmark_lite, 1 = hand_landmark_full (both bundled)
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -38,19 +38,20 @@ def hands_for_person(person, hand_track, fps: float, refine_wrists: bool = True)
             person.pose_cam[:, j] = refined[:, j]
             person.pose_world[:, j] = refined[:, j]  # local rotations: the same in both chains
     person.info["hands"] = {"detected_fraction": [float(x) for x in (conf >= 0.5).mean(0)] if F else [0.0, 0.0],
-                            "model": "mediapipe hand_landmark_full", "wrists_refined": bool(refine_wrists)}
+                            "model": "mediapipe hand landmarks", "wrists_refined": bool(refine_wrists)}
     return person
 
 
 def attach_hands(video_path, tracks, persons: dict, settings, progress=None) -> dict:
     """Hands of every solved person (``persons`` {track id: PersonResult}, changed in place)."""
-    from ..people.hands import detect_hands
+    from ..people.hands import HandSettings, detect_hands
 
     sink = progress_mod.ensure(progress)
     ids = [tid for tid in persons if tid in tracks.tracks]
     sink.update("find hands", 0, 1, f"{len(ids)} person(s)")
-    found = detect_hands(str(video_path), tracks, progress=progress, cache_dir=settings.cache_dir or None,
-                         track_ids=ids) if ids else None
+    hand_settings = HandSettings(model_complexity=1 if getattr(settings, "hand_model", "lite") == "full" else 0)
+    found = detect_hands(str(video_path), tracks, hand_settings, progress=progress,
+                         cache_dir=settings.cache_dir or None, track_ids=ids) if ids else None
     for tid, person in persons.items():
         hand_track = None if found is None else found.hands.get(tid)
         hands_for_person(person, hand_track, float(tracks.fps))
