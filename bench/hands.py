@@ -53,9 +53,9 @@ def evaluate(video: Path, settings=None) -> dict:
 
     truth = np.load(video.with_name(video.stem + "_hands.npz"))
     fps = float(truth["fps"])
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     tracks = tracking.track_people(str(video), settings=tracking.TrackingSettings(min_track_frames=8))
-    track_s = time.perf_counter() - t0
+    track_s, track_cpu = time.perf_counter() - t0, time.process_time() - c0
     if not tracks.tracks:
         return {"clip": video.stem, "error": "nobody tracked"}
     tid = max(tracks.tracks, key=lambda i: len(tracks.tracks[i]))
@@ -82,7 +82,9 @@ def evaluate(video: Path, settings=None) -> dict:
     tracked[h.frame_ids] = True
     out = {"clip": video.stem, "view": str(truth["view"]), "frames": n_video, "tracked_frames": int(tracked.sum()),
            "track_s_per_frame": track_s / n_video,
+           "track_cpu_s_per_frame": track_cpu / n_video,
            "hands_s_per_person_frame": found.seconds / max(found.person_frames, 1),
+           "hands_cpu_s_per_person_frame": found.cpu_seconds / max(found.person_frames, 1),
            "solve_s_per_person_frame": solve_s / max(len(frames), 1), "hands": {}}
     for s, side in enumerate(fg.SIDES):
         e = eligible[:, s]

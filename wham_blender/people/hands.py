@@ -87,12 +87,14 @@ class HandTracks:
     settings: dict = field(default_factory=dict)
     seconds: float = 0.0           # time spent in cropping and MediaPipe Hands
     person_frames: int = 0         # person-frames processed
+    cpu_seconds: float = 0.0       # CPU time of the same (all threads; less sensitive to a busy machine)
 
     def save(self, path) -> None:
         import json
         arrays = {"meta": np.array(json.dumps({"kind": "wham_capture.hands", "version": FORMAT_VERSION,
                                                 "settings": self.settings, "seconds": self.seconds,
                                                 "person_frames": self.person_frames,
+                                                "cpu_seconds": self.cpu_seconds,
                                                 "ids": sorted(self.hands)}))}
         for tid, h in self.hands.items():
             for name in ("frame_ids", "image", "world", "confidence", "boxes"):
@@ -111,7 +113,7 @@ class HandTracks:
             hands[int(tid)] = HandTrack(int(tid), *(data[f"{tid}.{n}"] for n in
                                                      ("frame_ids", "image", "world", "confidence", "boxes")))
         return cls(hands, meta.get("settings", {}), float(meta.get("seconds", 0.0)),
-                   int(meta.get("person_frames", 0)))
+                   int(meta.get("person_frames", 0)), float(meta.get("cpu_seconds", 0.0)))
 
 
 def hand_boxes(landmarks_2d: np.ndarray, settings: HandSettings = HandSettings()) -> np.ndarray:
@@ -218,7 +220,7 @@ def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), pr
                         prev=[None, None], source=np.zeros((F, 2), np.int8), search=None,
                         searched=[-10 ** 9, -10 ** 9])
     frames = sorted({int(f) for tid in ids for f in tracks.tracks[tid].frame_ids})
-    seconds, person_frames = 0.0, 0
+    seconds, cpu, person_frames = 0.0, 0.0, 0
     if frames:
         stride = int(getattr(tracks, "settings", {}).get("stride", 1) or 1)
         wanted = set(frames)
@@ -227,7 +229,7 @@ def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), pr
         for index, rgb in iter_frames(str(video_path), frames[0], frames[-1] + 1, max(stride, 1)):
             if index not in wanted:
                 continue
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             for tid in ids:
                 p = per[tid]
                 i = p["row"].get(index)
@@ -237,6 +239,7 @@ def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), pr
                 for s in range(2):
                     _detect_one(rgb, p, i, s, settings)
             seconds += time.perf_counter() - start
+            cpu += time.process_time() - start_cpu
             done += 1
             if done % 10 == 0 or done == total:
                 sink.update("find hands", done, total, f"frame {index}")
@@ -249,7 +252,7 @@ def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), pr
                             per[tid]["image"].astype(np.float32), per[tid]["world"].astype(np.float32),
                             per[tid]["conf"].astype(np.float32), per[tid]["boxes"].astype(np.float32))
              for tid in ids}
-    result = HandTracks(hands, settings.to_dict(), seconds, person_frames)
+    result = HandTracks(hands, settings.to_dict(), seconds, person_frames, cpu)
     if cache is not None:
         result.save(cache)
     return result
