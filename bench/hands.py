@@ -109,9 +109,10 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True, help="folder for the clips and results.json")
     ap.add_argument("--quick", action="store_true", help="only the 480p front clip")
     ap.add_argument("--full", action="store_true", help="MediaPipe's full hand models (model_complexity 1)")
+    ap.add_argument("--stride", type=int, default=1, help="run each hand on every N-th frame (HandSettings.stride)")
     a = ap.parse_args(argv)
     from wham_blender.people.hands import HandSettings
-    settings = HandSettings(model_complexity=1 if a.full else 0)
+    settings = HandSettings(model_complexity=1 if a.full else 0, stride=a.stride)
     out_dir = Path(a.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -119,8 +120,9 @@ def main(argv=None) -> int:
         video = render(out_dir, *clip)
         rows.append(evaluate(video, settings))
         rows[-1]["model_complexity"] = settings.model_complexity
+        rows[-1]["stride"] = settings.stride
         print(json.dumps(rows[-1]), flush=True)
-    (out_dir / f"results_c{settings.model_complexity}.json").write_text(json.dumps(rows, indent=1))
+    (out_dir / f"results_c{settings.model_complexity}_s{settings.stride}.json").write_text(json.dumps(rows, indent=1))
     return 0
 
 

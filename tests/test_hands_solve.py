@@ -214,3 +214,25 @@ def test_no_hands_flag_round_trips_through_the_flag_table():
     assert off.hands is False
     assert st.to_argv(off, [st.SOLVE]) == ["--no-hands"]
     assert "--no-hands" not in st.to_argv(st.CaptureSettings(), [st.SOLVE])
+    fast = st.settings_from_args(parser.parse_args(["--hand-model", "full", "--hand-stride", "2"]))
+    assert (fast.hand_model, fast.hand_stride) == ("full", 2)
+    assert st.to_argv(fast, [st.SOLVE]) == ["--hand-model", "full", "--hand-stride", "2"]
+    with pytest.raises(InputError, match="hand_stride"):
+        st.settings_from_args(parser.parse_args(["--hand-stride", "0"]))
+    with pytest.raises(InputError, match="hand model"):
+        st.CaptureSettings(hand_model="huge").validated()
+
+
+def test_a_hand_stride_interpolates_the_skipped_rows():
+    from wham_blender.people import hands
+    with pytest.raises(InputError, match="stride"):
+        hands.HandSettings(stride=0)
+    F = 7
+    p = {"image": np.full((F, 2, 21, 3), np.nan), "world": np.full((F, 2, 21, 3), np.nan), "conf": np.zeros((F, 2))}
+    for i in (0, 2, 6):  # rows 1 (between 0 and 2) are filled; 3-5 (a gap longer than the stride) are not
+        p["image"][i, 0] = i
+        p["world"][i, 0] = 10 * i
+        p["conf"][i, 0] = 0.9 if i else 0.7
+    hands._interpolate_skipped(p, 2)
+    assert np.allclose(p["image"][1, 0], 1.0) and np.allclose(p["world"][1, 0], 10.0) and p["conf"][1, 0] == 0.7
+    assert np.isnan(p["world"][4, 0]).all() and p["conf"][4, 0] == 0 and p["conf"][:, 1].sum() == 0

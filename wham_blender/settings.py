@@ -60,6 +60,7 @@ class CaptureSettings:
     cache_dir: str = ""
     hands: bool = True              # hand keypoints and finger rotations (wham_blender/solvers/hands.py)
     hand_model: str = "lite"        # MediaPipe hand models bundled in the wheel: "lite" or "full" (docs/hands.md)
+    hand_stride: int = 1            # find each hand on every N-th frame and interpolate (2: half the cost)
 
     def validated(self) -> "CaptureSettings":
         """Return self, or raise InputError / MissingAssetError naming the bad setting."""
@@ -87,6 +88,8 @@ class CaptureSettings:
             raise MissingAssetError(f"ONNX detector not found: {self.onnx_detector}")
         if self.search_interval < 1 or self.min_track_frames < 1:
             raise InputError("search_interval and min_track_frames must be at least 1")
+        if self.hand_stride < 1:
+            raise InputError(f"hand_stride must be at least 1, got {self.hand_stride}")
         if self.stride < 1 or self.frame_start < 0:
             raise InputError("frame_start must be ≥ 0 and stride ≥ 1")
         if self.frame_stop is not None and self.frame_stop <= self.frame_start:
@@ -212,6 +215,8 @@ FLAGS: tuple[Flag, ...] = (
     Flag("--no-hands", "hands", frozenset({SOLVE}), "do not find hands or solve finger rotations", kind="false"),
     Flag("--hand-model", "hand_model", frozenset({SOLVE}), "MediaPipe hand models: lite (default, half the cost) or full",
          choices=HAND_MODELS),
+    Flag("--hand-stride", "hand_stride", frozenset({SOLVE}), "find each hand on every N-th frame and interpolate (default 1)",
+         int),
     Flag("--hmr2", "hmr2_checkpoint", frozenset({SOLVE}), "HMR2.0 checkpoint (hmr2a.ckpt) for image features and initialisation"),
 )
 _DEFAULTS = CaptureSettings()

@@ -59,6 +59,13 @@ class HandSettings:
     search_every: int = 10         # a lost hand is searched for at most every N frames (bounded cost)
     search_px: int = 384
     model_complexity: int = 0      # 0 = hand_landmark_lite, 1 = hand_landmark_full (both bundled)
+    stride: int = 1                # run each hand on every N-th frame of a track (the sides take turns)
+                                   # and interpolate between: N = 2 halves the cost
+
+    def __post_init__(self):
+        if self.stride < 1 or self.model_complexity not in (0, 1):
+            raise InputError(f"hand settings: stride must be ≥ 1 and model_complexity 0 or 1, "
+                             f"got {self.stride} and {self.model_complexity}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -237,7 +244,8 @@ def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), pr
                     continue
                 person_frames += 1
                 for s in range(2):
-                    _detect_one(rgb, p, i, s, settings)
+                    if (i + s) % settings.stride == 0:
+                        _detect_one(rgb, p, i, s, settings)
             seconds += time.perf_counter() - start
             cpu += time.process_time() - start_cpu
             done += 1
@@ -248,6 +256,9 @@ def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), pr
                 r.reset()
             if p["search"] is not None:
                 p["search"].close()
+    if settings.stride > 1:
+        for p in per.values():
+            _interpolate_skipped(p, settings.stride)
     hands = {tid: HandTrack(tid, np.asarray(per[tid]["track"].frame_ids, np.int64),
                             per[tid]["image"].astype(np.float32), per[tid]["world"].astype(np.float32),
                             per[tid]["conf"].astype(np.float32), per[tid]["boxes"].astype(np.float32))
@@ -256,6 +267,19 @@ def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), pr
     if cache is not None:
         result.save(cache)
     return result
+
+
+def _interpolate_skipped(p: dict, stride: int) -> None:
+    """Fill the rows a stride skipped between two detections of the same hand (linear)."""
+    for s in range(2):
+        found = np.nonzero(p["conf"][:, s] > 0)[0]
+        for a, b in zip(found[:-1], found[1:]):
+            if 1 < b - a <= stride:
+                for i in range(a + 1, b):
+                    u = (i - a) / (b - a)
+                    for key in ("image", "world"):
+                        p[key][i, s] = (1 - u) * p[key][a, s] + u * p[key][b, s]
+                    p["conf"][i, s] = min(p["conf"][a, s], p["conf"][b, s])
 
 
 def _landmark_box(px: np.ndarray, settings: HandSettings) -> np.ndarray:

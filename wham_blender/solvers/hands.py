@@ -49,7 +49,8 @@ def attach_hands(video_path, tracks, persons: dict, settings, progress=None) -> 
     sink = progress_mod.ensure(progress)
     ids = [tid for tid in persons if tid in tracks.tracks]
     sink.update("find hands", 0, 1, f"{len(ids)} person(s)")
-    hand_settings = HandSettings(model_complexity=1 if getattr(settings, "hand_model", "lite") == "full" else 0)
+    hand_settings = HandSettings(model_complexity=1 if getattr(settings, "hand_model", "lite") == "full" else 0,
+                                 stride=int(getattr(settings, "hand_stride", 1)))
     found = detect_hands(str(video_path), tracks, hand_settings, progress=progress,
                          cache_dir=settings.cache_dir or None, track_ids=ids) if ids else None
     for tid, person in persons.items():
