@@ -122,3 +122,21 @@ def test_retarget_name_maps_cover_every_finger():
     assert fingers.FINGER_NAME_MAPS["mixamo"]["left_index1"] == "mixamorig:LeftHandIndex1"
     assert fingers.FINGER_NAME_MAPS["rigify"]["right_thumb3"] == "thumb.03.R"
     assert fingers.FINGER_NAME_MAPS["ue5"]["left_pinky2"] == "pinky_02_l"
+
+
+def test_the_sidebar_toggle_turns_off_hand_detection_and_finger_bones(tmp_path):
+    import test_ui_support as support
+    from wham_capture.core.settings import settings_from_props, step_keys
+    from wham_capture.preferences import get_preferences
+    prefs = support.fresh_scene(tmp_path / "cache")
+    props = bpy.context.scene.wham_capture
+    props.clip_path = str(tmp_path / "clip.mp4")
+    on = settings_from_props(props, get_preferences())
+    assert on.capture.hands is True and on.bake.with_hands is True
+    keys_on = step_keys(props, prefs)
+    props.with_hands = False
+    off = settings_from_props(props, get_preferences())
+    assert off.capture.hands is False and off.bake.with_hands is False
+    keys_off = step_keys(props, prefs)
+    assert keys_off["track"] == keys_on["track"] and keys_off["camera"] == keys_on["camera"]
+    assert keys_off["solve"] != keys_on["solve"]  # the solve (and the bake) must run again
