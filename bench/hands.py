@@ -101,7 +101,47 @@ def evaluate(video: Path, settings=None) -> dict:
             "rest_pose_error_deg": float(rest_err[e, s].mean()),
             "per_finger_deg": {f: float(per_joint[i * 3:(i + 1) * 3].mean()) for i, f in enumerate(fg.FINGERS)},
         }
+    out["wrist"] = wrist_errors(video, tracks, tid, truth)
     return out
+
+
+def wrist_errors(video: Path, tracks, tid: int, truth) -> dict:
+    """Hand orientation in the camera (wrist global rotation) of the baseline solve, without and with
+    the hands' wrist refinement, against the render's truth: mean geodesic error per side, degrees."""
+    from bench.render_hands import HandClip, camera_for, load_hand_body
+    from wham_blender import pipeline
+    from wham_blender.body import fingers as fg
+    from wham_blender.body import skeleton
+    from wham_blender.settings import CaptureSettings
+
+    settings = CaptureSettings(camera="static", hands=False, min_track_frames=8)
+    camera = pipeline.run_camera(str(video), tracks, settings)
+    n = len(truth["visible"])
+    cam_R = camera_for(HandClip(str(truth["view"]), 0, 0, n, _DISTANCE[video.stem]), load_hand_body())[1]
+    local = truth["local24"]
+    glob = np.zeros_like(local)
+    for j in range(24):
+        glob[:, j] = local[:, j] if skeleton.PARENTS[j] < 0 else glob[:, skeleton.PARENTS[j]] @ local[:, j]
+    res = {}
+    for refine in (False, True):
+        results = pipeline.run_solve(str(video), tracks.select([tid]), camera,
+                                     CaptureSettings(camera="static", hands=refine, person=str(tid)))
+        p = results.persons[tid]
+        g = np.zeros_like(p.pose_cam, dtype=np.float64)
+        for j in range(24):
+            g[:, j] = p.pose_cam[:, j] if skeleton.PARENTS[j] < 0 else g[:, skeleton.PARENTS[j]] @ p.pose_cam[:, j]
+        f = p.frame_ids
+        vis = truth["visible"][f]
+        errs = []
+        for s, side in enumerate(fg.SIDES):
+            j = fg.WRIST_OF_SIDE[side]
+            e = fg.angle_errors_deg(g[:, j], cam_R[f] @ glob[f, j])
+            errs.append(float(e[vis[:, s]].mean()) if vis[:, s].any() else None)
+        res["refined" if refine else "body_only"] = errs
+    return res
+
+
+_DISTANCE = {name: dist for name, _, _, _, _, dist in CLIPS}
 
 
 def main(argv=None) -> int:
