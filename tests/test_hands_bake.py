@@ -140,3 +140,15 @@ def test_the_sidebar_toggle_turns_off_hand_detection_and_finger_bones(tmp_path):
     keys_off = step_keys(props, prefs)
     assert keys_off["track"] == keys_on["track"] and keys_off["camera"] == keys_on["camera"]
     assert keys_off["solve"] != keys_on["solve"]  # the solve (and the bake) must run again
+
+
+def test_headless_bake_and_its_no_hands_flag(tmp_path):
+    from wham_capture.wham_blender import cli, headless
+    path = tmp_path / "r.npz"
+    hand_results().save(path)
+    assert cli.build_parser().parse_args(["bake", str(path), "--glb", "x.glb", "--no-hands"]).no_hands is True
+    for with_hands in (True, False):
+        glb = tmp_path / f"h{with_hands}.glb"
+        headless.bake(str(path), glb=str(glb), with_hands=with_hands)
+        names = {n.get("name") for n in _glb_json(glb)["nodes"]}
+        assert ("left_thumb3" in names) == with_hands
