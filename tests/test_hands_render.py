@@ -145,3 +145,10 @@ def test_missing_clip_is_a_missing_asset(tracked, tmp_path):
     from wham_blender.people.hands import detect_hands
     with pytest.raises(MissingAssetError):
         detect_hands(str(tmp_path / "nope.mp4"), tracked)
+
+
+def test_unknown_track_ids_name_the_ids(clip, tracked):
+    from wham_blender.errors import InputError
+    from wham_blender.people.hands import detect_hands
+    with pytest.raises(InputError, match="track id"):
+        detect_hands(str(clip), tracked, track_ids=[99])

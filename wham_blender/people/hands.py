@@ -207,10 +207,14 @@ def _tracks_key(tracks) -> str:
 def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), progress=None,
                  cache_dir=None, track_ids=None) -> HandTracks:
     """Hand landmarks of every tracked person (or of ``track_ids``) in one pass over the clip."""
-    from ..io.video import file_sha256, iter_frames
+    from ..io.video import file_sha256
 
     sink = progress_mod.ensure(progress)
-    ids = sorted(tracks.tracks) if track_ids is None else sorted(track_ids)
+    ids = sorted(tracks.tracks) if track_ids is None else sorted(int(i) for i in track_ids)
+    unknown = [i for i in ids if i not in tracks.tracks]
+    if unknown:
+        raise InputError(f"track id(s) {', '.join(map(str, unknown))} not found; the tracks have "
+                         f"{', '.join(map(str, sorted(tracks.tracks))) or 'none'}")
     cache = cache_file(cache_dir, "hands", clip=file_sha256(str(video_path)), tracks=_tracks_key(tracks),
                        ids=ids, settings=settings.to_dict(), version=FORMAT_VERSION)
     if cache is not None and os.path.exists(cache):
@@ -228,29 +232,10 @@ def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), pr
                         searched=[-10 ** 9, -10 ** 9])
     frames = sorted({int(f) for tid in ids for f in tracks.tracks[tid].frame_ids})
     seconds, cpu, person_frames = 0.0, 0.0, 0
-    if frames:
-        stride = int(getattr(tracks, "settings", {}).get("stride", 1) or 1)
-        wanted = set(frames)
-        total = len(frames)
-        done = 0
-        for index, rgb in iter_frames(str(video_path), frames[0], frames[-1] + 1, max(stride, 1)):
-            if index not in wanted:
-                continue
-            start, start_cpu = time.perf_counter(), time.process_time()
-            for tid in ids:
-                p = per[tid]
-                i = p["row"].get(index)
-                if i is None:
-                    continue
-                person_frames += 1
-                for s in range(2):
-                    if (i + s) % settings.stride == 0:
-                        _detect_one(rgb, p, i, s, settings)
-            seconds += time.perf_counter() - start
-            cpu += time.process_time() - start_cpu
-            done += 1
-            if done % 10 == 0 or done == total:
-                sink.update("find hands", done, total, f"frame {index}")
+    try:
+        if frames:
+            seconds, cpu, person_frames = _run_frames(video_path, tracks, ids, per, frames, settings, sink)
+    finally:
         for p in per.values():
             for r in p["runners"]:
                 r.reset()
@@ -267,6 +252,36 @@ def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), pr
     if cache is not None:
         result.save(cache)
     return result
+
+
+def _run_frames(video_path, tracks, ids, per, frames, settings: HandSettings, sink):
+    """One pass over the clip's tracked frames; returns (wall s, CPU s, person-frames)."""
+    from ..io.video import iter_frames
+
+    seconds, cpu, person_frames = 0.0, 0.0, 0
+    stride = int(getattr(tracks, "settings", {}).get("stride", 1) or 1)
+    wanted = set(frames)
+    total = len(frames)
+    done = 0
+    for index, rgb in iter_frames(str(video_path), frames[0], frames[-1] + 1, max(stride, 1)):
+        if index not in wanted:
+            continue
+        start, start_cpu = time.perf_counter(), time.process_time()
+        for tid in ids:
+            p = per[tid]
+            i = p["row"].get(index)
+            if i is None:
+                continue
+            person_frames += 1
+            for s in range(2):
+                if (i + s) % settings.stride == 0:
+                    _detect_one(rgb, p, i, s, settings)
+        seconds += time.perf_counter() - start
+        cpu += time.process_time() - start_cpu
+        done += 1
+        if done % 10 == 0 or done == total:
+            sink.update("find hands", done, total, f"frame {index}")
+    return seconds, cpu, person_frames
 
 
 def _interpolate_skipped(p: dict, stride: int) -> None:
