@@ -1,0 +1,167 @@
+"""The whole capture, stage by stage: wall and CPU time, frames per second and peak memory.
+
+Clips (made from the bundled sample, so no other asset is needed):
+- ``sample``: ``samples/sample.mp4`` as it is (640×360, 30 fps, 180 frames), with its truth;
+- ``720p``: the sample upscaled to 1280×720 and played forwards then backwards three times (18 s,
+  so the camera path stays continuous), H.264;
+- ``1080p``: the same at 1920×1080, 6 s.
+
+Usage: ``.venv/bin/python -m bench.capture [--clips sample 720p 1080p] [--sequential]``.
+Prints a Markdown table per clip: one row per stage (tracking and the footage camera share one
+decode by default, so they are one row "track + camera"; ``--sequential`` runs them one after
+the other as a capture with a frame range does), then the whole capture against the clip's
+duration (× real time). On the sample the accuracy columns of the motion benchmark sit beside it
+(camera rotation error, MPJPE, PA-MPJPE, RTE against samples/sample_truth.npz), so a speed change
+that costs accuracy shows. CPU time is user + system of this process (all threads); the load
+average is printed too, since wall time on a shared machine says little.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from wham_blender import pipeline  # noqa: E402
+from wham_blender.settings import CaptureSettings  # noqa: E402
+
+SAMPLE = REPO / "samples" / "sample.mp4"
+TRUTH = REPO / "samples" / "sample_truth.npz"
+
+
+class PeakMemory:
+    """Peak resident memory (MiB) of this process while the block runs (sampled every 20 ms)."""
+
+    def __enter__(self):
+        self.peak, self._stop = _rss_mib(), threading.Event()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+        self._thread.start()
+        return self
+
+    def _sample(self):
+        while not self._stop.wait(0.02):
+            self.peak = max(self.peak, _rss_mib())
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+        self.peak = max(self.peak, _rss_mib())
+        return False
+
+
+def _rss_mib() -> float:
+    with open("/proc/self/status") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def make_clip(name: str, folder: Path) -> Path:
+    """The benchmark clip ``name`` (see the module docstring), written under ``folder``."""
+    if name == "sample":
+        return SAMPLE
+    import av
+
+    from wham_blender.io.video import iter_frames
+
+    size, passes = {"720p": ((1280, 720), 3), "1080p": ((1920, 1080), 1)}[name]
+    import cv2
+
+    frames = [cv2.resize(rgb, size, interpolation=cv2.INTER_LINEAR) for _, rgb in iter_frames(str(SAMPLE))]
+    path = folder / f"{name}.mp4"
+    with av.open(str(path), "w") as out:
+        stream = out.add_stream("libx264", rate=30)
+        stream.width, stream.height, stream.pix_fmt = size[0], size[1], "yuv420p"
+        stream.options = {"crf": "20", "preset": "veryfast"}
+        for p in range(passes):
+            for rgb in (frames if p % 2 == 0 else frames[::-1]):
+                for packet in stream.encode(av.VideoFrame.from_ndarray(rgb, format="rgb24")):
+                    out.mux(packet)
+        for packet in stream.encode():
+            out.mux(packet)
+    return path
+
+
+def timed(fn):
+    """(result, wall s, CPU s, peak MiB) of ``fn()``."""
+    with PeakMemory() as memory:
+        wall, cpu = time.perf_counter(), time.process_time()
+        result = fn()
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    return result, wall, cpu, memory.peak
+
+
+def bench_clip(clip: Path, settings: CaptureSettings, sequential: bool) -> tuple[list, object, float]:
+    """Rows ``(stage, wall, cpu, fps, peak)`` and the Results of one capture of ``clip``."""
+    video = pipeline.probe_clip(clip)
+    n = int(video.n_frames)
+    rows, done = [], {}
+    started = time.perf_counter()
+    if not sequential and pipeline._shares_decode(pipeline.STAGES, settings, {}, video):
+        (tracks, camera), wall, cpu, peak = timed(lambda: pipeline._track_and_camera(clip, settings, None, video))
+        done.update(tracks=tracks, camera=camera)
+        rows.append(("track + camera (one decode)", wall, cpu, n / wall, peak))
+    for stage in pipeline.STAGES:
+        if stage.result in done:
+            continue
+        result, wall, cpu, peak = timed(lambda: stage.run(clip, *(done[i] for i in stage.inputs),
+                                                          settings=settings, progress=None, video=video))
+        done[stage.result] = result
+        rows.append((stage.name, wall, cpu, n / wall, peak))
+    total = time.perf_counter() - started
+    return rows, done["results"], total / (n / float(video.fps))
+
+
+def accuracy(results) -> dict:
+    """The motion benchmark's columns for the sample against its truth."""
+    from bench.footage_metrics import camera_errors, motion_errors
+    from wham_blender.io.results import load
+
+    truth = load(TRUTH)
+    person = max(results.persons.values(), key=lambda p: p.n_frames)
+    out = camera_errors(results.cam_R, truth.cam_R)
+    out.update(motion_errors(person, truth.persons[min(truth.persons)]))
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--clips", nargs="+", default=["sample", "720p", "1080p"], choices=("sample", "720p", "1080p"))
+    parser.add_argument("--sequential", action="store_true", help="track, then camera (two decodes)")
+    args = parser.parse_args(argv)
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; "
+          f"{'sequential stages' if args.sequential else 'one decode for tracking and camera'}\n")
+    with tempfile.TemporaryDirectory(prefix="wham_bench_capture_") as tmp:
+        for name in args.clips:
+            clip = make_clip(name, Path(tmp))
+            settings = CaptureSettings()
+            rows, results, realtime = bench_clip(clip, settings, args.sequential)
+            print(f"### {name} ({results.width}×{results.height}, {results.n_frames} frames)\n")
+            print("| stage | wall s | CPU s | frames/s (wall) | peak MiB |")
+            print("|---|---:|---:|---:|---:|")
+            for stage, wall, cpu, fps, peak in rows:
+                print(f"| {stage} | {wall:.1f} | {cpu:.1f} | {fps:.1f} | {peak:.0f} |")
+            print(f"| **whole capture** | {sum(r[1] for r in rows):.1f} | {sum(r[2] for r in rows):.1f} | "
+                  f"{results.n_frames / sum(r[1] for r in rows):.1f} | {max(r[4] for r in rows):.0f} |")
+            print(f"\n{realtime:.2f}× real time (stages only; no start-up)")
+            if name == "sample" and TRUTH.is_file():
+                acc = accuracy(results)
+                print("accuracy vs truth (default focal guess): "
+                      + ", ".join(f"{k} {v:.3g}" for k, v in acc.items()))
+            print()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
