@@ -165,7 +165,8 @@ class Flag:
 
     ``stages``: the stages that read the field (a command gets the flags of the stages it runs).
     ``kind``: "value" (``--flag VALUE``), "true" (``--flag`` sets True), "false" (``--flag`` sets
-    False), or "alias" (a shorthand that sets other fields, see ``_ALIASES``; never written).
+    False), "bool" (``--flag`` / ``--no-flag``, the field's default when neither is given), or
+    "alias" (a shorthand that sets other fields, see ``_ALIASES``; never written).
     """
 
     flag: str
@@ -242,6 +243,9 @@ def add_flags(parser: argparse.ArgumentParser, stages) -> None:
         if f.kind == "value":
             parser.add_argument(f.flag, dest=_dest(f), type=f.type, default=default, help=f.help,
                                 **({"choices": f.choices} if f.choices else {}))
+        elif f.kind == "bool":
+            parser.add_argument(f.flag, dest=_dest(f), action=argparse.BooleanOptionalAction, default=default,
+                                help=f.help)
         else:
             parser.add_argument(f.flag, dest=_dest(f), action="store_true", help=f.help)
 
@@ -254,7 +258,7 @@ def settings_from_args(args) -> CaptureSettings:
         if not hasattr(args, _dest(f)):
             continue
         given = getattr(args, _dest(f))
-        if f.kind == "value":
+        if f.kind in ("value", "bool"):
             values[f.field] = given
         elif f.kind == "true" and given:
             values[f.field] = True
@@ -279,6 +283,8 @@ def to_argv(settings: CaptureSettings, stages) -> list[str]:
                 argv += [f.flag, str(value)]
         elif f.kind == "true" and value is True:
             argv.append(f.flag)
+        elif f.kind == "bool" and value is not None:
+            argv.append(f.flag if value else "--no-" + f.flag[2:])
         elif f.kind == "false" and value is False:
             argv.append(f.flag)
     return argv
