@@ -38,7 +38,9 @@ def _add_capture_options(p: argparse.ArgumentParser, camera: bool = True, solve:
         p.add_argument("--gyro-offset", type=float, default=None, help="gyro time offset in seconds (default: automatic sync)")
         p.add_argument("--gyro-orientation", default="", help="IMU-to-camera axis mapping, Gyroflow style (e.g. YxZ), or 'auto'")
         p.add_argument("--gyro-units", default="", choices=("", "rad/s", "deg/s"), help="rate units of a CSV log without them in its header")
-        p.add_argument("--estimate-focal", action="store_true", help="estimate the focal length from the footage's rotation")
+        p.add_argument("--estimate-focal", action=argparse.BooleanOptionalAction, default=None,
+                       help="self-calibrate the focal length from the footage's rotation (default: when no focal is "
+                            "given, the camera turns and the estimate fits clearly better)")
         p.add_argument("--segment-people", action="store_true", help="also mask people with MediaPipe segmentation")
         p.add_argument("--focal", type=float, default=None, help="focal length in pixels")
         p.add_argument("--focal-mm", type=float, default=None, help="focal length in mm (needs --sensor-mm)")
@@ -52,6 +54,8 @@ def _add_capture_options(p: argparse.ArgumentParser, camera: bool = True, solve:
                        help="open solver without a checkpoint (default: the benchmark's winner)")
         p.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
         p.add_argument("--no-flip-test", action="store_true", help="turn the flip test off for the WHAM checkpoint")
+        p.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
+                       help="whole-clip refinement of the world motion (default on; gravity and floor always)")
         p.add_argument("--hmr2", default="", help="HMR2.0 checkpoint (hmr2a.ckpt) for image features and initialisation")
     p.add_argument("--progress", choices=("none", "json"), default="none", help="progress output on stderr")
 
@@ -65,7 +69,7 @@ def _settings(args):
     return CaptureSettings(
         camera=get("camera", "auto"), gyro_path=get("gyro", ""), gyro_offset=get("gyro_offset"),
         gyro_orientation=get("gyro_orientation", ""), gyro_units=get("gyro_units", ""),
-        estimate_focal=get("estimate_focal", False), segment_people=get("segment_people", False), person=get("person", "subject"),
+        estimate_focal=get("estimate_focal"), refine=get("refine", True), segment_people=get("segment_people", False), person=get("person", "subject"),
         smpl_dir=get("smpl", ""), checkpoint=get("checkpoint", ""), solver=get("solver", ""), device=get("device", "cpu"),
         flip_test=False if get("no_flip_test", False) else None, focal_px=get("focal"),
         focal_mm=get("focal_mm"), sensor_mm=get("sensor_mm"), fov_deg=get("fov"),
@@ -104,8 +108,11 @@ def cmd_camera(args) -> str:
 
 def _advice(info: dict) -> str:
     """Warnings the camera stage left for the user (wrong focal length, a translating camera)."""
+    from .world.focal import describe
+
     notes = [str(info[k]) for k in ("advice", "advice_focal") if info.get(k)]
-    return "".join(f"\nnote: {n}" for n in notes)
+    focal = describe(info)
+    return (f", {focal}" if focal else "") + "".join(f"\nnote: {n}" for n in notes)
 
 
 def cmd_solve(args) -> str:

@@ -17,6 +17,7 @@ import numpy as np
 from . import progress as progress_mod
 from .errors import InputError, MissingAssetError, WhamError
 from .io.results import PersonResult, Results, software_versions, to_jsonable
+from .world.focal import focal_given
 
 CAMERA_MODES = ("auto", "static", "footage", "gyro", "colmap")
 # WHAM's native world is the first camera frame (OpenCV, y down); the results world is y-up.
@@ -33,7 +34,8 @@ class CaptureSettings:
     gyro_offset: float | None = None  # seconds added to the gyro clock; None = automatic sync
     gyro_orientation: str = ""      # Gyroflow IMU orientation string, e.g. "YxZ"; "" = from the log; "auto" = search
     gyro_units: str = ""            # "rad/s" or "deg/s" for CSV logs whose header does not say
-    estimate_focal: bool = False    # self-calibrate the focal length from the footage's rotation
+    estimate_focal: bool | None = None  # self-calibrate the focal length: None = when clearly better (world/focal.py)
+    refine: bool = True             # world stage: whole-clip refinement (world/refine.py); floor and gravity always
     segment_people: bool = False    # also mask people out of the background with MediaPipe segmentation
     person: str = "subject"         # "subject" (longest/largest track), "all", or ids "3" / "1,4"
     smpl_dir: str = ""              # folder with the SMPL neutral model and WHAM's regressors
@@ -179,8 +181,19 @@ def run_camera(video_path, tracks=None, settings: CaptureSettings = CaptureSetti
     from .io.video import probe_video
 
     info = probe_video(str(video_path))
-    K = camera_intrinsics(info.width, info.height, settings)
-    footage_settings = camera_motion.FootageSettings(estimate_focal=settings.estimate_focal,
+    motion = _run_camera(video_path, tracks, settings, progress, info, camera_motion)
+    motion.info.setdefault("focal_source", "given" if focal_given(settings) else "default")
+    return motion
+
+
+def _run_camera(video_path, tracks, settings, progress, info, camera_motion):
+    # issue 15: the focal length's source (given / file metadata / self-calibrated / default)
+    from .camera.intrinsics import intrinsics_matrix
+    from .world.focal import camera_focal, record_focal
+
+    focal_kw, focal_source, estimate, accept = camera_focal(video_path, info.width, info.height, settings)
+    K = intrinsics_matrix(info.width, info.height, **focal_kw)
+    footage_settings = camera_motion.FootageSettings(estimate_focal=estimate, focal_accept_ratio=accept,
                                                      segment_people=settings.segment_people)
     mode = settings.camera
     if mode == "auto" and settings.gyro_path:
@@ -194,10 +207,14 @@ def run_camera(video_path, tracks=None, settings: CaptureSettings = CaptureSetti
             # automatic sync (and the axis-mapping search) compare with the footage's rotation rate
             footage = camera_motion.estimate_camera(str(video_path), intrinsics=K, tracks=tracks, method="footage",
                                                     progress=progress, settings=footage_settings)
-        return gyro.camera_from_gyro(log, info, info.fps, orientation=settings.gyro_orientation or None,
-                                     offset=settings.gyro_offset, footage_motion=footage, intrinsics=K)
-    return camera_motion.estimate_camera(str(video_path), intrinsics=K, tracks=tracks, method=mode,
-                                         progress=progress, settings=footage_settings)
+        motion = gyro.camera_from_gyro(log, info, info.fps, orientation=settings.gyro_orientation or None,
+                                       offset=settings.gyro_offset, footage_motion=footage, intrinsics=K)
+        record_focal(motion, focal_source)
+        return motion
+    motion = camera_motion.estimate_camera(str(video_path), intrinsics=K, tracks=tracks, method=mode,
+                                           progress=progress, settings=footage_settings)
+    record_focal(motion, focal_source)
+    return motion
 
 
 def select_track_ids(tracks, person) -> list[int]:
@@ -263,6 +280,12 @@ def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSet
             persons[tid] = _solve_one(solver, track, camera, cam_R, tracks.fps, info)
     sink.update("solve", len(ids), len(ids), "done")
     cam_position = _world_cam_position(camera)
+    # issue 15: every solver's output goes through the world stage (gravity, one floor at y = 0,
+    # whole-clip refinement); it turns the cameras with the world.
+    from .world import WorldSettings, run_world
+
+    world = run_world(persons, cam_R, cam_position, tracks, camera, WorldSettings(refine=settings.refine), progress)
+    persons, cam_R, cam_position = world.persons, world.cam_R, world.cam_position
     timestamps = getattr(info, "timestamps", None)
     if timestamps is not None and len(timestamps) != len(cam_R):
         timestamps = None  # unknown or partial timing: the contract's timestamps are optional
@@ -273,7 +296,7 @@ def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSet
                    persons=persons, video_path=str(Path(video_path).resolve()),
                    start_frame=int(settings.frame_start), software=software_versions(),
                    info={"solver": solver, "settings": _settings_dict(settings),
-                         "camera": to_jsonable(getattr(camera, "info", {}), 64)})
+                         "camera": to_jsonable(getattr(camera, "info", {}), 64), "world": to_jsonable(world.info, 64)})
 
 
 def _world_cam_position(camera) -> np.ndarray | None:

@@ -70,6 +70,8 @@ class FootageSettings:
     static_max_deg: float = 0.05      # auto: a clip turning less than this in total is static
     max_lost_share: float = 0.5       # more frames than this without a rotation fit is an error
     estimate_focal: bool = False      # self-calibrate the focal length from the rotation, re-solve
+    focal_accept_ratio: float = 1.0   # ... using the estimate only when its fit cost is at most this
+                                      # share of the given focal's (world.focal: 'clearly better')
 
     def validated(self) -> "FootageSettings":
         if self.process_width < 64:
@@ -196,10 +198,15 @@ def track_rotations(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, K: 
         scale = tracker.K[0, 0] / K[0, 0]
         f_est = f_small / scale
         info["focal_estimate_px"] = round(float(f_est), 2)
-        if settings.estimate_focal:
+        cost_est = focal_fit_cost(tracker.focal_links, tracker.K, f_small)
+        cost_used = focal_fit_cost(tracker.focal_links, tracker.K, float(tracker.K[0, 0]))
+        info["focal_fit_px2"] = {"estimate": round(cost_est, 4), "used": round(cost_used, 4)}
+        accept = settings.estimate_focal and cost_est <= settings.focal_accept_ratio * cost_used
+        info["focal_estimate_used"] = bool(accept)
+        if accept:
             cam_R = resolve_chain(tracker.records, _K_with_focal(tracker.K, f_small))
             K = _K_with_focal(K, f_est)
-        elif abs(f_est / K[0, 0] - 1.0) > 0.15:
+        elif abs(f_est / K[0, 0] - 1.0) > 0.15 and not settings.estimate_focal:
             info["advice_focal"] = (f"the footage fits a focal length near {f_est:.0f} px better than the "
                                     f"{K[0, 0]:.0f} px used; give the real focal length, or set "
                                     f"estimate_focal, for accurate rotation")
@@ -429,24 +436,39 @@ def estimate_focal(links: dict, K: np.ndarray, width: int, max_links: int = 30) 
     """
     from scipy.optimize import minimize_scalar
 
-    chosen = sorted((v for v in links.values() if v[0] >= 2.0), key=lambda v: -v[0])[:max_links]
+    chosen = _focal_links(links, max_links)
     if not chosen:
         return None
 
     def cost(log_f: float) -> float:
-        Kf = _K_with_focal(K, float(np.exp(log_f)))
-        Kf_inv = np.linalg.inv(Kf)
-        total = 0.0
-        for _, pk, pc in chosen:
-            R = kabsch_rotation(pk, pc, Kf_inv)
-            rays = _unit_rays(pk, Kf_inv) @ R.T @ Kf.T
-            err = np.sum((rays[:, :2] / rays[:, 2:3] - pc) ** 2, axis=1)
-            total += float(np.minimum(err, 4.0).mean())
-        return total
+        return _links_cost(chosen, K, float(np.exp(log_f)))
 
     fit = minimize_scalar(cost, bounds=(np.log(0.25 * width), np.log(4.0 * width)), method="bounded",
                           options={"xatol": 1e-4})
     return float(np.exp(fit.x))
+
+
+def _focal_links(links: dict, max_links: int = 30) -> list:
+    return sorted((v for v in links.values() if v[0] >= 2.0), key=lambda v: -v[0])[:max_links]
+
+
+def _links_cost(chosen: list, K: np.ndarray, f: float) -> float:
+    Kf = _K_with_focal(K, f)
+    Kf_inv = np.linalg.inv(Kf)
+    total = 0.0
+    for _, pk, pc in chosen:
+        R = kabsch_rotation(pk, pc, Kf_inv)
+        rays = _unit_rays(pk, Kf_inv) @ R.T @ Kf.T
+        err = np.sum((rays[:, :2] / rays[:, 2:3] - pc) ** 2, axis=1)
+        total += float(np.minimum(err, 4.0).mean())
+    return total
+
+
+def focal_fit_cost(links: dict, K: np.ndarray, f: float, max_links: int = 30) -> float:
+    """Mean squared (clipped at 2 px) rotation-only reprojection error per turning link, summed,
+    with focal length ``f`` (pixels of the tracked frame); 0 when no link turns 2° or more."""
+    chosen = _focal_links(links, max_links)
+    return _links_cost(chosen, K, f) / max(len(chosen), 1) if chosen else 0.0
 
 
 def _config_name(config, pycolmap) -> str:

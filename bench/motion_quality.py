@@ -1,0 +1,210 @@
+"""Animation-grade motion quality on held-out renders of CMU subject 007 (issue 15).
+
+Renders (cached) a small set of held-out clips with exact truth — a panning/tilting camera, a
+travelling one and a still one, pitched 0–15° down, the focal length given to the capture or not —
+captures each with every open solver, refinement off and on, and prints one table:
+
+- ``tilt°``: angle between the results' floor normal and the truth's up (world alignment is up to
+  a yaw, so only this angle is defined);
+- ``plant2cm``: share of the heights of planted feet (the truth's foot vertex moves < 1 cm/frame)
+  lying within 2 cm of the results' floor, y = 0;
+- ``FS``: foot skating, mm/frame, on the same planted frames (WHAM's definition);
+- ``jitter`` (and ``jit_true``, the truth's own): third difference of the joints, 10 m/s³;
+- ``RTE`` %, ``W-MPJPE100``, ``WA-MPJPE100``, ``PA-MPJPE`` mm (wham_blender.training.metrics).
+
+Run (about 2 minutes per clip per solver on two cores; renders are cached in ``--cache``)::
+
+    .venv/bin/python -m bench.motion_quality --cache /tmp/mq --solvers baseline open_wham
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+SHARED_CMU = Path(__file__).resolve().parents[2] / "shared" / "data" / "cmu"
+
+
+@dataclass(frozen=True)
+class Clip:
+    """One held-out render: CMU trial, window, camera variant and height, whether the focal is given."""
+
+    name: str
+    bvh: str
+    start_s: float
+    duration_s: float
+    variant: str
+    camera_height: float   # the camera looks at the pelvis (~0.95 m): 0.95 m = level, 2.3 m ≈ 15° down
+    focal_given: bool
+
+
+CLIPS = (
+    Clip("pan7_K", "007_01", 0.3, 2.2, "pan_tilt", 1.5, True),
+    Clip("pan15", "007_03", 0.2, 3.0, "pan_tilt", 2.3, False),
+    Clip("moving", "007_04", 0.2, 3.0, "moving", 1.5, False),
+    Clip("static0", "007_02", 0.2, 2.4, "static", 0.95, False),
+)
+RENDER_WIDTH, RENDER_HEIGHT = 480, 270
+
+
+def render(clip: Clip, cache: Path, cmu: Path = SHARED_CMU) -> tuple[Path, Path]:
+    """(mp4, truth) of ``clip`` in ``cache``, rendered once."""
+    cache = Path(cache)
+    cache.mkdir(parents=True, exist_ok=True)
+    mp4, truth = cache / f"{clip.name}.mp4", cache / f"{clip.name}_truth.npz"
+    if mp4.is_file() and truth.is_file():
+        return mp4, truth
+    from .render_camera import CameraPath
+    from .render_footage import render_clip
+    from .render_scene import RenderSettings
+
+    settings = RenderSettings(width=RENDER_WIDTH, height=RENDER_HEIGHT)
+    render_clip(mp4, cmu / clip.bvh[:3] / f"{clip.bvh}.bvh", clip.start_s, clip.duration_s, clip.variant,
+                settings, camera=CameraPath(height=clip.camera_height), truth_path=truth)
+    return mp4, truth
+
+
+COLUMNS = ("tilt_deg", "plant2cm", "FS", "jitter", "jitter_true", "RTE", "W-MPJPE100", "WA-MPJPE100", "PA-MPJPE")
+GOALS = {"tilt_deg": 1.0, "plant2cm": 0.90, "FS": 4.0, "jitter_ratio": 1.3, "RTE": 3.0, "W-MPJPE100": 150.0,
+         "PA-MPJPE": 60.0}
+
+
+def world_rotation_to_truth(cam_R: np.ndarray, cam_R_true: np.ndarray) -> np.ndarray:
+    """Rotation M taking the results' world axes to the truth's: cam_R ≈ cam_R_true @ M (mean over frames)."""
+    M = np.einsum("tji,tjk->ik", np.asarray(cam_R_true, np.float64), np.asarray(cam_R, np.float64))
+    u, _, vt = np.linalg.svd(M)
+    return u @ np.diag([1, 1, np.sign(np.linalg.det(u @ vt))]) @ vt
+
+
+def quality(solved, truth, track_id: int | None = None) -> dict:
+    """Every column of the table for one capture against its truth."""
+    from wham_blender.training import metrics
+    from wham_blender.world.floor import person_kinematics
+
+    from . import footage_metrics as fm
+
+    tid = track_id if track_id is not None else max(solved.persons, key=lambda k: solved.persons[k].n_frames)
+    pred, true = solved.persons[tid], truth.persons[0]
+    frames, ip, it = np.intersect1d(pred.frame_ids, true.frame_ids, return_indices=True)
+    M = world_rotation_to_truth(solved.cam_R, truth.cam_R)
+    up = M @ np.array([0.0, 1.0, 0.0])
+    _, pj, ps = person_kinematics(pred)
+    _, tj, ts = person_kinematics(true)
+    ps, ts, pj, tj = ps[ip], ts[it], pj[ip], tj[it]
+    contiguous = np.all(np.diff(frames) == 1)
+    disp = np.linalg.norm(np.diff(ts, axis=0), axis=-1)
+    planted = np.zeros(ts.shape[:2], bool)
+    planted[:-1] |= disp < metrics.FOOT_CONTACT_THRESHOLD
+    heights = ps[..., 1][planted]
+    true_heights = ts[..., 1][planted]
+    row = {"tilt_deg": float(np.degrees(np.arccos(np.clip(up[1], -1, 1)))),
+           "plant2cm": float(np.mean(np.abs(heights) < 0.02)) if heights.size else float("nan"),
+           "plant2cm_true": float(np.mean(np.abs(true_heights) < 0.02)) if heights.size else float("nan"),
+           "FS": float(metrics.foot_sliding(ps, ts).mean()) if contiguous else float("nan"),
+           "jitter": float(metrics.jitter(pj, solved.fps).mean()),
+           "jitter_true": float(metrics.jitter(tj, truth.fps).mean())}
+    row.update({k: v for k, v in fm.motion_errors(pred, true).items() if k in COLUMNS or k == "MPJPE"})
+    row["focal_px"] = float(solved.intrinsics[0, 0])
+    row["focal_source"] = solved.info.get("camera", {}).get("focal_source", "?")
+    return row
+
+
+def capture_variants(mp4: Path, truth_path: Path, clip: Clip, solver: str, work: Path, progress=None) -> dict:
+    """{'before': row, 'floor': row, 'refined': row, 'timing': {...}} for one clip and solver.
+
+    'before' is this engine before issue 15: the default focal guess (or the given one), the
+    solver's world straight into the results; 'floor' the world stage without refinement;
+    'refined' the default capture.
+    """
+    from wham_blender import pipeline
+    from wham_blender.io import results as results_mod
+
+    truth = results_mod.load(truth_path)
+    focal = float(truth.intrinsics[0, 0]) if clip.focal_given else None
+    base = pipeline.CaptureSettings(focal_px=focal, solver=solver, cache_dir=str(work / "cache"))
+    tracks = pipeline.run_tracking(mp4, base, progress)
+    out, timing = {}, {}
+    camera_old = pipeline.run_camera(mp4, tracks, pipeline.with_overrides(base, estimate_focal=False), progress)
+    t0 = time.monotonic()
+    out["before"] = quality(_solve_without_world(mp4, tracks, camera_old, base), truth)
+    timing["solve_s"] = time.monotonic() - t0
+    camera = pipeline.run_camera(mp4, tracks, base, progress)
+    out["floor"] = quality(pipeline.run_solve(mp4, tracks, camera, pipeline.with_overrides(base, refine=False)), truth)
+    t0 = time.monotonic()
+    refined = pipeline.run_solve(mp4, tracks, camera, base)
+    timing["solve_refine_s"] = time.monotonic() - t0
+    out["refined"] = quality(refined, truth)
+    ref = refined.info["world"].get("refine", {})
+    timing["refine_ms_per_frame"] = float(np.mean([v.get("ms_per_frame", np.nan) for v in ref.values()])) if isinstance(ref, dict) and ref else float("nan")
+    out["timing"] = timing
+    return out
+
+
+def _solve_without_world(mp4, tracks, camera, settings):
+    """The solver's own world, as the engine wrote it before the world stage (pipeline.run_solve
+    minus the stage): only what the metrics read."""
+    from wham_blender import pipeline
+    from wham_blender.io.results import Results
+
+    cam_R = np.einsum("tij,jk->tik", np.asarray(camera.cam_R, np.float64), pipeline.FLIP_YZ)
+    tid = tracks.subject_id()
+    solver = settings.solver or pipeline.default_solver()
+    person = pipeline._solve_one(solver, tracks.tracks[tid], camera, cam_R, tracks.fps, tracks.video)
+    info = tracks.video
+    return Results(fps=float(info.fps), n_frames=len(cam_R), width=int(info.width), height=int(info.height),
+                   intrinsics=np.asarray(camera.intrinsics, np.float32), cam_R=cam_R.astype(np.float32),
+                   cam_angvel=np.asarray(camera.cam_angvel, np.float32), camera_source=camera.source,
+                   persons={tid: person}, info={"camera": dict(camera.info, focal_source="before")})
+
+
+def format_table(rows: list[dict]) -> str:
+    head = ["clip", "solver", "stage", "focal", *COLUMNS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [r["clip"], r["solver"], r["stage"], f"{r['focal_px']:.0f} {r['focal_source']}"]
+        for c in COLUMNS:
+            v = r.get(c, float("nan"))
+            cells.append(f"{100 * v:.0f} %" if c == "plant2cm" else f"{v:.2f}" if c in ("tilt_deg", "RTE") else f"{v:.1f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.motion_quality", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--cache", default="/tmp/motion_quality", help="renders, tracks and captures go here")
+    ap.add_argument("--clips", nargs="+", default=[c.name for c in CLIPS], choices=[c.name for c in CLIPS])
+    ap.add_argument("--solvers", nargs="+", default=["baseline", "open_wham"], choices=["baseline", "open_wham"])
+    ap.add_argument("--render-only", action="store_true")
+    ap.add_argument("--json", help="also write the rows to this JSON file")
+    args = ap.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(2)
+    cache = Path(args.cache)
+    rows = []
+    for clip in (c for c in CLIPS if c.name in args.clips):
+        t0 = time.monotonic()
+        mp4, truth = render(clip, cache)
+        print(f"{clip.name}: render ready in {time.monotonic() - t0:.0f} s", file=sys.stderr)
+        if args.render_only:
+            continue
+        for solver in args.solvers:
+            result = capture_variants(mp4, truth, clip, solver, cache)
+            for stage in ("before", "floor", "refined"):
+                rows.append({"clip": clip.name, "solver": solver, "stage": stage, **result[stage]})
+            print(f"{clip.name} {solver}: {json.dumps(result['timing'])}", file=sys.stderr)
+            print(format_table(rows[-3:]), file=sys.stderr)
+    if rows:
+        print(format_table(rows))
+        if args.json:
+            Path(args.json).write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,83 @@
+"""The world stage (issue 15): every solver's output goes through it before the results are written.
+
+1. :mod:`.floor` — gravity and one floor for all people: the world is turned so that gravity is −y
+   and shifted so that the floor is y = 0 (cameras turned and moved with it).
+2. :mod:`.refine` — whole-track refinement in torch on the CPU (``refine``, on by default):
+   2D reprojection, smoothness, planted feet still and on the floor, no penetration, one
+   bone-length scale per person, a prior holding the solver's pose; contacts re-estimated.
+3. The floor height is re-fitted on the refined feet (one shift, same for everyone).
+
+:mod:`.focal` (the focal length's source) runs earlier, in the camera stage.
+Importing this package is cheap: torch is imported only when refinement runs.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import progress as progress_mod
+
+
+@dataclass(frozen=True)
+class WorldSettings:
+    refine: bool = True
+    floor: object = None      # floor.FloorSettings (None = defaults)
+    refinement: object = None  # refine.RefineSettings (None = defaults)
+
+
+@dataclass
+class WorldOutput:
+    persons: dict
+    cam_R: np.ndarray
+    cam_position: np.ndarray
+    info: dict = field(default_factory=dict)
+
+
+def run_world(persons: dict, cam_R: np.ndarray, cam_position, tracks, camera, settings: WorldSettings = WorldSettings(),
+              progress=None) -> WorldOutput:
+    """Level, ground and (optionally) refine every person; cam_R (T, 3, 3) y-up world-to-camera."""
+    from . import floor as floor_mod
+
+    sink = progress_mod.ensure(progress)
+    fps = float(getattr(camera, "fps", 0) or getattr(tracks, "fps", 30.0))
+    info = {}
+    if not persons:
+        centres = np.zeros((len(cam_R), 3)) if cam_position is None else np.asarray(cam_position, np.float64)
+        return WorldOutput(persons, np.asarray(cam_R, np.float64), centres, {"floor": None})
+    sink.update("world", 0, 3, "gravity and floor")
+    gravity = (getattr(camera, "info", None) or {}).get("gravity_cam")
+    floor_settings = settings.floor or floor_mod.FloorSettings()
+    floor = floor_mod.estimate_floor(persons, cam_R, fps, None if gravity is None else np.asarray(gravity),
+                                     floor_settings)
+    persons = {tid: floor_mod.apply_floor(p, floor) for tid, p in persons.items()}
+    cam_R, centres = floor_mod.apply_floor_camera(cam_R, cam_position, floor)
+    info["floor"] = floor.info
+    if settings.refine:
+        from . import refine as refine_mod
+
+        refine_settings = settings.refinement or refine_mod.RefineSettings()
+        out, rinfo = {}, {}
+        for n, (tid, person) in enumerate(persons.items()):
+            sink.update("world", 1, 3, f"refining person {tid} ({n + 1} of {len(persons)})")
+            track = tracks.tracks.get(tid) if hasattr(tracks, "tracks") else None
+            out[tid] = refine_mod.refine_person(person, track, cam_R, centres, np.asarray(camera.intrinsics), fps,
+                                                refine_settings, sink)
+            rinfo[str(tid)] = out[tid].info.get("refine", {})
+        persons = out
+        info["refine"] = rinfo
+    else:
+        info["refine"] = "off"
+    sink.update("world", 2, 3, "floor height")
+    # one height shift for everyone so that the (refined) planted feet stand on y = 0
+    pts = [floor_mod.planted_points(floor_mod.person_kinematics(p)[2], fps, floor_settings.plant_speed)
+           for p in persons.values()]
+    pts = np.concatenate(pts)
+    shift = float(np.median(pts[:, 1])) if len(pts) else 0.0
+    final = floor_mod.Floor(R=np.eye(3), t=np.array([0.0, -shift, 0.0]))
+    persons = {tid: floor_mod.apply_floor(p, final) for tid, p in persons.items()}
+    cam_R, centres = floor_mod.apply_floor_camera(cam_R, centres, final)
+    info["floor"]["final_shift_m"] = round(-shift, 4)
+    info["floor"]["camera_height_m"] = round(float(np.median(centres[:, 1])), 4)
+    sink.update("world", 3, 3, "done")
+    return WorldOutput(persons, cam_R, centres, info)

@@ -1,0 +1,297 @@
+"""Whole-track refinement of one person's world motion (torch, CPU).
+
+After the floor stage the world is gravity-aligned with the floor at y = 0 and the cameras are
+known (rotation per frame, centre). Every frame of the track is then optimised together
+(Adam, ``iterations`` steps) over
+
+- a correction of every joint's local rotation (axis-angle, right-multiplied),
+- a correction of the root translation,
+- one bone-length scale per person (log-parametrised, recorded in ``info['refine']['scale']``),
+
+minimising (cf. WHAM's temporal SMPLify and SLAHMR/HuMoR's contact terms, spec
+refinement-notes.md §2, §5):
+
+- confidence-weighted robust 2D reprojection (Geman–McClure, scale ``reproj_sigma`` of the box
+  side) of the COCO-17 keypoints and of MediaPipe's heels and foot-index points (the heel/toe
+  sites), through each frame's camera;
+- the direction heel → foot-index of MediaPipe's world landmarks (ankle and toe rotations);
+- temporal smoothness (second differences of the world joints);
+- planted heel/toe points (contacts with hysteresis from the solver's motion) that stay still and
+  lie on the floor; no heel/toe point below the floor in any frame;
+- priors holding the solver's own pose and path.
+
+Contacts are re-estimated from the refined motion (speed and height, with hysteresis).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..body import skeleton
+from ..body.kinematics import head_points
+from .floor import person_height
+
+# MediaPipe landmarks of the heel/toe sites (skeleton.CONTACT_NAMES order: L heel, L toe, R heel, R toe)
+SITE_LANDMARKS = (29, 31, 30, 32)
+COCO_BODY_JOINTS = (16, 17, 18, 19, 20, 21, 1, 2, 4, 5, 7, 8)   # COCO 5..16 → SMPL joints
+
+
+@dataclass(frozen=True)
+class RefineSettings:
+    iterations: int = 120
+    lr: float = 0.02
+    reproj_weight: float = 1.0
+    reproj_sigma: float = 0.04        # of the person's box side
+    site_reproj_weight: float = 0.5   # MediaPipe heels / foot-index points
+    foot_dir_weight: float = 0.02     # MediaPipe heel → foot-index direction
+    smooth_weight: float = 3.0e3      # on joint accelerations (m / frame²)
+    contact_still_weight: float = 3.0e3
+    contact_floor_weight: float = 1.0e3
+    penetration_weight: float = 3.0e3
+    pose_prior_weight: float = 0.5    # on the rotation corrections (rad²)
+    trans_prior_weight: float = 2.0   # on the root correction (m²)
+    scale_prior_weight: float = 2.0   # on log scale
+    keypoint_threshold: float = 0.3
+    contact_on_speed: float = 0.015   # m per 30 fps frame: a site slower than this ...
+    contact_on_height: float = 0.05   # ... and lower than this is planted
+    contact_off_speed: float = 0.03   # it lifts when faster than this
+    contact_off_height: float = 0.08  # ... or higher than this
+    threads: int = 2
+
+
+def hysteresis_contacts(sites: np.ndarray, fps: float, s: RefineSettings = RefineSettings()) -> np.ndarray:
+    """(F, 4) 0/1 contacts of heel/toe points (y-up, floor y = 0) with hysteresis on speed and height."""
+    from scipy.ndimage import gaussian_filter1d
+
+    sites = np.asarray(sites, np.float64)
+    n = len(sites)
+    if n < 2:
+        return np.ones(sites.shape[:2], np.float32)
+    smooth = gaussian_filter1d(sites, 1.0, axis=0, mode="nearest")
+    speed = np.zeros(sites.shape[:2])
+    speed[1:] = np.linalg.norm(np.diff(smooth, axis=0), axis=-1) * (fps / 30.0)
+    speed[0] = speed[1]
+    height = smooth[..., 1]
+    out = np.zeros(sites.shape[:2], np.float32)
+    for k in range(sites.shape[1]):
+        on = False
+        for t in range(n):
+            if on:
+                on = not (speed[t, k] > s.contact_off_speed or height[t, k] > s.contact_off_height)
+            else:
+                on = speed[t, k] < s.contact_on_speed and height[t, k] < s.contact_on_height
+            out[t, k] = on
+    return out
+
+
+def _rodrigues(v):
+    import torch
+
+    theta = torch.sqrt((v * v).sum(-1, keepdim=True) + 1e-12)
+    k = v / theta
+    kx, ky, kz = k.unbind(-1)
+    z = torch.zeros_like(kx)
+    Kx = torch.stack([z, -kz, ky, kz, z, -kx, -ky, kx, z], -1).reshape(v.shape[:-1] + (3, 3))
+    s, c = torch.sin(theta)[..., None], torch.cos(theta)[..., None]
+    eye = torch.eye(3, dtype=v.dtype).expand(Kx.shape)
+    return eye + s * Kx + (1 - c) * (Kx @ Kx)
+
+
+def refine_person(person, track, cam_R, centres, K, fps: float, settings: RefineSettings = RefineSettings(),
+                  progress=None):
+    """The refined PersonResult (see the module docstring); ``info['refine']`` says what was done."""
+    import torch
+
+    from .. import progress as progress_mod
+    from .floor import person_kinematics
+
+    sink = progress_mod.ensure(progress)
+    t_start = time.monotonic()
+    s = settings
+    threads = torch.get_num_threads()
+    torch.set_num_threads(max(1, s.threads))
+    try:
+        F = person.n_frames
+        ids = np.asarray(person.frame_ids)
+        rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
+        height = person_height(rest)
+        _, _, sites0 = person_kinematics(person)
+        contact = hysteresis_contacts(sites0, fps, s)
+        dt = torch.float32
+        T = lambda a: torch.as_tensor(np.asarray(a, np.float64), dtype=dt)  # noqa: E731
+        R0 = T(person.pose_world)                         # (F, 24, 3, 3) local, root in world
+        x0 = T(person.trans_world)
+        Rc, C, Km = T(np.asarray(cam_R)[ids]), T(np.asarray(centres)[ids]), T(K)
+        offsets = T(skeleton.bone_offsets(rest))
+        sk_scale = height / skeleton.DEFAULT_HEIGHT
+        site_off = np.zeros((4, 3))
+        default = skeleton.default_rest_joints()
+        dsites = skeleton.default_sites()
+        for k, name in enumerate(skeleton.CONTACT_NAMES):
+            j = skeleton.SITE_PARENTS[name]
+            site_off[k] = (dsites[k] - default[j]) * sk_scale
+        site_off = T(site_off)
+        head_off = T(head_points(height))
+        # observations
+        kp, kp_w, site_kp, site_w, foot_dir, foot_w, box = _observations(person, track, ids, s)
+        kp, kp_w, site_kp, site_w, box = T(kp), T(kp_w), T(site_kp), T(site_w), T(box)
+        foot_dir, foot_w = T(foot_dir), T(foot_w)
+        c = T(contact)
+        d_rot = torch.zeros(F, 24, 3, dtype=dt, requires_grad=True)
+        d_x = torch.zeros(F, 3, dtype=dt, requires_grad=True)
+        log_s = torch.zeros(1, dtype=dt, requires_grad=True)
+        opt = torch.optim.Adam([d_rot, d_x, log_s], lr=s.lr)
+        parents = skeleton.PARENTS
+
+        def forward():
+            local = R0 @ _rodrigues(d_rot)
+            scale = torch.exp(log_s)
+            glob = [local[:, 0]]
+            pos = [x0 + d_x]
+            for j in range(1, 24):
+                p = parents[j]
+                glob.append(glob[p] @ local[:, j])
+                pos.append(pos[p] + (glob[p] @ (offsets[j] * scale)[:, None])[..., 0])
+            glob = torch.stack(glob, 1)
+            pos = torch.stack(pos, 1)
+            sites = torch.stack([pos[:, skeleton.SITE_PARENTS[n]] + (glob[:, skeleton.SITE_PARENTS[n]]
+                                 @ (site_off[k] * scale)[:, None])[..., 0]
+                                 for k, n in enumerate(skeleton.CONTACT_NAMES)], 1)
+            return local, glob, pos, sites, scale
+
+        def project(p):  # (F, N, 3) world → (F, N, 2) pixels
+            cam = torch.einsum("fij,fnj->fni", Rc, p - C[:, None])
+            z = cam[..., 2:3].clamp(min=0.05)
+            return (cam[..., :2] / z) * torch.stack([Km[0, 0], Km[1, 1]]) + torch.stack([Km[0, 2], Km[1, 2]]), cam
+
+        def gmof(r2, sigma2):
+            return r2 / (r2 + sigma2)
+
+        losses = {}
+
+        def loss_fn():
+            local, glob, pos, sites, scale = forward()
+            face = pos[:, 15:16] + torch.einsum("fij,nj->fni", glob[:, 15], head_off * scale)
+            coco = torch.cat([face, pos[:, list(COCO_BODY_JOINTS)]], 1)
+            uv, _ = project(coco)
+            size = (box * 200.0)[:, None, None]
+            r2 = (((uv - kp) / size) ** 2).sum(-1)
+            l_rep = (kp_w * gmof(r2, s.reproj_sigma ** 2)).sum() / kp_w.sum().clamp(min=1)
+            suv, _ = project(sites)
+            sr2 = (((suv - site_kp) / size) ** 2).sum(-1)
+            l_site = (site_w * gmof(sr2, s.reproj_sigma ** 2)).sum() / site_w.sum().clamp(min=1)
+            # foot direction heel → toe in the camera frame vs MediaPipe's
+            fd = []
+            for heel, toe in ((0, 1), (2, 3)):
+                v = torch.einsum("fij,fj->fi", Rc, sites[:, toe] - sites[:, heel])
+                fd.append(v / v.norm(dim=-1, keepdim=True).clamp(min=1e-6))
+            fd = torch.stack(fd, 1)
+            l_dir = (foot_w * (1 - (fd * foot_dir).sum(-1))).sum() / foot_w.sum().clamp(min=1)
+            acc = pos[2:] - 2 * pos[1:-1] + pos[:-2] if F > 2 else pos[:0]
+            l_smooth = (acc ** 2).sum(-1).mean() if F > 2 else pos.sum() * 0
+            vel = sites[1:] - sites[:-1]
+            both = c[1:] * c[:-1]
+            l_still = (both * (vel ** 2).sum(-1)).sum() / both.sum().clamp(min=1)
+            l_floor = (c * sites[..., 1] ** 2).sum() / c.sum().clamp(min=1)
+            l_pen = (torch.relu(-sites[..., 1]) ** 2).mean()
+            l_pose = (d_rot ** 2).sum(-1).mean()
+            l_trans = (d_x ** 2).sum(-1).mean()
+            l_scale = (log_s ** 2).sum()
+            total = (s.reproj_weight * l_rep + s.site_reproj_weight * l_site + s.foot_dir_weight * l_dir
+                     + s.smooth_weight * l_smooth + s.contact_still_weight * l_still
+                     + s.contact_floor_weight * l_floor + s.penetration_weight * l_pen
+                     + s.pose_prior_weight * l_pose + s.trans_prior_weight * l_trans + s.scale_prior_weight * l_scale)
+            losses.update(reproj=l_rep, sites=l_site, foot_dir=l_dir, smooth=l_smooth, still=l_still,
+                          floor=l_floor, penetration=l_pen)
+            return total
+
+        first = None
+        for it in range(s.iterations):
+            opt.zero_grad()
+            loss = loss_fn()
+            if first is None:
+                first = {k: float(v) for k, v in losses.items()}
+            loss.backward()
+            opt.step()
+            if it % 20 == 0:
+                sink.update("refine", it, s.iterations, f"person {person.track_id}")
+        with torch.no_grad():
+            loss_fn()
+            local, glob, pos, sites, scale = forward()
+        last = {k: float(v) for k, v in losses.items()}
+        pose_world = local.numpy().astype(np.float64)
+        trans_world = pos[:, 0].numpy().astype(np.float64)
+        joints_world = pos.numpy().astype(np.float64)
+        sites_np = sites.numpy().astype(np.float64)
+        scale = float(scale)
+    finally:
+        torch.set_num_threads(threads)
+    cam_R_rows = np.asarray(cam_R, np.float64)[ids]
+    pose_cam = pose_world.copy()
+    pose_cam[:, 0] = cam_R_rows @ pose_world[:, 0]
+    trans_cam = np.einsum("fij,fj->fi", cam_R_rows, trans_world - np.asarray(centres, np.float64)[ids])
+    new_contact = hysteresis_contacts(sites_np, fps, s)
+    elapsed = time.monotonic() - t_start
+    info = dict(person.info)
+    info["refine"] = {"scale": round(scale, 4), "height_m": round(height * scale, 3), "iterations": s.iterations,
+                      "loss_start": {k: round(v, 6) for k, v in first.items()},
+                      "loss_end": {k: round(v, 6) for k, v in last.items()},
+                      "contact_share": round(float(new_contact.mean()), 3),
+                      "ms_per_frame": round(1000.0 * elapsed / max(F, 1), 2)}
+    f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
+    return replace(person, pose_world=f32(pose_world), pose_cam=f32(pose_cam), trans_world=f32(trans_world),
+                   trans_cam=f32(trans_cam), joints_world=f32(joints_world), rest_joints=f32(rest * scale),
+                   contact=f32(new_contact), info=info)
+
+
+def _observations(person, track, ids, s: RefineSettings):
+    """Keypoints, weights, heel/toe pixels + weights, foot directions + weights, box sizes per row."""
+    F = len(ids)
+    kp = np.zeros((F, 17, 2))
+    kp_w = np.zeros((F, 17))
+    site_kp = np.zeros((F, 4, 2))
+    site_w = np.zeros((F, 4))
+    foot_dir = np.zeros((F, 2, 3))
+    foot_dir[..., 2] = 1.0
+    foot_w = np.zeros((F, 2))
+    box = np.ones(F)
+    rows = None
+    if track is not None:
+        tids = np.asarray(track.frame_ids)
+        pos = np.searchsorted(tids, ids)
+        pos = np.clip(pos, 0, len(tids) - 1)
+        ok = tids[pos] == ids
+        rows = (pos, ok)
+    source_kp = None
+    if rows is not None:
+        pos, ok = rows
+        source_kp = np.zeros((F, 17, 3))
+        source_kp[ok] = np.asarray(track.keypoints, np.float64)[pos[ok]]
+        if getattr(track, "bbox", None) is not None:
+            box[ok] = np.asarray(track.bbox, np.float64)[pos[ok], 2]
+        lm2 = getattr(track, "landmarks_2d", None)
+        if lm2 is not None:
+            lm2 = np.asarray(lm2, np.float64)[pos[ok]]
+            site_kp[ok] = lm2[:, SITE_LANDMARKS, :2]
+            site_w[ok] = np.where(lm2[:, SITE_LANDMARKS, 2] > s.keypoint_threshold, lm2[:, SITE_LANDMARKS, 2], 0.0)
+        lmw = getattr(track, "landmarks_world", None)
+        if lmw is not None:
+            lmw = np.asarray(lmw, np.float64)[pos[ok]]
+            for i, (heel, toe) in enumerate(((29, 31), (30, 32))):
+                v = lmw[:, toe, :3] - lmw[:, heel, :3]
+                norm = np.linalg.norm(v, axis=-1, keepdims=True)
+                good = (norm[:, 0] > 1e-4) & (np.minimum(lmw[:, toe, 3], lmw[:, heel, 3]) > s.keypoint_threshold)
+                idx = np.flatnonzero(ok)
+                foot_dir[idx[good], i] = (v / np.maximum(norm, 1e-9))[good]
+                foot_w[idx[good], i] = 1.0
+    elif person.keypoints_2d is not None:
+        source_kp = np.asarray(person.keypoints_2d, np.float64)
+        if person.bbox is not None:
+            box = np.asarray(person.bbox, np.float64)[:, 2]
+    if source_kp is not None:
+        kp = source_kp[..., :2]
+        kp_w = np.where(source_kp[..., 2] > s.keypoint_threshold, source_kp[..., 2], 0.0)
+    box = np.where(box > 1e-3, box, 1.0)
+    return kp, kp_w, site_kp, site_w, foot_dir, foot_w, box
