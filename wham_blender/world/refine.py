@@ -40,8 +40,9 @@ COCO_BODY_JOINTS = (16, 17, 18, 19, 20, 21, 1, 2, 4, 5, 7, 8)   # COCO 5..16 →
 
 @dataclass(frozen=True)
 class RefineSettings:
-    iterations: int = 120
-    lr: float = 0.02
+    iterations: int = 100             # Adam steps, or L-BFGS function evaluations
+    optimizer: str = "adam"           # "adam" or "lbfgs"
+    lr: float = 0.025                 # Adam
     reproj_weight: float = 1.0
     reproj_sigma: float = 0.04        # of the person's box side
     site_reproj_weight: float = 0.5   # MediaPipe heels / foot-index points
@@ -51,6 +52,7 @@ class RefineSettings:
     contact_floor_weight: float = 1.0e3
     penetration_weight: float = 3.0e3
     pose_prior_weight: float = 0.5    # on the rotation corrections (rad²)
+    root_prior_factor: float = 1.0    # × pose_prior_weight for the root orientation
     trans_prior_weight: float = 2.0   # on the root correction (m²)
     scale_prior_weight: float = 2.0   # on log scale
     keypoint_threshold: float = 0.3
@@ -58,7 +60,8 @@ class RefineSettings:
     contact_on_height: float = 0.05   # ... and lower than this is planted
     contact_off_speed: float = 0.03   # it lifts when faster than this
     contact_off_height: float = 0.08  # ... or higher than this
-    threads: int = 2
+    plant_body_share: float = 0.8     # initial contacts: a foot slower than this share of the body's speed
+    threads: int = 1                  # one thread: the graph is small, and other work shares the cores
 
 
 def hysteresis_contacts(sites: np.ndarray, fps: float, s: RefineSettings = RefineSettings()) -> np.ndarray:
@@ -86,6 +89,42 @@ def hysteresis_contacts(sites: np.ndarray, fps: float, s: RefineSettings = Refin
     return out
 
 
+def initial_contacts(person, sites: np.ndarray, fps: float, s: RefineSettings) -> np.ndarray:
+    """Planted heel/toe points to hold during refinement: the solver's contacts (> 0.5) where it
+    gives some, else speed/height hysteresis on the solver's motion."""
+    from scipy.ndimage import gaussian_filter1d
+
+    sites = np.asarray(sites, np.float64)
+    if len(sites) < 5:
+        return hysteresis_contacts(sites, fps, s)
+    # per foot: the mean of heel and toe, smoothed (the per-frame depth noise of a monocular
+    # solve is larger than a planted foot's motion), against the body's own speed
+    feet = gaussian_filter1d(sites.reshape(len(sites), 2, 2, 3).mean(2), 2.0, axis=0, mode="nearest")
+    speed = np.zeros(feet.shape[:2])
+    speed[1:] = np.linalg.norm(np.diff(feet[..., [0, 2]], axis=0), axis=-1) * (fps / 30.0)
+    speed[0] = speed[1]
+    body = np.median(speed.mean(1))
+    low = sites.reshape(len(sites), 2, 2, 3)[..., 1].min(2)
+    slow = speed < np.maximum(s.contact_on_speed, s.plant_body_share * body)
+    slower = speed <= speed[:, ::-1]           # the slower of the two feet
+    planted = slow & (slower | (speed < s.contact_on_speed)) & (low < s.contact_off_height + 0.05)
+    return np.repeat(planted, 2, axis=1).astype(np.float32)
+
+
+def _levels(parents) -> list:
+    """[(joint ids, positions of their parents in the concatenation of earlier levels), ...] by tree depth."""
+    depth = [0] * len(parents)
+    for j in range(1, len(parents)):
+        depth[j] = depth[parents[j]] + 1
+    order, out = [], []
+    for d in range(max(depth) + 1):
+        lv = np.array([j for j in range(len(parents)) if depth[j] == d])
+        par = np.array([order.index(parents[j]) for j in lv]) if d else np.zeros(0, int)
+        out.append((lv, par))
+        order.extend(lv.tolist())
+    return out
+
+
 def _rodrigues(v):
     import torch
 
@@ -108,7 +147,7 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
     from .floor import person_kinematics
 
     sink = progress_mod.ensure(progress)
-    t_start = time.monotonic()
+    t_start, cpu_start = time.monotonic(), time.process_time()
     s = settings
     threads = torch.get_num_threads()
     torch.set_num_threads(max(1, s.threads))
@@ -118,7 +157,7 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
         rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
         height = person_height(rest)
         _, _, sites0 = person_kinematics(person)
-        contact = hysteresis_contacts(sites0, fps, s)
+        contact = initial_contacts(person, sites0, fps, s)
         dt = torch.float32
         T = lambda a: torch.as_tensor(np.asarray(a, np.float64), dtype=dt)  # noqa: E731
         R0 = T(person.pose_world)                         # (F, 24, 3, 3) local, root in world
@@ -139,26 +178,33 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
         kp, kp_w, site_kp, site_w, box = T(kp), T(kp_w), T(site_kp), T(site_w), T(box)
         foot_dir, foot_w = T(foot_dir), T(foot_w)
         c = T(contact)
+        obs_uv = torch.cat([kp, site_kp], 1)
+        joint_prior = torch.ones(24, dtype=dt)
+        joint_prior[0] = s.root_prior_factor   # the solver's heading and lean are held harder
+        size = (box * 200.0)[:, None, None]
         d_rot = torch.zeros(F, 24, 3, dtype=dt, requires_grad=True)
         d_x = torch.zeros(F, 3, dtype=dt, requires_grad=True)
         log_s = torch.zeros(1, dtype=dt, requires_grad=True)
         opt = torch.optim.Adam([d_rot, d_x, log_s], lr=s.lr)
         parents = skeleton.PARENTS
 
+        site_parents = [skeleton.SITE_PARENTS[n] for n in skeleton.CONTACT_NAMES]
+        levels = _levels(parents)
+        inverse = torch.as_tensor(np.argsort(np.concatenate([lv for lv, _ in levels])))
+
         def forward():
             local = R0 @ _rodrigues(d_rot)
             scale = torch.exp(log_s)
-            glob = [local[:, 0]]
-            pos = [x0 + d_x]
-            for j in range(1, 24):
-                p = parents[j]
-                glob.append(glob[p] @ local[:, j])
-                pos.append(pos[p] + (glob[p] @ (offsets[j] * scale)[:, None])[..., 0])
-            glob = torch.stack(glob, 1)
-            pos = torch.stack(pos, 1)
-            sites = torch.stack([pos[:, skeleton.SITE_PARENTS[n]] + (glob[:, skeleton.SITE_PARENTS[n]]
-                                 @ (site_off[k] * scale)[:, None])[..., 0]
-                                 for k, n in enumerate(skeleton.CONTACT_NAMES)], 1)
+            off = offsets * scale
+            G, P = [local[:, :1]], [(x0 + d_x)[:, None]]       # level 0: the root
+            for lv, par in levels[1:]:                          # joints of one tree depth at once
+                Gall, Pall = torch.cat(G, 1), torch.cat(P, 1)
+                Gp = Gall[:, par]
+                G.append(Gp @ local[:, lv])
+                P.append(Pall[:, par] + (Gp @ off[lv][..., None])[..., 0])
+            glob = torch.cat(G, 1)[:, inverse]
+            pos = torch.cat(P, 1)[:, inverse]
+            sites = pos[:, site_parents] + (glob[:, site_parents] @ (site_off * scale)[..., None])[..., 0]
             return local, glob, pos, sites, scale
 
         def project(p):  # (F, N, 3) world → (F, N, 2) pixels
@@ -175,19 +221,13 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
             local, glob, pos, sites, scale = forward()
             face = pos[:, 15:16] + torch.einsum("fij,nj->fni", glob[:, 15], head_off * scale)
             coco = torch.cat([face, pos[:, list(COCO_BODY_JOINTS)]], 1)
-            uv, _ = project(coco)
-            size = (box * 200.0)[:, None, None]
-            r2 = (((uv - kp) / size) ** 2).sum(-1)
-            l_rep = (kp_w * gmof(r2, s.reproj_sigma ** 2)).sum() / kp_w.sum().clamp(min=1)
-            suv, _ = project(sites)
-            sr2 = (((suv - site_kp) / size) ** 2).sum(-1)
-            l_site = (site_w * gmof(sr2, s.reproj_sigma ** 2)).sum() / site_w.sum().clamp(min=1)
+            uv, _ = project(torch.cat([coco, sites], 1))
+            r = gmof((((uv - obs_uv) / size) ** 2).sum(-1), s.reproj_sigma ** 2)
+            l_rep = (kp_w * r[:, :17]).sum() / kp_w.sum().clamp(min=1)
+            l_site = (site_w * r[:, 17:]).sum() / site_w.sum().clamp(min=1)
             # foot direction heel → toe in the camera frame vs MediaPipe's
-            fd = []
-            for heel, toe in ((0, 1), (2, 3)):
-                v = torch.einsum("fij,fj->fi", Rc, sites[:, toe] - sites[:, heel])
-                fd.append(v / v.norm(dim=-1, keepdim=True).clamp(min=1e-6))
-            fd = torch.stack(fd, 1)
+            v = torch.einsum("fij,fnj->fni", Rc, sites[:, 1::2] - sites[:, 0::2])
+            fd = v / v.norm(dim=-1, keepdim=True).clamp(min=1e-6)
             l_dir = (foot_w * (1 - (fd * foot_dir).sum(-1))).sum() / foot_w.sum().clamp(min=1)
             acc = pos[2:] - 2 * pos[1:-1] + pos[:-2] if F > 2 else pos[:0]
             l_smooth = (acc ** 2).sum(-1).mean() if F > 2 else pos.sum() * 0
@@ -196,7 +236,7 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
             l_still = (both * (vel ** 2).sum(-1)).sum() / both.sum().clamp(min=1)
             l_floor = (c * sites[..., 1] ** 2).sum() / c.sum().clamp(min=1)
             l_pen = (torch.relu(-sites[..., 1]) ** 2).mean()
-            l_pose = (d_rot ** 2).sum(-1).mean()
+            l_pose = ((d_rot ** 2).sum(-1) * joint_prior).mean()
             l_trans = (d_x ** 2).sum(-1).mean()
             l_scale = (log_s ** 2).sum()
             total = (s.reproj_weight * l_rep + s.site_reproj_weight * l_site + s.foot_dir_weight * l_dir
@@ -208,15 +248,28 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
             return total
 
         first = None
-        for it in range(s.iterations):
+        evals = [0]
+
+        def closure():
+            nonlocal first
             opt.zero_grad()
             loss = loss_fn()
             if first is None:
-                first = {k: float(v) for k, v in losses.items()}
+                first = {k: float(v.detach()) for k, v in losses.items()}
             loss.backward()
-            opt.step()
-            if it % 20 == 0:
-                sink.update("refine", it, s.iterations, f"person {person.track_id}")
+            evals[0] += 1
+            if evals[0] % 20 == 0:
+                sink.update("refine", min(evals[0], s.iterations), s.iterations, f"person {person.track_id}")
+            return loss
+
+        if s.optimizer == "lbfgs":
+            opt = torch.optim.LBFGS([d_rot, d_x, log_s], lr=1.0, max_iter=s.iterations, max_eval=s.iterations,
+                                    history_size=20, line_search_fn="strong_wolfe", tolerance_grad=1e-9,
+                                    tolerance_change=1e-12)
+            opt.step(closure)
+        else:
+            for _ in range(s.iterations):
+                opt.step(closure)
         with torch.no_grad():
             loss_fn()
             local, glob, pos, sites, scale = forward()
@@ -233,13 +286,14 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
     pose_cam[:, 0] = cam_R_rows @ pose_world[:, 0]
     trans_cam = np.einsum("fij,fj->fi", cam_R_rows, trans_world - np.asarray(centres, np.float64)[ids])
     new_contact = hysteresis_contacts(sites_np, fps, s)
-    elapsed = time.monotonic() - t_start
+    elapsed, cpu = time.monotonic() - t_start, time.process_time() - cpu_start
     info = dict(person.info)
-    info["refine"] = {"scale": round(scale, 4), "height_m": round(height * scale, 3), "iterations": s.iterations,
+    info["refine"] = {"scale": round(scale, 4), "height_m": round(height * scale, 3), "iterations": evals[0], "optimizer": s.optimizer,
                       "loss_start": {k: round(v, 6) for k, v in first.items()},
                       "loss_end": {k: round(v, 6) for k, v in last.items()},
                       "contact_share": round(float(new_contact.mean()), 3),
-                      "ms_per_frame": round(1000.0 * elapsed / max(F, 1), 2)}
+                      "ms_per_frame": round(1000.0 * elapsed / max(F, 1), 2),
+                      "cpu_ms_per_frame": round(1000.0 * cpu / max(F, 1), 2)}
     f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
     return replace(person, pose_world=f32(pose_world), pose_cam=f32(pose_cam), trans_world=f32(trans_world),
                    trans_cam=f32(trans_cam), joints_world=f32(joints_world), rest_joints=f32(rest * scale),
