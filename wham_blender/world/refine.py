@@ -45,6 +45,7 @@ class RefineSettings:
     lr: float = 0.025                 # Adam
     reproj_weight: float = 1.0
     reproj_sigma: float = 0.04        # of the person's box side
+    face_weight: float = 1.0          # × for the five face keypoints (the default head's face is a guess)
     site_reproj_weight: float = 0.5   # MediaPipe heels / foot-index points
     foot_dir_weight: float = 0.02     # MediaPipe heel → foot-index direction
     smooth_weight: float = 3.0e3      # on joint accelerations (m / frame²)
@@ -347,5 +348,6 @@ def _observations(person, track, ids, s: RefineSettings):
     if source_kp is not None:
         kp = source_kp[..., :2]
         kp_w = np.where(source_kp[..., 2] > s.keypoint_threshold, source_kp[..., 2], 0.0)
+        kp_w[:, :5] *= s.face_weight
     box = np.where(box > 1e-3, box, 1.0)
     return kp, kp_w, site_kp, site_w, foot_dir, foot_w, box
