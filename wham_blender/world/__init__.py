@@ -1,5 +1,8 @@
 """The world stage (issue 15): every solver's output goes through it before the results are written.
 
+0. :mod:`.paths` — the world root orientation and path rebuilt from the camera-frame motion
+   through each frame's camera (the solver's world velocities kept over 0.3 s), so the world
+   follows the camera rotation exactly whatever the solver.
 1. :mod:`.floor` — gravity and one floor for all people: the world is turned so that gravity is −y
    and shifted so that the floor is y = 0 (cameras turned and moved with it).
 2. :mod:`.refine` — whole-track refinement in torch on the CPU (``refine``, on by default):
@@ -22,6 +25,8 @@ from .. import progress as progress_mod
 @dataclass(frozen=True)
 class WorldSettings:
     refine: bool = True
+    camera_consistent: bool = True   # paths.py: the world motion follows the cameras exactly
+    anchor_seconds: float = 0.3      # ... keeping the solver's own world velocities over this time
     floor: object = None      # floor.FloorSettings (None = defaults)
     refinement: object = None  # refine.RefineSettings (None = defaults)
 
@@ -46,6 +51,10 @@ def run_world(persons: dict, cam_R: np.ndarray, cam_position, tracks, camera, se
         centres = np.zeros((len(cam_R), 3)) if cam_position is None else np.asarray(cam_position, np.float64)
         return WorldOutput(persons, np.asarray(cam_R, np.float64), centres, {"floor": None})
     sink.update("world", 0, 3, "gravity and floor")
+    if settings.camera_consistent:
+        from .paths import camera_consistent
+
+        persons = {tid: camera_consistent(p, cam_R, cam_position, fps, settings.anchor_seconds) for tid, p in persons.items()}
     gravity = (getattr(camera, "info", None) or {}).get("gravity_cam")
     floor_settings = settings.floor or floor_mod.FloorSettings()
     floor = floor_mod.estimate_floor(persons, cam_R, fps, None if gravity is None else np.asarray(gravity),

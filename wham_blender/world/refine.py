@@ -61,6 +61,7 @@ class RefineSettings:
     contact_on_height: float = 0.05   # ... and lower than this is planted
     contact_off_speed: float = 0.03   # it lifts when faster than this
     contact_off_height: float = 0.08  # ... or higher than this
+    contact_smoothing: float = 2.0    # initial contacts: Gaussian σ of the foot paths, frames at 30 fps
     plant_body_share: float = 0.8     # initial contacts: a foot slower than this share of the body's speed
     threads: int = 1                  # one thread: the graph is small, and other work shares the cores
 
@@ -100,7 +101,8 @@ def initial_contacts(person, sites: np.ndarray, fps: float, s: RefineSettings) -
         return hysteresis_contacts(sites, fps, s)
     # per foot: the mean of heel and toe, smoothed (the per-frame depth noise of a monocular
     # solve is larger than a planted foot's motion), against the body's own speed
-    feet = gaussian_filter1d(sites.reshape(len(sites), 2, 2, 3).mean(2), 2.0, axis=0, mode="nearest")
+    feet = gaussian_filter1d(sites.reshape(len(sites), 2, 2, 3).mean(2), s.contact_smoothing * fps / 30.0,
+                             axis=0, mode="nearest")
     speed = np.zeros(feet.shape[:2])
     speed[1:] = np.linalg.norm(np.diff(feet[..., [0, 2]], axis=0), axis=-1) * (fps / 30.0)
     speed[0] = speed[1]

@@ -1,0 +1,54 @@
+"""The world path of every solver made to follow the camera exactly (issue 15, camera invariance).
+
+A solver's camera-frame output (root orientation and pelvis position relative to the camera) is
+what the pixels say; its world output may come from elsewhere (WHAM integrates network velocities
+from the first frame, so its path drifts and is only approximately tied to the camera rotation).
+Here the world motion is rebuilt from the camera-frame motion through each frame's camera:
+
+- root orientation: R_world = cam_Rᵀ · R_cam;
+- path: kept where it already lies within ``CONSISTENT_RMS_M`` of the camera-consistent anchor
+  a_t = cam_Rᵀ · t_cam + c_t (the baseline's does); otherwise the anchor fused with the solver's
+  own world velocities (baseline.fuse_path: the velocities hold over ``anchor_seconds``, the
+  anchor beyond), so the solver's local motion survives and its drift does not.
+
+A still and a turning view of one walker then give one world path up to a rigid transform.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+ANCHOR_SECONDS = 0.3   # as the baseline's own fusion (BaselineSettings.anchor_seconds)
+CONSISTENT_RMS_M = 0.10  # a solver path this close to its camera-consistent anchor is kept as it is
+
+
+def camera_consistent(person, cam_R: np.ndarray, centres: np.ndarray | None, fps: float,
+                      anchor_seconds: float = ANCHOR_SECONDS):
+    """A new PersonResult whose world root orientation and path follow the cameras (y-up world)."""
+    from ..body import skeleton
+    from ..solvers.baseline import fuse_path
+
+    ids = np.asarray(person.frame_ids)
+    R = np.asarray(cam_R, np.float64)[ids]
+    c = np.zeros((len(ids), 3)) if centres is None else np.asarray(centres, np.float64)[ids]
+    pose_world = np.array(person.pose_world, np.float64, copy=True)
+    pose_world[:, 0] = np.swapaxes(R, 1, 2) @ np.asarray(person.pose_cam, np.float64)[:, 0]
+    anchor = np.einsum("fji,fj->fi", R, np.asarray(person.trans_cam, np.float64)) + c
+    own = np.asarray(person.trans_world, np.float64)
+    vel = np.zeros_like(own)
+    if len(own) > 1:
+        step = np.maximum(np.diff(ids), 1)[:, None]
+        vel[1:] = np.diff(own, axis=0) / step * 1.0   # per row; rows are frames of the track
+    gap = float(np.sqrt(np.mean(np.sum((own - anchor) ** 2, axis=1))))
+    if gap <= CONSISTENT_RMS_M:
+        path = own          # the solver's path already follows its cameras (the baseline's does)
+    else:
+        path = fuse_path(anchor, vel, 1.0 / max(anchor_seconds * fps, 1e-6) ** 2)
+    rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
+    joints = skeleton.forward_kinematics(pose_world, rest, path)[1]
+    f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
+    info = dict(person.info)
+    info["world_path"] = {"method": "solver's (camera-consistent)" if path is own else "rebuilt from the cameras",
+                          "anchor_seconds": anchor_seconds, "solver_gap_rms_m": round(gap, 4)}
+    return replace(person, pose_world=f32(pose_world), trans_world=f32(path), joints_world=f32(joints), info=info)
