@@ -258,3 +258,35 @@ def test_cli_flags_and_bad_input(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 1 and len(err) == 1 and err[0].startswith("error:")
     assert not (tmp_path / "y.npz").exists()
+
+
+def test_gravity_from_a_gyro_logs_accelerometer_levels_a_still_pitched_camera(motion, tmp_path):
+    """A still camera pitched 10° down films a walk across the view: a rotation-free camera gives
+    no horizon for the pitch; the .gcsv log's accelerometer does."""
+    from wham_blender.camera import gyro
+
+    n = motion.n_frames
+    pitch = np.radians(10.0)
+    up_cam = np.array([0.0, -np.cos(pitch), -np.sin(pitch)])      # world up seen from the camera
+    a_imu = gyro.imu_to_camera("XYZ").T @ (9.81 * up_cam)
+    rows = [f"{i / 200.0:.4f},0,0,0,{a_imu[0]:.5f},{a_imu[1]:.5f},{a_imu[2]:.5f}" for i in range(int(200 * (n / FPS + 1)))]
+    log_path = tmp_path / "still.gcsv"
+    log_path.write_text("GYROFLOW IMU LOG\nversion,1.3\norientation,XYZ\ntscale,1\ngscale,1\nascale,1\n"
+                        "t,gx,gy,gz,ax,ay,az\n" + "\n".join(rows) + "\n")
+    log = gyro.load_gyro_log(log_path)
+    camera = gyro.camera_from_gyro(log, n, FPS, offset=0.0, intrinsics=K)
+    down = np.asarray(camera.info["gravity_cam"])
+    assert down.shape == (n, 3) and np.allclose(down, -up_cam, atol=1e-3)
+    cam_true = camera_path(n, pitch_deg=10.0)
+    track, _ = synthesize(motion, cam_true, seed=0)
+    cam_R = np.einsum("tij,jk->tik", np.asarray(camera.cam_R), LEVEL)
+    person = baseline.solve_baseline(track, cam_R, K, FPS)
+    tilts = {}
+    for name, cam in (("gyro", camera), ("none", CameraMotion(cam_R=camera.cam_R, cam_angvel=camera.cam_angvel,
+                                                              source="gyro", intrinsics=K, fps=FPS))):
+        out = run_world({track.track_id: person}, cam_R, None, _Tracks(track), cam, WorldSettings(refine=False))
+        tilts[name] = tilt_deg(_results(out.cam_R, out.persons, out.cam_position, out.info), cam_true)
+        if name == "gyro":
+            assert "accelerometer" in out.info["floor"]["method"]
+    print("\ntilt with / without the accelerometer", tilts)
+    assert tilts["gyro"] < 1.0 and tilts["gyro"] < tilts["none"]

@@ -48,6 +48,7 @@ class GyroLog:
     source_format: str = "plain"
     path: str = ""
     info: dict = field(default_factory=dict)
+    accel: np.ndarray | None = None   # (N, 3) accelerometer in the IMU frame (any unit), when logged
 
     @property
     def duration(self) -> float:
@@ -81,7 +82,9 @@ def load_gyro_log(path, units: str | None = None) -> GyroLog:
     Errors (:class:`GyroFormatError`) name the file and line.
     """
     t, rate, orientation, fmt, info = read_log(path, units)
-    return GyroLog(t=t, rate=rate, orientation=orientation, source_format=fmt, path=str(path), info=info)
+    accel = info.pop("accel", None)
+    return GyroLog(t=t, rate=rate, orientation=orientation, source_format=fmt, path=str(path), info=info,
+                   accel=accel)
 
 
 # ------------------------------------------------------------------------- axis mapping
@@ -357,8 +360,22 @@ def camera_from_gyro(log: GyroLog, video_info_or_timestamps, fps: float, orienta
     else:
         K = np.eye(3)
         info["intrinsics"] = "unknown (identity); pass intrinsics"
+    if log.accel is not None and len(log.accel) == len(log.t):
+        info["gravity_cam"] = gravity_in_camera(log, times + offset, A_cam).round(5).tolist()
     return CameraMotion(cam_R=cam_R, cam_angvel=angvel_from_rotations(cam_R, fps), source="gyro",
                         intrinsics=K, fps=float(fps), info=info, timestamps=times)
+
+
+def gravity_in_camera(log: GyroLog, times: np.ndarray, A_cam: np.ndarray) -> np.ndarray:
+    """(T, 3) unit "down" vectors in the OpenCV camera frame at ``times`` (log clock) from the
+    accelerometer (which reads the specific force: up, at rest), smoothed over 0.5 s."""
+    from scipy.ndimage import uniform_filter1d
+
+    acc = np.asarray(log.accel, np.float64) @ A_cam.T
+    rate = max(1, int(round(0.5 * log.sample_rate)))
+    acc = uniform_filter1d(acc, rate, axis=0, mode="nearest")
+    down = -np.stack([np.interp(times, log.t, acc[:, k]) for k in range(3)], axis=1)
+    return down / np.maximum(np.linalg.norm(down, axis=1, keepdims=True), 1e-9)
 
 
 def _frame_times(video_info_or_timestamps, fps: float) -> np.ndarray:

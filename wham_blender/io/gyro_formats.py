@@ -84,6 +84,10 @@ def read_gcsv(path: Path, lines: list[str], units: str | None):
     _check_series(path, t, rate, numbers)
     info = {"tscale": tscale, "gscale": gscale,
             **{k: meta[k] for k in ("id", "version", "vendor", "videofilename") if k in meta}}
+    if all(c in columns for c in ("ax", "ay", "az")):   # accelerometer: gravity for the world stage
+        acc_rows, _ = _numeric_rows(path, lines, header_line, columns, [columns.index(c) for c in ("ax", "ay", "az")])
+        if len(acc_rows) == len(t) and np.all(np.isfinite(acc_rows)):
+            info["accel"] = acc_rows * _meta_number(path, meta, "ascale", 1.0)
     return t, rate, orientation, "gcsv", info
 
 
