@@ -81,8 +81,12 @@ def world_rotation_to_truth(cam_R: np.ndarray, cam_R_true: np.ndarray) -> np.nda
     return u @ np.diag([1, 1, np.sign(np.linalg.det(u @ vt))]) @ vt
 
 
-def quality(solved, truth, track_id: int | None = None) -> dict:
-    """Every column of the table for one capture against its truth."""
+def quality(solved, truth, track_id: int | None = None, floor_at_zero: bool = True) -> dict:
+    """Every column of the table for one capture against its truth.
+
+    ``floor_at_zero``: the results' floor is y = 0 (the world stage's contract); False for a world
+    without one (before the stage): heights then count from the median planted height, i.e. the
+    best level floor of that world."""
     from wham_blender.training import metrics
     from wham_blender.world.floor import person_kinematics
 
@@ -101,6 +105,8 @@ def quality(solved, truth, track_id: int | None = None) -> dict:
     planted = np.zeros(ts.shape[:2], bool)
     planted[:-1] |= disp < metrics.FOOT_CONTACT_THRESHOLD
     heights = ps[..., 1][planted]
+    if not floor_at_zero and heights.size:
+        heights = heights - np.median(heights)
     true_heights = ts[..., 1][planted]
     row = {"tilt_deg": float(np.degrees(np.arccos(np.clip(up[1], -1, 1)))),
            "plant2cm": float(np.mean(np.abs(heights) < 0.02)) if heights.size else float("nan"),
@@ -131,7 +137,7 @@ def capture_variants(mp4: Path, truth_path: Path, clip: Clip, solver: str, work:
     out, timing = {}, {}
     camera_old = pipeline.run_camera(mp4, tracks, pipeline.with_overrides(base, estimate_focal=False), progress)
     t0 = time.monotonic()
-    out["before"] = quality(_solve_without_world(mp4, tracks, camera_old, base), truth)
+    out["before"] = quality(_solve_without_world(mp4, tracks, camera_old, base), truth, floor_at_zero=False)
     timing["solve_s"] = time.monotonic() - t0
     camera = pipeline.run_camera(mp4, tracks, base, progress)
     out["floor"] = quality(pipeline.run_solve(mp4, tracks, camera, pipeline.with_overrides(base, refine=False)), truth)

@@ -61,6 +61,7 @@ class RefineSettings:
     contact_on_height: float = 0.05   # ... and lower than this is planted
     contact_off_speed: float = 0.03   # it lifts when faster than this
     contact_off_height: float = 0.08  # ... or higher than this
+    contact_root_smoothing: float = 6.0  # ... and of the root path under them (0 = the feet's own path)
     contact_smoothing: float = 2.0    # initial contacts: Gaussian σ of the foot paths, frames at 30 fps
     plant_body_share: float = 0.8     # initial contacts: a foot slower than this share of the body's speed
     threads: int = 1                  # one thread: the graph is small, and other work shares the cores
@@ -91,7 +92,7 @@ def hysteresis_contacts(sites: np.ndarray, fps: float, s: RefineSettings = Refin
     return out
 
 
-def initial_contacts(person, sites: np.ndarray, fps: float, s: RefineSettings) -> np.ndarray:
+def initial_contacts(person, sites: np.ndarray, fps: float, s: RefineSettings, root: np.ndarray | None = None) -> np.ndarray:
     """Planted heel/toe points to hold during refinement: the solver's contacts (> 0.5) where it
     gives some, else speed/height hysteresis on the solver's motion."""
     from scipy.ndimage import gaussian_filter1d
@@ -101,8 +102,12 @@ def initial_contacts(person, sites: np.ndarray, fps: float, s: RefineSettings) -
         return hysteresis_contacts(sites, fps, s)
     # per foot: the mean of heel and toe, smoothed (the per-frame depth noise of a monocular
     # solve is larger than a planted foot's motion), against the body's own speed
-    feet = gaussian_filter1d(sites.reshape(len(sites), 2, 2, 3).mean(2), s.contact_smoothing * fps / 30.0,
-                             axis=0, mode="nearest")
+    feet = sites.reshape(len(sites), 2, 2, 3).mean(2)
+    if root is not None and s.contact_root_smoothing > 0:   # body-relative foot motion on a strongly smoothed root path
+        root = np.asarray(root, np.float64)
+        root_s = gaussian_filter1d(root, s.contact_root_smoothing * fps / 30.0, axis=0, mode="nearest")
+        feet = feet - root[:, None] + root_s[:, None]
+    feet = gaussian_filter1d(feet, s.contact_smoothing * fps / 30.0, axis=0, mode="nearest")
     speed = np.zeros(feet.shape[:2])
     speed[1:] = np.linalg.norm(np.diff(feet[..., [0, 2]], axis=0), axis=-1) * (fps / 30.0)
     speed[0] = speed[1]
@@ -160,7 +165,7 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
         rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
         height = person_height(rest)
         _, _, sites0 = person_kinematics(person)
-        contact = initial_contacts(person, sites0, fps, s)
+        contact = initial_contacts(person, sites0, fps, s, np.asarray(person.trans_world, np.float64))
         dt = torch.float32
         T = lambda a: torch.as_tensor(np.asarray(a, np.float64), dtype=dt)  # noqa: E731
         R0 = T(person.pose_world)                         # (F, 24, 3, 3) local, root in world
