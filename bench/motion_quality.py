@@ -146,7 +146,9 @@ def capture_variants(mp4: Path, truth_path: Path, clip: Clip, solver: str, work:
     timing["solve_refine_s"] = time.monotonic() - t0
     out["refined"] = quality(refined, truth)
     ref = refined.info["world"].get("refine", {})
-    timing["refine_ms_per_frame"] = float(np.mean([v.get("ms_per_frame", np.nan) for v in ref.values()])) if isinstance(ref, dict) and ref else float("nan")
+    for key in ("ms_per_frame", "cpu_ms_per_frame"):
+        timing[f"refine_{key}"] = (float(np.mean([v.get(key, np.nan) for v in ref.values()]))
+                                   if isinstance(ref, dict) and ref else float("nan"))
     out["timing"] = timing
     return out
 
@@ -202,7 +204,8 @@ def main(argv=None) -> int:
         for solver in args.solvers:
             result = capture_variants(mp4, truth, clip, solver, cache)
             for stage in ("before", "floor", "refined"):
-                rows.append({"clip": clip.name, "solver": solver, "stage": stage, **result[stage]})
+                rows.append({"clip": clip.name, "solver": solver, "stage": stage, **result[stage],
+                             **({"timing": result["timing"]} if stage == "refined" else {})})
             print(f"{clip.name} {solver}: {json.dumps(result['timing'])}", file=sys.stderr)
             print(format_table(rows[-3:]), file=sys.stderr)
     if rows:
