@@ -63,6 +63,7 @@ class RefineSettings:
     contact_off_height: float = 0.08  # ... or higher than this
     contact_root_smoothing: float = 6.0  # ... and of the root path under them (0 = the feet's own path)
     contact_smoothing: float = 2.0    # initial contacts: Gaussian σ of the foot paths, frames at 30 fps
+    contact_dilate: int = 1           # frames added to each end of an initial contact
     plant_body_share: float = 0.8     # initial contacts: a foot slower than this share of the body's speed
     threads: int = 1                  # one thread: the graph is small, and other work shares the cores
 
@@ -116,6 +117,9 @@ def initial_contacts(person, sites: np.ndarray, fps: float, s: RefineSettings, r
     slow = speed < np.maximum(s.contact_on_speed, s.plant_body_share * body)
     slower = speed <= speed[:, ::-1]           # the slower of the two feet
     planted = slow & (slower | (speed < s.contact_on_speed)) & (low < s.contact_off_height + 0.05)
+    for _ in range(s.contact_dilate):   # a foot lands and lifts within a frame of what the speed shows
+        planted[1:] |= planted[:-1] & (speed[1:] < 2 * s.contact_off_speed)
+        planted[:-1] |= planted[1:] & (speed[:-1] < 2 * s.contact_off_speed)
     return np.repeat(planted, 2, axis=1).astype(np.float32)
 
 
