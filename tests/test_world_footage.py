@@ -54,16 +54,16 @@ def test_turning_view_meets_the_measured_quality(captures):
     assert c["camera"].info["focal_source"] == "estimated"
     assert abs(c["on"].intrinsics[0, 0] / c["truth"].intrinsics[0, 0] - 1) < 0.03
     # measured (refinement on / off): tilt 0.07° / 0.07° (the solver's own world: ~15°), planted
-    # within 2 cm 94.5 % / 31 %, FS 8.9 / 40.6 mm/frame, jitter 12.5 / 31.9 (truth 22.5), RTE 2.8 / 2.6 %,
-    # PA-MPJPE 71.3 / 72.4, W-MPJPE100 259 / 166, WA-MPJPE100 86.7 / 85.3 mm
+    # within 2 cm 98.9 % / 31 %, FS 4.6 / 40.6 mm/frame, jitter 13.1 / 31.9 (truth 22.5), RTE 2.85 / 2.65 %,
+    # PA-MPJPE 69.9 / 72.4, W-MPJPE100 284 / 166, WA-MPJPE100 87.0 / 85.3 mm
     assert on["tilt_deg"] < 1.0                   # goal 1°
-    assert on["plant2cm"] > 0.88                  # goal 0.90
-    assert on["FS"] < 0.4 * off["FS"]
-    assert on["FS"] < 12.0                        # goal 4: missed, see docs/motion-quality.md
+    assert on["plant2cm"] > 0.93                  # goal 0.90
+    assert on["FS"] < 0.25 * off["FS"]
+    assert on["FS"] < 7.0                         # goal 4: missed by 0.6, see docs/motion-quality.md
     assert on["jitter"] < 1.3 * on["jitter_true"]  # goal
     assert on["RTE"] < 3.5                        # goal 3 %
-    assert on["PA-MPJPE"] < 76.0
-    assert on["W-MPJPE100"] < 320.0
+    assert on["PA-MPJPE"] < 75.0
+    assert on["W-MPJPE100"] < 330.0               # two-frame alignment: see docs/motion-quality.md
     assert on["WA-MPJPE100"] < 100.0
 
 
@@ -87,4 +87,4 @@ def test_still_and_turning_views_give_one_path(captures):
     _, R, t = metrics.similarity_align(pa, pb, with_scale=False)
     rms = float(np.sqrt(np.mean(np.sum((pb @ R.T + t - pa) ** 2, axis=1))))
     print(f"\nstill vs turning: {rms:.3f} m RMS over {len(frames)} frames")
-    assert rms < 0.15                             # measured 0.056 m; goal 0.3 m
+    assert rms < 0.15                             # measured 0.055 m; goal 0.3 m
