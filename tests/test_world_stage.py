@@ -291,3 +291,38 @@ def test_gravity_from_a_gyro_logs_accelerometer_levels_a_still_pitched_camera(mo
             assert "accelerometer" in out.info["floor"]["method"]
     print("\ntilt with / without the accelerometer", tilts)
     assert tilts["gyro"] < 1.0 and tilts["gyro"] < tilts["none"]
+
+
+def test_progress_reports_the_stage_and_cancel_stops_the_refinement(motion):
+    from wham_blender.errors import CancelledError
+    from wham_blender.progress import Progress
+
+    n = motion.n_frames
+    cam_true = camera_path(n, pan_deg=10.0, pitch_deg=5.0)
+    track, _ = synthesize(motion, cam_true, seed=0)
+    rel = np.einsum("tij,kj->tik", cam_true, cam_true[0])
+    cam_R = rel @ LEVEL
+    person = baseline.solve_baseline(track, cam_R, K, FPS)
+    camera = CameraMotion(cam_R=rel, cam_angvel=angvel_from_rotations(rel, FPS), source="footage",
+                          intrinsics=K, fps=FPS)
+
+    class Recorder(Progress):
+        def __init__(self, cancel_at=None):
+            super().__init__()
+            self.seen, self.cancel_at = [], cancel_at
+
+        def emit(self):
+            self.seen.append((self.stage, self.done, self.total))
+            if self.stage == self.cancel_at:
+                self.cancel()
+
+    sink = Recorder()
+    run_world({track.track_id: person}, cam_R, None, _Tracks(track), camera, WorldSettings(), sink)
+    stages = [s for s, _, _ in sink.seen]
+    assert stages[0] == "world" and "refine" in stages and sink.seen[-1] == ("world", 3.0, 3.0)
+    refine_done = [d for s, d, _ in sink.seen if s == "refine"]
+    assert refine_done == sorted(refine_done) and len(refine_done) >= 3
+    with pytest.raises(CancelledError):
+        run_world({track.track_id: person}, cam_R, None, _Tracks(track), camera, WorldSettings(),
+                  Recorder(cancel_at="refine"))
+    assert torch.get_num_threads() >= 1
