@@ -17,7 +17,6 @@ import numpy as np
 from . import progress as progress_mod
 from .errors import InputError, MissingAssetError, WhamError
 from .io.results import PersonResult, Results, software_versions, to_jsonable
-from .world.focal import focal_given
 
 CAMERA_MODES = ("auto", "static", "footage", "gyro", "colmap")
 # WHAM's native world is the first camera frame (OpenCV, y down); the results world is y-up.
@@ -178,19 +177,12 @@ def run_camera(video_path, tracks=None, settings: CaptureSettings = CaptureSetti
     """Stage 2: camera rotation per frame (static / footage / gyro / colmap)."""
     _check_clip(video_path)
     from .camera import footage as camera_motion
-    from .io.video import probe_video
-
-    info = probe_video(str(video_path))
-    motion = _run_camera(video_path, tracks, settings, progress, info, camera_motion)
-    motion.info.setdefault("focal_source", "given" if focal_given(settings) else "default")
-    return motion
-
-
-def _run_camera(video_path, tracks, settings, progress, info, camera_motion):
-    # issue 15: the focal length's source (given / file metadata / self-calibrated / default)
     from .camera.intrinsics import intrinsics_matrix
+    from .io.video import probe_video
     from .world.focal import camera_focal, record_focal
 
+    info = probe_video(str(video_path))
+    # issue 15: the focal length's source (given / file metadata / self-calibrated / default)
     focal_kw, focal_source, estimate, accept = camera_focal(video_path, info.width, info.height, settings)
     K = intrinsics_matrix(info.width, info.height, **focal_kw)
     footage_settings = camera_motion.FootageSettings(estimate_focal=estimate, focal_accept_ratio=accept,
