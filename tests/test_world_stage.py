@@ -326,3 +326,18 @@ def test_progress_reports_the_stage_and_cancel_stops_the_refinement(motion):
         run_world({track.track_id: person}, cam_R, None, _Tracks(track), camera, WorldSettings(),
                   Recorder(cancel_at="refine"))
     assert torch.get_num_threads() >= 1
+
+
+def test_fast_refinement_keeps_the_upper_body_and_still_plants_the_feet(motion):
+    n = motion.n_frames
+    cam_true = camera_path(n, pan_deg=15.0, pitch_deg=8.0)
+    off, _, truth = solve_with_world(motion, cam_true, seed=0, refine_on=False)
+    person = next(iter(off.persons.values()))
+    track, _ = synthesize(motion, cam_true, seed=0)
+    fast = refine.refine_person(person, track, off.cam_R, off.cam_position, K, FPS,
+                                refine.RefineSettings(upper_body=False))
+    upper = [j for j in range(24) if j not in (0, 1, 2, 4, 5, 7, 8, 10, 11)]
+    assert np.allclose(fast.pose_world[:, upper], person.pose_world[:, upper], atol=1e-5)
+    _, sites, true_sites = planted_share(_results(off.cam_R, {0: fast}, off.cam_position, {}), truth)
+    _, sites0, _ = planted_share(off, truth)
+    assert foot_sliding(sites, true_sites) < 0.6 * foot_sliding(sites0, true_sites)   # measured 0.19×

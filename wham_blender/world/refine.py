@@ -41,6 +41,7 @@ COCO_BODY_JOINTS = (16, 17, 18, 19, 20, 21, 1, 2, 4, 5, 7, 8)   # COCO 5..16 →
 @dataclass(frozen=True)
 class RefineSettings:
     iterations: int = 100             # Adam steps, or L-BFGS function evaluations
+    upper_body: bool = True           # refine the spine, arm and head too (off: they ride on the pelvis, ~15 % faster, jitterier)
     optimizer: str = "adam"           # "adam" or "lbfgs"
     lr: float = 0.025                 # Adam
     reproj_weight: float = 1.0
@@ -218,6 +219,47 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
             pos = torch.cat(P, 1)[:, inverse]
             sites = pos[:, site_parents] + (glob[:, site_parents] @ (site_off * scale)[..., None])[..., 0]
             return local, glob, pos, sites, scale
+
+        # Fast path (``upper_body`` off): only the root and the legs turn; the spine, arms and head
+        # ride rigidly on the pelvis (their 2D points still steer the root), so each step runs
+        # four levels of forward kinematics instead of nine.
+        free = np.array([0, 1, 2, 4, 5, 7, 8, 10, 11])
+        upper = np.array([j for j in range(24) if j not in free])
+        G0, P0 = skeleton.forward_kinematics(np.asarray(person.pose_world, np.float64), rest,
+                                             np.asarray(person.trans_world, np.float64))
+        root0_t = np.swapaxes(G0[:, 0], 1, 2)
+        rel_u = T(np.einsum("fij,fuj->fui", root0_t, P0[:, upper] - P0[:, :1]))
+        q_u = T(root0_t[:, None] @ G0[:, upper])
+        fast_levels = [(np.array([1, 2]), [0, 0]), (np.array([4, 5]), [1, 2]), (np.array([7, 8]), [3, 4]),
+                       (np.array([10, 11]), [5, 6])]   # parents' positions in the running concatenation
+        fast_order = np.concatenate([[0], *[lv for lv, _ in fast_levels], upper])
+        fast_inverse = torch.as_tensor(np.argsort(fast_order))
+        free_t, upper_t = torch.as_tensor(free), torch.as_tensor(upper)
+        local_inverse = torch.as_tensor(np.argsort(np.concatenate([free, upper])))
+        R0_free, R0_upper = R0[:, free_t], R0[:, upper_t]
+
+        def forward_fast():
+            # the upper body's corrections stay zero (their gradient is zero, Adam leaves them)
+            local_free = R0_free @ _rodrigues(d_rot[:, free_t])    # root, hips, knees, ankles, feet
+            local = torch.cat([local_free, R0_upper], 1)[:, local_inverse]
+            scale = torch.exp(log_s)
+            off = offsets * scale
+            root_R, root_x = local_free[:, 0], x0 + d_x
+            G, P = [root_R[:, None]], [root_x[:, None]]
+            for k, (lv, par) in enumerate(fast_levels):
+                Gall, Pall = torch.cat(G, 1), torch.cat(P, 1)
+                Gp = Gall[:, par]
+                G.append(Gp @ local_free[:, 1 + 2 * k:3 + 2 * k])
+                P.append(Pall[:, par] + (Gp @ off[lv][..., None])[..., 0])
+            G.append(root_R[:, None] @ q_u)
+            P.append(root_x[:, None] + torch.einsum("fij,fuj->fui", root_R, rel_u * scale))
+            glob = torch.cat(G, 1)[:, fast_inverse]
+            pos = torch.cat(P, 1)[:, fast_inverse]
+            sites = pos[:, site_parents] + (glob[:, site_parents] @ (site_off * scale)[..., None])[..., 0]
+            return local, glob, pos, sites, scale
+
+        if not s.upper_body:
+            forward = forward_fast  # noqa: F811
 
         def project(p):  # (F, N, 3) world → (F, N, 2) pixels
             cam = torch.einsum("fij,fnj->fni", Rc, p - C[:, None])
