@@ -160,7 +160,7 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
     from .floor import person_kinematics
 
     sink = progress_mod.ensure(progress)
-    t_start, cpu_start = time.monotonic(), time.process_time()
+    t_start, cpu_start = time.monotonic(), time.thread_time()   # torch runs on this one thread
     s = settings
     threads = torch.get_num_threads()
     torch.set_num_threads(max(1, s.threads))
@@ -340,7 +340,7 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
     pose_cam[:, 0] = cam_R_rows @ pose_world[:, 0]
     trans_cam = np.einsum("fij,fj->fi", cam_R_rows, trans_world - np.asarray(centres, np.float64)[ids])
     new_contact = hysteresis_contacts(sites_np, fps, s)
-    elapsed, cpu = time.monotonic() - t_start, time.process_time() - cpu_start
+    elapsed, cpu = time.monotonic() - t_start, time.thread_time() - cpu_start
     info = dict(person.info)
     info["refine"] = {"scale": round(scale, 4), "height_m": round(height * scale, 3), "iterations": evals[0], "optimizer": s.optimizer,
                       "loss_start": {k: round(v, 6) for k, v in first.items()},
