@@ -124,6 +124,38 @@ def initial_contacts(person, sites: np.ndarray, fps: float, s: RefineSettings, r
     return np.repeat(planted, 2, axis=1).astype(np.float32)
 
 
+class _Adam:
+    """Adam (Kingma & Ba) with bias correction, as torch.optim.Adam computes it. Written out
+    because creating a torch.optim optimiser imports torch._dynamo: ~3.6 s of start-up per
+    capture process on this machine, more than the refinement itself."""
+
+    def __init__(self, params, lr: float, betas=(0.9, 0.999), eps: float = 1e-8):
+        import torch
+
+        self.params, self.lr, self.b1, self.b2, self.eps, self.t = list(params), lr, betas[0], betas[1], eps, 0
+        self.m = [torch.zeros_like(p) for p in self.params]
+        self.v = [torch.zeros_like(p) for p in self.params]
+
+    def zero_grad(self) -> None:
+        for p in self.params:
+            p.grad = None
+
+    def step(self, closure):
+        import torch
+
+        loss = closure()
+        self.t += 1
+        c1, c2 = 1 - self.b1 ** self.t, 1 - self.b2 ** self.t
+        with torch.no_grad():
+            for p, m, v in zip(self.params, self.m, self.v):
+                if p.grad is None:
+                    continue
+                m.mul_(self.b1).add_(p.grad, alpha=1 - self.b1)
+                v.mul_(self.b2).addcmul_(p.grad, p.grad, value=1 - self.b2)
+                p.addcdiv_(m, (v / c2).sqrt_().add_(self.eps), value=-self.lr / c1)
+        return loss
+
+
 def _levels(parents) -> list:
     """[(joint ids, positions of their parents in the concatenation of earlier levels), ...] by tree depth."""
     depth = [0] * len(parents)
@@ -160,6 +192,7 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
     from .floor import person_kinematics
 
     sink = progress_mod.ensure(progress)
+    # timed after torch's import (a one-time cost of the process, ~3.5 s here, shared with the open solver)
     t_start, cpu_start = time.monotonic(), time.thread_time()   # torch runs on this one thread
     s = settings
     threads = torch.get_num_threads()
@@ -198,7 +231,7 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
         d_rot = torch.zeros(F, 24, 3, dtype=dt, requires_grad=True)
         d_x = torch.zeros(F, 3, dtype=dt, requires_grad=True)
         log_s = torch.zeros(1, dtype=dt, requires_grad=True)
-        opt = torch.optim.Adam([d_rot, d_x, log_s], lr=s.lr)
+        opt = _Adam([d_rot, d_x, log_s], lr=s.lr)
         parents = skeleton.PARENTS
 
         site_parents = [skeleton.SITE_PARENTS[n] for n in skeleton.CONTACT_NAMES]
