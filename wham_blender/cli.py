@@ -32,8 +32,11 @@ def _sink(args):
 
 def _advice(info: dict) -> str:
     """Warnings the camera stage left for the user (wrong focal length, a translating camera)."""
+    from .world.focal import describe
+
     notes = [str(info[k]) for k in ("advice", "advice_focal") if info.get(k)]
-    return "".join(f"\nnote: {n}" for n in notes)
+    focal = describe(info)
+    return (f", {focal}" if focal else "") + "".join(f"\nnote: {n}" for n in notes)
 
 
 def _summary(name: str, result, output: str) -> str:

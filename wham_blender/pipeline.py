@@ -67,22 +67,29 @@ def camera_intrinsics(width: int, height: int, settings: CaptureSettings) -> np.
                              sensor_width_mm=settings.sensor_mm, fov_deg=settings.fov_deg)
 
 
-def _camera_choice(settings: CaptureSettings, video):
-    """(camera mode, K, footage settings) of a capture."""
+def _camera_choice(video_path, settings: CaptureSettings, video):
+    """(camera mode, K, footage settings, focal source) of a capture.
+
+    The focal length's source (world/focal.py): given › file metadata › self-calibrated when the
+    camera turns and the estimate fits clearly better › WHAM's default."""
     from .camera import footage
+    from .camera.intrinsics import intrinsics_matrix
+    from .world.focal import camera_focal
 
     mode = "gyro" if settings.camera == "auto" and settings.gyro_path else settings.camera
-    K = camera_intrinsics(video.width, video.height, settings)
-    return mode, K, footage.FootageSettings(estimate_focal=settings.estimate_focal,
-                                            segment_people=settings.segment_people)
+    focal_kw, focal_source, estimate, accept = camera_focal(video_path, video.width, video.height, settings)
+    K = intrinsics_matrix(video.width, video.height, **focal_kw)
+    return mode, K, footage.FootageSettings(estimate_focal=estimate, focal_accept_ratio=accept,
+                                            segment_people=settings.segment_people), focal_source
 
 
 def run_camera(video_path, tracks=None, settings: CaptureSettings = CaptureSettings(), progress=None, video=None):
     """Stage 2: camera rotation per frame (static / footage / gyro / colmap)."""
     from .camera import footage
+    from .world.focal import record_focal
 
     video = video or probe_clip(video_path)
-    mode, K, footage_settings = _camera_choice(settings, video)
+    mode, K, footage_settings, focal_source = _camera_choice(video_path, settings, video)
     if mode == "gyro":
         from .camera import gyro
 
@@ -92,10 +99,13 @@ def run_camera(video_path, tracks=None, settings: CaptureSettings = CaptureSetti
             # automatic sync (and the axis-mapping search) compare with the footage's rotation rate
             from_footage = footage.estimate_camera(str(video_path), intrinsics=K, tracks=tracks, method="footage",
                                                    progress=progress, settings=footage_settings, video_info=video)
-        return gyro.camera_from_gyro(log, video, video.fps, orientation=settings.gyro_orientation or None,
-                                     offset=settings.gyro_offset, footage_motion=from_footage, intrinsics=K)
-    return footage.estimate_camera(str(video_path), intrinsics=K, tracks=tracks, method=mode,
-                                   progress=progress, settings=footage_settings, video_info=video)
+        motion = gyro.camera_from_gyro(log, video, video.fps, orientation=settings.gyro_orientation or None,
+                                       offset=settings.gyro_offset, footage_motion=from_footage, intrinsics=K)
+    else:
+        motion = footage.estimate_camera(str(video_path), intrinsics=K, tracks=tracks, method=mode,
+                                         progress=progress, settings=footage_settings, video_info=video)
+    record_focal(motion, focal_source)
+    return motion
 
 
 def _shares_decode(stages, settings: CaptureSettings, done: dict, video) -> bool:
@@ -104,7 +114,8 @@ def _shares_decode(stages, settings: CaptureSettings, done: dict, video) -> bool
     if not ("track" in names and "camera" in names) or "tracks" in done or "camera" in done:
         return False
     whole_clip = settings.frame_start == 0 and settings.frame_stop is None and settings.stride == 1
-    return whole_clip and _camera_choice(settings, video)[0] in ("auto", "footage")
+    mode = "gyro" if settings.camera == "auto" and settings.gyro_path else settings.camera
+    return whole_clip and mode in ("auto", "footage")
 
 
 def _track_and_camera(video_path, settings: CaptureSettings, progress, video):
@@ -117,7 +128,9 @@ def _track_and_camera(video_path, settings: CaptureSettings, progress, video):
 
     from .camera import footage
 
-    mode, K, footage_settings = _camera_choice(settings, video)
+    from .world.focal import record_focal
+
+    mode, K, footage_settings, focal_source = _camera_choice(video_path, settings, video)
     frames_in: queue.Queue = queue.Queue(maxsize=16)
     live_boxes: dict[int, list] = {}
     end = object()
@@ -167,6 +180,7 @@ def _track_and_camera(video_path, settings: CaptureSettings, progress, video):
         return tracks, run_camera(video_path, tracks, settings, progress, video)
     if state["error"] is not None:
         raise state["error"]
+    record_focal(state["motion"], focal_source)
     return tracks, state["motion"]
 
 
@@ -230,6 +244,12 @@ def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSet
         attach_hands(video_path, tracks, persons, settings, progress)
     sink.update("solve", len(ids), len(ids), "done")
     cam_position = _world_cam_position(camera)
+    # issue 15: every solver's output goes through the world stage (gravity, one floor at y = 0,
+    # whole-clip refinement); it turns the cameras with the world.
+    from .world import WorldSettings, run_world
+
+    world = run_world(persons, cam_R, cam_position, tracks, camera, WorldSettings(refine=settings.refine), progress)
+    persons, cam_R, cam_position = world.persons, world.cam_R, world.cam_position
     timestamps = getattr(info, "timestamps", None)
     if timestamps is not None and len(timestamps) != len(cam_R):
         timestamps = None  # unknown or partial timing: the contract's timestamps are optional
@@ -240,7 +260,8 @@ def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSet
                    persons=persons, video_path=str(Path(video_path).resolve()),
                    start_frame=int(settings.frame_start), software=software_versions(),
                    info={"solver": solver, "settings": to_jsonable(settings.to_dict()),
-                         "camera": to_jsonable(getattr(camera, "info", {}), 64)})
+                         "camera": to_jsonable(getattr(camera, "info", {}), 64),
+                         "world": to_jsonable(world.info, 64)})
 
 
 def _world_cam_position(camera) -> np.ndarray | None:

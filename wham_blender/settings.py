@@ -35,7 +35,8 @@ class CaptureSettings:
     gyro_offset: float | None = None  # seconds added to the gyro clock; None = automatic sync
     gyro_orientation: str = ""      # Gyroflow IMU orientation string, e.g. "YxZ"; "" = from the log; "auto" = search
     gyro_units: str = ""            # "rad/s" or "deg/s" for CSV logs whose header does not say
-    estimate_focal: bool = False    # self-calibrate the focal length from the footage's rotation
+    estimate_focal: bool | None = None  # self-calibrate the focal length: None = when clearly better (world/focal.py)
+    refine: bool = True             # world stage: whole-clip refinement (world/refine.py); floor and gravity always
     segment_people: bool = False    # also mask people out of the background with MediaPipe segmentation
     person: str = "subject"         # "subject" (longest/largest track), "all", or ids "3" / "1,4"
     smpl_dir: str = ""              # folder with the SMPL neutral model and WHAM's regressors
@@ -199,8 +200,9 @@ FLAGS: tuple[Flag, ...] = (
          "IMU-to-camera axis mapping, Gyroflow style (e.g. YxZ), or 'auto'"),
     Flag("--gyro-units", "gyro_units", frozenset({CAMERA}), "rate units of a CSV log without them in its header",
          choices=("", "rad/s", "deg/s")),
-    Flag("--estimate-focal", "estimate_focal", frozenset({CAMERA}), "estimate the focal length from the footage's rotation",
-         kind="true"),
+    Flag("--estimate-focal", "estimate_focal", frozenset({CAMERA}),
+         "self-calibrate the focal length from the footage's rotation (default: when no focal is given, the camera "
+         "turns and the estimate fits clearly better)", kind="bool"),
     Flag("--segment-people", "segment_people", frozenset({CAMERA}), "also mask people with MediaPipe segmentation", kind="true"),
     Flag("--focal", "focal_px", frozenset({CAMERA}), "focal length in pixels", float),
     Flag("--focal-mm", "focal_mm", frozenset({CAMERA}), "focal length in mm (needs --sensor-mm)", float),
@@ -213,6 +215,8 @@ FLAGS: tuple[Flag, ...] = (
          choices=OPEN_SOLVERS),
     Flag("--device", "device", frozenset({SOLVE}), "torch device, e.g. cpu or cuda"),
     Flag("--no-flip-test", "flip_test", frozenset({SOLVE}), "turn the flip test off for the WHAM checkpoint", kind="false"),
+    Flag("--refine", "refine", frozenset({SOLVE}), "whole-clip refinement of the world motion (default on; gravity and "
+         "floor always)", kind="bool"),
     Flag("--no-hands", "hands", frozenset({SOLVE}), "do not find hands or solve finger rotations", kind="false"),
     Flag("--hand-model", "hand_model", frozenset({SOLVE}), "MediaPipe hand models: lite (default, half the cost) or full",
          choices=HAND_MODELS),
