@@ -18,7 +18,7 @@ torch = pytest.importorskip("torch")
 from bench import motion_quality as mq  # noqa: E402
 from conftest import shared_path  # noqa: E402
 from wham_blender import pipeline  # noqa: E402
-from wham_blender.settings import CaptureSettings  # noqa: E402
+from wham_blender.settings import CaptureSettings, with_overrides  # noqa: E402
 from wham_blender.io import results as results_mod  # noqa: E402
 from wham_blender.training import metrics  # noqa: E402
 
@@ -41,7 +41,7 @@ def captures(tmp_path_factory):
         tracks = pipeline.run_tracking(mp4, settings)
         camera = pipeline.run_camera(mp4, tracks, settings)
         on = pipeline.run_solve(mp4, tracks, camera, settings)
-        off = pipeline.run_solve(mp4, tracks, camera, pipeline.with_overrides(settings, refine=False))
+        off = pipeline.run_solve(mp4, tracks, camera, with_overrides(settings, refine=False))
         out[key] = {"truth": truth, "on": on, "off": off, "camera": camera}
     return out
 
