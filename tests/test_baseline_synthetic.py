@@ -293,7 +293,7 @@ def test_capture_path_uses_the_default_solver_and_records_it(motion, tmp_path):
     from wham_blender import pipeline
 
     tracks, camera, cam_R, truth = _stage_inputs(motion, tmp_path)
-    settings = CaptureSettings()
+    settings = CaptureSettings(hands=False)  # synthetic tracks: there is no clip to find hands in
     assert not settings.checkpoint
     out = pipeline.run_solve(tmp_path / "clip.mp4", tracks, camera, settings)
     solver = pipeline.default_solver()
@@ -301,8 +301,14 @@ def test_capture_path_uses_the_default_solver_and_records_it(motion, tmp_path):
     person = results.load(out.save(tmp_path / "r.npz")).persons[3]
     if solver == "baseline":
         assert person.model == "baseline" and person.weights_sha256 == ""
-        assert np.allclose(out.cam_R, cam_R, atol=1e-6)
-        assert np.linalg.norm(person.joints_world - truth["joints_world"], axis=-1).mean() < 0.08
+        # the world stage levels the world on the floor it finds; this synthetic world is level already
+        from wham_blender.body.rotations import rotation_angles_deg
+
+        assert rotation_angles_deg(np.swapaxes(out.cam_R, 1, 2) @ cam_R).max() < 1.0
+        # ... and puts its floor at y = 0: the synthetic camera stood 1.5 m above the feet
+        offset = (person.joints_world - truth["joints_world"]).reshape(-1, 3).mean(axis=0)
+        assert abs(offset[1] - 1.5) < 0.1 and np.hypot(offset[0], offset[2]) < 0.05
+        assert np.linalg.norm(person.joints_world - offset - truth["joints_world"], axis=-1).mean() < 0.08
 
 
 def test_the_open_model_can_be_chosen_explicitly_and_is_recorded(motion, tmp_path):
@@ -314,7 +320,7 @@ def test_the_open_model_can_be_chosen_explicitly_and_is_recorded(motion, tmp_pat
     if not settings_mod.open_model_available():
         pytest.skip("the open WHAM weights are not in this checkout")
     tracks, camera, _, _ = _stage_inputs(motion, tmp_path)
-    settings = CaptureSettings(solver="open_wham").validated()
+    settings = CaptureSettings(solver="open_wham", hands=False).validated()  # no clip: no hands
     out = pipeline.run_solve(tmp_path / "clip.mp4", tracks, camera, settings)
     person = results.load(out.save(tmp_path / "r.npz")).persons[3]
     assert out.info["solver"] == "open_wham" and out.info["settings"]["solver"] == "open_wham"
