@@ -28,21 +28,27 @@ from __future__ import annotations
 
 import json
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import bpy
 import numpy as np
 
+from ..wham_blender.body import fingers as fg
 from ..wham_blender.body import skeleton
 from ..wham_blender.body.rotations import make_continuous
 from ..wham_blender.errors import InputError
 from . import armature as armature_mod
 from . import bake, coords, markers
 from . import scene as scene_mod
+from .fingers import FINGER_NAME_MAPS, finger_rest
 
 MAPS_DIR = Path(__file__).resolve().parent / "retarget_maps"
 BUILTIN_MAPS = ("mixamo", "rigify", "rigify_generated", "unreal", "cmu")
+# The source's joints: SMPL's 24, then the 30 SMPL-H finger joints (at rest on their wrists when
+# the capture has no hands). Built-in maps of rigs with fingers get those from core/fingers.py.
+SOURCE_JOINTS = tuple(skeleton.JOINT_NAMES) + tuple(fg.HAND_JOINT_NAMES)
+_FINGER_MAP = {"mixamo": "mixamo", "rigify": "rigify", "rigify_generated": "rigify", "unreal": "ue5"}
 MIN_MAPPED = 10                  # a usable map finds at least this many bones, legs included
 REQUIRED = ("pelvis", "left_hip", "left_knee", "left_ankle", "right_hip", "right_knee", "right_ankle")
 CONTACT_THRESHOLD = 0.5
@@ -106,9 +112,13 @@ def load_map(spec: str) -> BoneMap:
         bones = {str(k): str(v) for k, v in data["bones"].items()}
     except (OSError, ValueError, KeyError, AttributeError, TypeError) as exc:
         raise RetargetError(f"bone map {path} is not a JSON object with a 'bones' table: {exc}") from exc
-    unknown = sorted(set(bones) - set(skeleton.JOINT_NAMES))
+    unknown = sorted(set(bones) - set(SOURCE_JOINTS))
     if unknown:
-        raise RetargetError(f"bone map {path}: {unknown} are not SMPL joints ({', '.join(skeleton.JOINT_NAMES)})")
+        raise RetargetError(f"bone map {path}: {unknown} are not SMPL joints or SMPL-H finger joints "
+                            f"({', '.join(SOURCE_JOINTS)})")
+    if spec in _FINGER_MAP:  # the rig's finger bones can follow the 30 finger joints (see retarget)
+        for joint, bone in FINGER_NAME_MAPS[_FINGER_MAP[spec]].items():
+            bones.setdefault(joint, bone)
     return BoneMap(str(data.get("name", path.stem)), bones, str(data.get("description", "")))
 
 
@@ -305,10 +315,10 @@ def choose_map(arm, spec: str = "auto") -> BoneMap:
 class Source:
     """One person's motion in Blender axes, floor at z = 0."""
 
-    rotations: np.ndarray      # (F, 24, 3, 3) world rotation of each joint relative to the rest
+    rotations: np.ndarray      # (F, 54, 3, 3) world rotation of each joint (SOURCE_JOINTS) relative to the rest
     joints: np.ndarray         # (F, 24, 3) joint positions
     rest_heads: np.ndarray     # (24, 3) rest joints (T-pose, floor at 0, facing −Y)
-    rest_dirs: np.ndarray      # (24, 3) unit rest bone directions (joint → child)
+    rest_dirs: np.ndarray      # (54, 3) unit rest bone directions (joint → child; fingers: to the next knuckle)
     contact: np.ndarray        # (F, 4) contact probabilities (CONTACT_NAMES)
     frame_ids: np.ndarray      # (F,) video frames
     leg_length: float
@@ -331,12 +341,41 @@ def source_motion(results, person_id: int | None) -> tuple[int, Source]:
     ground = markers.ground_height([sites], [person.contact])
     joints_bl = markers.sites_to_blender(joints, ground)
     rot, _ = skeleton.forward_kinematics(person.pose_world, rest.canonical, person.trans_world)
-    dirs = rest.tails - rest.heads
+    rot = np.concatenate([rot, _finger_rotations(rot, person.pose_hands)], axis=1)   # (F, 54, 3, 3)
+    f_heads, f_tails, _ = finger_rest(rest.heads)
+    dirs = np.concatenate([rest.tails - rest.heads, f_tails - f_heads])
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     leg = float(np.linalg.norm(rest.heads[1] - rest.heads[4]) + np.linalg.norm(rest.heads[4] - rest.heads[7]))
     return person_id, Source(coords.rotations_to_blender(rot), joints_bl, rest.heads, dirs,
                              np.asarray(person.contact, dtype=np.float64), np.asarray(person.frame_ids),
                              leg, float(results.fps))
+
+
+def with_fingers(bones: dict, hands: bool) -> dict:
+    """The map's bones for a capture with (``hands``) or without finger motion: with it, the finger
+    joints drive the rig's finger bones, and a body joint that stood in for one (SMPL's hand end →
+    the middle finger's first bone) gives it up; without it, the rig's fingers stay at rest."""
+    fingers = {j: b for j, b in bones.items() if j in fg.HAND_JOINT_NAMES}
+    body = {j: b for j, b in bones.items() if j not in fg.HAND_JOINT_NAMES}
+    if not hands:
+        return body
+    claimed = set(fingers.values())
+    return {**{j: b for j, b in body.items() if b not in claimed}, **fingers}
+
+
+def _finger_rotations(body_rot: np.ndarray, pose_hands) -> np.ndarray:
+    """World rotations (F, 30, 3, 3) of the finger joints relative to their rest: each wrist's, times
+    the chain of ``pose_hands`` locals (``body/fingers.hand_fk``'s composition); at rest on the
+    wrist when the capture has no hands."""
+    n = body_rot.shape[0]
+    local = np.broadcast_to(np.eye(3), (n, 30, 3, 3)) if pose_hands is None else np.asarray(pose_hands, np.float64)
+    out = np.empty((n, 30, 3, 3))
+    parents = fg.hand_parents()
+    for j in range(30):
+        side = fg.SIDES[j // 15]
+        parent = body_rot[:, fg.WRIST_OF_SIDE[side]] if parents[j] < 0 else out[:, parents[j]]
+        out[:, j] = parent @ local[:, j]
+    return out
 
 
 # --- the solve (numpy) ----------------------------------------------------------------------
@@ -406,7 +445,7 @@ def solve(arm, source: Source, bone_map: BoneMap, feet: str = "follow") -> tuple
     rs = np.einsum("ij,fkjl,lm->fkim", obj_rot.T, source.rotations, obj_rot)
     s_dirs = source.rest_dirs @ obj_rot                                  # (24, 3) = Rᵀ d
     front, up = obj_rot.T @ _FRONT, obj_rot.T @ _UP
-    mapped = {index[b]: skeleton.JOINT_NAMES.index(j) for j, b in bone_map.bones.items()}
+    mapped = {index[b]: SOURCE_JOINTS.index(j) for j, b in bone_map.bones.items()}
     # Target facing from its hips (left − right thigh heads), in armature space.
     lt, rt = index[bone_map.bones["left_hip"]], index[bone_map.bones["right_hip"]]
     left = rig.rest[lt, :3, 3] - rig.rest[rt, :3, 3]
@@ -638,6 +677,7 @@ def retarget(results, arm, bone_map: str | BoneMap = "auto", person_id: int | No
         raise RetargetError(f"{getattr(arm, 'name', arm)!r} is not an armature object")
     bmap = bone_map if isinstance(bone_map, BoneMap) else choose_map(arm, bone_map)
     pid, source = source_motion(results, person_id)
+    bmap = replace(bmap, bones=with_fingers(bmap.bones, results.persons[pid].pose_hands is not None))
     scene = scene or bpy.context.scene
     rig, rot, heads, scale, pinned = solve(arm, source, bmap, feet)
     index = {n: i for i, n in enumerate(rig.names)}

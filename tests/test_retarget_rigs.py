@@ -45,6 +45,11 @@ def metarig():
     return bpy.context.object
 
 
+def _body(bones: dict) -> dict:
+    """The map's body joints (the 24 SMPL ones), without the finger joints."""
+    return {j: b for j, b in bones.items() if j in J}
+
+
 def mixamo_rig(leg=1.25, arm=0.85, name="Character"):
     """A Mixamo-named armature in T-pose: legs ×``leg``, arms ×``arm`` of a 1.75 m body, odd rolls."""
     data = bpy.data.armatures.new(name)
@@ -137,7 +142,7 @@ def test_metarig_round_trip_auto_maps_rigify_and_keeps_unmapped_bones_at_rest():
     assert len(arm.data.bones) == 159 and arm.data.bones["upper_arm.L"].vector.z < 0   # A-pose
     res = walk_results(gap=None)
     result = retarget.retarget(res, arm, "auto", capture_name="WHAM walk")
-    assert result.bone_map.name == "rigify" and len(result.bone_map.bones) == 22
+    assert result.bone_map.name == "rigify" and len(result.bone_map.bones) == 22   # no hands: fingers at rest
     assert arm.animation_data.action.name == result.action_name == f"WHAM walk P{result.person_id} retarget"
     check_round_trip(arm, res, result)
     bpy.context.scene.frame_set(20)
@@ -384,3 +389,48 @@ def test_auto_map_by_topology_alone_on_anonymous_bone_names(build, builtin):
     assert {j: named[j] for j in got} == got and len(got) == 22
     result = retarget.retarget(walk_results(gap=None), arm, bmap)
     check_round_trip(arm, walk_results(gap=None), result)
+
+
+def mixamo_rig_with_fingers():
+    """The Mixamo-named rig with the five three-bone fingers of each hand (Mixamo's names)."""
+    arm = mixamo_rig()
+    data = arm.data
+    bpy.context.view_layer.objects.active = arm
+    bpy.ops.object.mode_set(mode="EDIT")
+    names = {"thumb": "Thumb", "index": "Index", "middle": "Middle", "ring": "Ring", "pinky": "Pinky"}
+    for side, sx in (("Left", 1.0), ("Right", -1.0)):
+        hand = data.edit_bones[f"mixamorig:{side}Hand"]
+        data.edit_bones.remove(data.edit_bones[f"mixamorig:{side}HandMiddle1"])
+        for f, (finger, short) in enumerate(names.items()):
+            parent, start = hand, hand.tail + Vector((0, 0.02 * (f - 2), 0))
+            for k in (1, 2, 3):
+                b = data.edit_bones.new(f"mixamorig:{side}Hand{short}{k}")
+                b.head, b.tail = start, start + Vector((sx * 0.025, 0, 0))
+                b.parent, start = parent, b.tail
+                b.use_connect = k > 1
+                parent = b
+    bpy.ops.object.mode_set(mode="OBJECT")
+    return arm
+
+
+def test_fingers_retarget_onto_a_mixamo_rig_with_finger_bones():
+    """Issue 21: the capture's finger joints drive the rig's finger bones (the built-in Mixamo map
+    carries them): a curled source index finger curls the target's, an open hand stays open."""
+    from test_hands_bake import hand_results
+
+    res = hand_results(curl_deg=60.0)
+    arm = mixamo_rig_with_fingers()
+    result = retarget.retarget(res, arm, bone_map="mixamo")
+    assert result.bone_map.bones["left_index1"] == "mixamorig:LeftHandIndex1"
+    assert len(result.bone_map.bones) == 22 + 30                # body without the two hand ends, + fingers
+    assert "left_hand" not in result.bone_map.bones       # the middle finger is its own bone now
+    first, last = result.frame_range
+    heads, tails = sample(arm, [first, last], ["mixamorig:LeftHandIndex1", "mixamorig:LeftHandIndex3",
+                                              "mixamorig:LeftHand", "mixamorig:LeftHandMiddle3"])
+    def bend(frame, tip):  # angle between the hand bone and a finger's last segment
+        a, b = tails[frame, 2] - heads[frame, 2], tails[frame, tip] - heads[frame, tip]
+        return float(np.degrees(np.arccos(np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b))))
+    # the index's last segment turns with the source's 3 × 60° curl; the open middle finger keeps its
+    # direction (its rest direction is the source's, a little off the hand bone's)
+    assert bend(1, 1) - bend(0, 1) > 90.0
+    assert abs(bend(1, 3) - bend(0, 3)) < 10.0
