@@ -188,9 +188,7 @@ def pose_hand_body(hb: HandBody, local24: np.ndarray, pose_hands: np.ndarray):
 
 
 def _build_blender(hb: HandBody, name: str):
-    import bpy
-
-    from .render_rig import Outfit, _assign_weights_and_parts, _delete_unkept, _import_mesh, to_blender
+    from .render_rig import Outfit, _assign_weights_and_parts, _delete_unkept, _import_mesh, build_armature
 
     mesh_obj = _import_mesh(hb.body, name + "_mesh")
     _assign_weights_and_parts(mesh_obj, replace(hb.body, weights=hb.weights[:, :24]), Outfit())
@@ -201,23 +199,7 @@ def _build_blender(hb: HandBody, name: str):
         for w in np.unique(col[idx]):
             group.add(idx[col[idx] == w].tolist(), float(w), "REPLACE")
     _delete_unkept(mesh_obj, hb.body.keep)
-    arm = bpy.data.armatures.new(name)
-    obj = bpy.data.objects.new(name, arm)
-    bpy.context.scene.collection.objects.link(obj)
-    bpy.context.view_layer.objects.active = obj
-    bpy.ops.object.mode_set(mode="EDIT")
-    heads = to_blender(hb.mesh_joints)
-    bones = []
-    for j, jname in enumerate(hb.names):
-        eb = arm.edit_bones.new(jname)
-        eb.head = heads[j]
-        eb.tail = heads[j] + np.array([0.0, 0.0, 0.02])
-        if hb.parents[j] >= 0:
-            eb.parent = bones[hb.parents[j]]
-        bones.append(eb)
-    bpy.ops.object.mode_set(mode="OBJECT")
-    for pb in obj.pose.bones:
-        pb.rotation_mode = "QUATERNION"
+    obj = build_armature(name, hb.names, hb.parents, hb.mesh_joints, tail=0.02)
     mesh_obj.parent = obj
     mod = mesh_obj.modifiers.new("Armature", "ARMATURE")
     mod.object = obj

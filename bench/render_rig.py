@@ -132,25 +132,31 @@ def _delete_unkept(obj: bpy.types.Object, keep: np.ndarray) -> None:
     bm.free()
 
 
-def _build_armature(body: BodyAsset, name: str) -> bpy.types.Object:
+def build_armature(name: str, names, parents, joints: np.ndarray, tail: float = 0.06) -> bpy.types.Object:
+    """An armature of bones ``names`` with heads at ``joints`` (results world, y-up), each pointing
+    ``tail`` m up (orientation is irrelevant: poses are matrices), parented by ``parents`` (-1 = root)."""
     arm = bpy.data.armatures.new(name)
     obj = bpy.data.objects.new(name, arm)
     bpy.context.scene.collection.objects.link(obj)
     bpy.context.view_layer.objects.active = obj
     bpy.ops.object.mode_set(mode="EDIT")
-    heads = to_blender(body.mesh_joints)
+    heads = to_blender(joints)
     bones = []
-    for j, jname in enumerate(skeleton.JOINT_NAMES):
+    for j, jname in enumerate(names):
         eb = arm.edit_bones.new(jname)
         eb.head = heads[j]
-        eb.tail = heads[j] + np.array([0.0, 0.0, 0.06])  # orientation is irrelevant: poses are matrices
-        if j > 0:
-            eb.parent = bones[skeleton.PARENTS[j]]
+        eb.tail = heads[j] + np.array([0.0, 0.0, tail])
+        if parents[j] >= 0:
+            eb.parent = bones[parents[j]]
         bones.append(eb)
     bpy.ops.object.mode_set(mode="OBJECT")
     for pb in obj.pose.bones:
         pb.rotation_mode = "QUATERNION"
     return obj
+
+
+def _build_armature(body: BodyAsset, name: str) -> bpy.types.Object:
+    return build_armature(name, skeleton.JOINT_NAMES, skeleton.PARENTS, body.mesh_joints)
 
 
 def build_blender_body(body: BodyAsset, name: str, outfit: Outfit = Outfit()) -> tuple[bpy.types.Object, bpy.types.Object]:
