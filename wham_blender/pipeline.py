@@ -122,7 +122,8 @@ def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSet
     ids = select_track_ids(tracks, settings.person)
     info = tracks.video
     cam_R = np.einsum("tij,jk->tik", np.asarray(camera.cam_R, dtype=np.float64), FLIP_YZ)
-    solver = "wham" if settings.checkpoint else (settings.solver or default_solver())
+    solver = "wham" if settings.checkpoint else (settings.solver or ("open_wham" if settings.open_model
+                                                                      else default_solver()))
     persons: dict[int, PersonResult] = {}
     wham = features = None
     if solver == "wham":  # load the checkpoint and body model once per capture
@@ -142,7 +143,7 @@ def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSet
             persons[tid] = _solve_wham(track, camera, cam_R, info, settings, wham,
                                        None if features is None else features[tid])
         else:
-            persons[tid] = _solve_one(solver, track, camera, cam_R, tracks.fps, info)
+            persons[tid] = _solve_one(solver, track, camera, cam_R, tracks.fps, info, settings)
     sink.update("solve", len(ids), len(ids), "done")
     cam_position = _world_cam_position(camera)
     timestamps = getattr(info, "timestamps", None)
@@ -165,13 +166,17 @@ def _world_cam_position(camera) -> np.ndarray | None:
     return np.asarray(camera.cam_position, dtype=np.float64) @ FLIP_YZ.T
 
 
-def _solve_one(solver: str, track, camera, cam_R, fps: float, info) -> PersonResult:
-    """An open solver on one track (the default model or the baseline)."""
+def _solve_one(solver: str, track, camera, cam_R, fps: float, info,
+               settings: CaptureSettings = CaptureSettings()) -> PersonResult:
+    """An open solver on one track (the open model — ``settings.open_model`` or the shipped one — or
+    the baseline)."""
     if solver == "open_wham":
-        from .solvers.open_solver import solve_track_open
+        from .solvers.open_solver import OpenSolverSettings, solve_track_open
 
         return solve_track_open(track, cam_R, camera.intrinsics, fps,
-                                cam_angvel=camera.cam_angvel, width=info.width, height=info.height)
+                                cam_angvel=camera.cam_angvel, width=info.width, height=info.height,
+                                weights=settings.open_model or None,
+                                settings=OpenSolverSettings(device=settings.device))
     from .solvers.baseline import solve_baseline
 
     return solve_baseline(track, cam_R, camera.intrinsics, fps, cam_position=_world_cam_position(camera))

@@ -40,6 +40,7 @@ class CaptureSettings:
     smpl_dir: str = ""              # folder with the SMPL neutral model and WHAM's regressors
     checkpoint: str = ""            # official WHAM checkpoint; "" = the open default model
     solver: str = ""                # without a checkpoint: "" = the default, "baseline" or "open_wham"
+    open_model: str = ""            # trained open-WHAM weights (MODEL.pt + MODEL.json); "" = the shipped ones
     hmr2_checkpoint: str = ""       # hmr2a.ckpt: image features + first-frame init (official path)
     vitpose_checkpoint: str = ""    # vitpose-h-multi-coco.pth: official 2D keypoints
     yolo_weights: str = ""          # yolov8x.pt: official person boxes (needs ultralytics)
@@ -70,9 +71,18 @@ class CaptureSettings:
             raise MissingAssetError(f"gyro log not found: {self.gyro_path}")
         if self.solver not in OPEN_SOLVERS:
             raise InputError(f"solver '{self.solver}' is not one of {', '.join(repr(x) for x in OPEN_SOLVERS)}")
-        if self.solver == "open_wham" and not open_model_available():
+        if self.solver == "open_wham" and not self.open_model and not open_model_available():
             raise MissingAssetError("solver 'open_wham' needs wham_blender/models/open_wham.pt (shipped with the "
                                     "add-on; restore it from the repository)")
+        if self.open_model:
+            if not Path(self.open_model).is_file():
+                raise MissingAssetError(f"open WHAM model not found: {self.open_model}")
+            if not Path(self.open_model).with_suffix(".json").is_file():
+                raise MissingAssetError(f"open WHAM model {self.open_model} has no "
+                                        f"{Path(self.open_model).with_suffix('.json').name} next to it "
+                                        f"(`python -m wham_blender train` writes both)")
+            if self.solver == "baseline":
+                raise InputError("--model picks open WHAM weights; it cannot be used with --solver baseline")
         if self.checkpoint and not Path(self.checkpoint).is_file():
             raise MissingAssetError(f"WHAM checkpoint not found: {self.checkpoint}")
         if self.checkpoint and not self.smpl_dir:
@@ -202,6 +212,8 @@ FLAGS: tuple[Flag, ...] = (
     Flag("--checkpoint", "checkpoint", frozenset({SOLVE}), "official WHAM checkpoint (.pth.tar); default: open model"),
     Flag("--solver", "solver", frozenset({SOLVE}), "open solver without a checkpoint (default: the benchmark's winner)",
          choices=OPEN_SOLVERS),
+    Flag("--model", "open_model", frozenset({SOLVE}),
+         "trained open WHAM weights (MODEL.pt from `train`, MODEL.json next to it); implies --solver open_wham"),
     Flag("--device", "device", frozenset({SOLVE}), "torch device, e.g. cpu or cuda"),
     Flag("--no-flip-test", "flip_test", frozenset({SOLVE}), "turn the flip test off for the WHAM checkpoint", kind="false"),
     Flag("--hmr2", "hmr2_checkpoint", frozenset({SOLVE}), "HMR2.0 checkpoint (hmr2a.ckpt) for image features and initialisation"),

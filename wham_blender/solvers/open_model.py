@@ -61,6 +61,10 @@ class OpenWhamConfig:
     # the init pose) carried forward by the fed angular velocity; the decoder then learns only
     # what geometry does not already give. The shipped config says which one the weights use.
     root_from_camera: bool = False
+    # True: the contact-based velocity reset reads the feet and the root orientation without
+    # gradient (the velocity loss then cannot move the pose to make the averaged "planted" feet
+    # produce the target velocity; see docs/training.md, Diagnosis). Older configs: False.
+    reset_detached: bool = False
 
     @property
     def d_context(self) -> int:
@@ -352,7 +356,7 @@ class OpenWham(nn.Module):
         self.trajectory_refiner = TrajectoryRefiner(cfg)
         self.kinematics = Kinematics()
 
-    def forward(self, x, mask, init_kp, init_pose, init_root, cam_angvel, bbox, focal, res):
+    def forward(self, x, mask, init_kp, init_pose, init_root, cam_angvel, bbox, focal, res, reset_contact=None):
         """Run the network on a batch.
 
         Args:
@@ -364,6 +368,8 @@ class OpenWham(nn.Module):
             cam_angvel: (B, F, 6) camera angular velocity (:func:`angvel_6d`, previous → current).
             bbox: (B, F, 3) (cx, cy, s) in pixels; focal: (B,) pixels; res: (B, 2) (W, H).
         Returns:
+            reset_contact: optional (B, F, 4) contacts the velocity reset and the refiner's foot
+                weights use instead of the predicted ones (training: teacher-forced contacts).
             dict of tensors (see keys in the code), world quantities y-down.
         """
         B, F, _ = x.shape
@@ -392,9 +398,14 @@ class OpenWham(nn.Module):
         trans0 = roll_out(root0, init_R, vel0)
         feet_world = feet_w_local + trans0[:, :, None]
 
-        vel_reset = reset_velocity(root0, vel0, feet_w_local, contact)
+        # rows of reset_contact that are NaN use the prediction (a batch can mix both)
+        c_reset = contact if reset_contact is None else torch.where(torch.isnan(reset_contact), contact, reset_contact)
+        if self.cfg.reset_detached:
+            vel_reset = reset_velocity(root0.detach(), vel0, feet_w_local.detach(), c_reset)
+        else:
+            vel_reset = reset_velocity(root0, vel0, feet_w_local, c_reset)
         foot_vel = torch.cat((torch.zeros_like(feet_world[:, :1]), feet_world[:, 1:] - feet_world[:, :-1]), 1)
-        foot_vel = (foot_vel * FOOT_VELOCITY_SCALE * contact[..., None]).reshape(B, F, 12)
+        foot_vel = (foot_vel * FOOT_VELOCITY_SCALE * c_reset[..., None]).reshape(B, F, 12)
         root6d, vel = self.trajectory_refiner(ctx.detach(), foot_vel, root6d0, vel_reset)
         root = rot6d_to_matrix(root6d)
         trans = roll_out(root, init_R, vel)

@@ -84,6 +84,9 @@ class SyntheticSettings:
     init_pose_std: float = 0.1
     init_root_std: float = 0.15
     init_kp_std: float = 0.02
+    # windows whose mean horizontal pelvis speed is below 0.1 m/s are kept with this probability
+    # (redrawn otherwise): 19 % of the 45 clips' windows are still (docs/training.md, Diagnosis)
+    still_keep: float = 1.0
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
@@ -360,6 +363,15 @@ def _init_frame(rng, pose0: np.ndarray, kp0: np.ndarray, settings: SyntheticSett
 
 
 # ---------------------------------------------------------------------------- training windows
+STILL_SPEED = 0.1  # m/s: a window whose pelvis moves slower than this on average is "still"
+
+
+def _window_speed(motion: dict) -> float:
+    """Mean horizontal pelvis speed (m/s) of a resampled 30 fps window."""
+    d = np.diff(motion["root_pos"][:, [0, 2]], axis=0)
+    return float(np.linalg.norm(d, axis=-1).mean() * NETWORK_FPS)
+
+
 class WindowSampler:
     """Draws random training windows from a list of clips (speed, yaw, camera, noise per window)."""
 
@@ -374,6 +386,14 @@ class WindowSampler:
 
     def window(self, rng: np.random.Generator) -> dict:
         s = self.settings
+        for _ in range(20):
+            m, motion = self._draw(rng)
+            if s.still_keep >= 1.0 or _window_speed(motion) >= STILL_SPEED or rng.uniform() < s.still_keep:
+                break
+        return synthesize(motion, rng, s, rest_joints=m.rest_joints)
+
+    def _draw(self, rng: np.random.Generator):
+        s = self.settings
         m = self.motions[rng.choice(len(self.motions), p=self.weights)]
         n_out = s.window + 1
         speed = rng.uniform(s.speed_min, s.speed_max)
@@ -381,8 +401,7 @@ class WindowSampler:
         max_step = (m.n_frames - 1) / (n_out - 1)
         step = min(step, max_step)
         start = rng.uniform(0, max(m.n_frames - 1 - step * (n_out - 1), 0))
-        motion = resample(m, start + step * np.arange(n_out))
-        return synthesize(motion, rng, s, rest_joints=m.rest_joints)
+        return m, resample(m, start + step * np.arange(n_out))
 
     def batch(self, rng: np.random.Generator, size: int) -> dict:
         """Stack ``size`` windows: arrays (B, ...) as float32 (masks bool)."""

@@ -48,6 +48,9 @@ class TrainConfig:
     grad_clip: float = 1.0
     log_every: int = 25
     save_every: int = 250
+    # probability per window that the velocity reset and the refiner use the true contacts
+    # instead of the predicted ones (teacher forcing of the reset; docs/training.md, Diagnosis)
+    contact_teacher: float = 0.0
     model: dict = field(default_factory=dict)
     synthetic: dict = field(default_factory=dict)
     loss_weights: dict = field(default_factory=dict)
@@ -132,10 +135,15 @@ def losses(model: OpenWham, out: dict, b: dict) -> dict[str, torch.Tensor]:
     }
 
 
-def forward_batch(model: OpenWham, b: dict) -> dict:
-    """Run the network on a synthetic batch (tensors from :func:`to_torch`)."""
+def forward_batch(model: OpenWham, b: dict, teacher: torch.Tensor | None = None) -> dict:
+    """Run the network on a synthetic batch (tensors from :func:`to_torch`); ``teacher`` (B,) bool
+    marks the windows whose velocity reset uses the true contacts."""
+    reset_contact = None
+    if teacher is not None and bool(teacher.any()):
+        nan = torch.full_like(b["contact"], float("nan"))
+        reset_contact = torch.where(teacher[:, None, None], b["contact"], nan)
     return model(b["x"], b["mask"], b["init_kp"], b["init_pose"], b["init_root"], b["cam_angvel"],
-                 b["bbox"], b["focal"], b["res"])
+                 b["bbox"], b["focal"], b["res"], reset_contact=reset_contact)
 
 
 # --------------------------------------------------------------------------------- training
@@ -180,7 +188,10 @@ def train(seed: int, config: TrainConfig, out_dir: str | Path, data_dir: str | P
     last = config.steps if stop_after is None else min(stop_after, config.steps)
     for step in range(1, last + 1):
         b = to_torch(sampler.batch(rng, config.batch), dev)
-        out = forward_batch(model, b)
+        teacher = None
+        if config.contact_teacher > 0:
+            teacher = torch.from_numpy(rng.uniform(size=config.batch) < config.contact_teacher).to(dev)
+        out = forward_batch(model, b, teacher)
         terms = losses(model, out, b)
         total = sum(weights[k] * v for k, v in terms.items())
         if not torch.isfinite(total):
