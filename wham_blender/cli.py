@@ -1,4 +1,4 @@
-"""Command line: ``python -m wham_blender {track,camera,solve,capture,bake,check} ...``.
+"""Command line: ``python -m wham_blender {track,camera,solve,capture,bake,train,check} ...``.
 
 The stage commands come from ``pipeline.STAGES`` and their options from the one flag table in
 ``settings.py`` (the add-on builds an engine subprocess's argv from the same table). Every
@@ -94,6 +94,19 @@ def cmd_bake(args) -> str:
             f"{capture.frame_range[1]} → {outputs}")
 
 
+def cmd_train(args) -> str:
+    """Train or fine-tune the open WHAM on a BVH folder (imports the training package lazily: the
+    capture path never loads it)."""
+    from .training.library import train_library
+
+    meta = train_library(args.bvh, args.output, init=args.init or None, config=args.config or None,
+                         steps=args.steps, batch=args.batch, seed=args.seed, device=args.device,
+                         threads=args.threads, resume=args.resume, held_out=args.held_out,
+                         name_map=args.name_map or None, progress=_sink(args))
+    return (f"trained {meta['steps_done']} steps on {len(meta['train_clips'])} clip(s) → {args.output} "
+            f"(use it with --model {args.output})")
+
+
 def _progress_flag(p: argparse.ArgumentParser) -> None:
     p.add_argument("--progress", choices=("none", "json"), default="none", help="progress output on stderr")
 
@@ -136,6 +149,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clip", default="", help="clip for the camera background (default: the one in the results)")
     _progress_flag(p)
     p.set_defaults(func=cmd_bake)
+
+    p = sub.add_parser("train", help="train or fine-tune the open WHAM on a folder of BVH files, write MODEL.pt")
+    p.add_argument("--bvh", required=True, help="folder searched recursively for .bvh files")
+    p.add_argument("-o", "--output", required=True, help="weights to write (MODEL.pt; MODEL.json and the resume "
+                                                          "checkpoint MODEL.ckpt go next to it)")
+    p.add_argument("--init", default="", help="weights to fine-tune from (e.g. wham_blender/models/open_wham.pt)")
+    p.add_argument("--config", default="", help="training config JSON (default: wham_blender/models/open_wham_train.json)")
+    p.add_argument("--steps", type=int, default=None, help="training steps (default: the config's)")
+    p.add_argument("--batch", type=int, default=None, help="windows per step (default: the config's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--held-out", type=float, default=0.1, help="fraction of clips kept for the accuracy table")
+    p.add_argument("--name-map", default="", help="JSON {joint name in the files: CMU/iClone name}")
+    p.add_argument("--resume", action="store_true", help="continue from MODEL.ckpt")
+    p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    _progress_flag(p)
+    p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("check", help="list what the engine finds and what is missing")
     for flag, field in (("--smpl", "smpl_dir"), ("--checkpoint", "checkpoint"), ("--device", "device")):

@@ -21,7 +21,7 @@ Clips in :data:`HELD_OUT` are for evaluation only (see :func:`is_held_out`).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -220,8 +220,12 @@ def _leg_length(joints: np.ndarray) -> float:
 
 
 def load_cmu_motion(bvh_path: str | Path, fps: float = WHAM_FPS,
-                    height: float = skeleton.DEFAULT_HEIGHT) -> SkeletonMotion:
+                    height: float = skeleton.DEFAULT_HEIGHT, name_map: dict | None = None) -> SkeletonMotion:
     """Retarget one CMU BVH clip onto the default skeleton of ``height`` metres.
+
+    ``name_map`` renames the file's joints before the fit ({joint name in the file: CMU/iClone
+    name of :data:`CMU_JOINT_MAP` / :data:`CMU_HINT_JOINTS`}), so a library whose skeleton has the
+    same joints under other names retargets the same way.
 
     Raises:
         MissingAssetError: the file does not exist.
@@ -233,6 +237,8 @@ def load_cmu_motion(bvh_path: str | Path, fps: float = WHAM_FPS,
     if not 0.5 < height < 2.5:
         raise InputError(f"height must be a human stature in metres (0.5–2.5), got {height}")
     clip = read_bvh(bvh_path)
+    if name_map:
+        clip = replace(clip, names=tuple(name_map.get(n, n) for n in clip.names))
     if clip.n_frames < 2:
         raise InputError(f"{bvh_path}: needs at least 2 frames, has {clip.n_frames}")
     cmu_joints, hint_points = cmu_positions(clip)

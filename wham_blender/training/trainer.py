@@ -156,37 +156,95 @@ def pick_device(name: str) -> torch.device:
 def train(seed: int, config: TrainConfig, out_dir: str | Path, data_dir: str | Path = DEFAULT_DATA,
           device: str = "auto", threads: int = 1, log=print, evaluate: bool = True, clips=None,
           stop_after: int | None = None) -> dict:
-    """Run one training; returns the metadata written next to the weights.
+    """Run one training on the CMU corpus; returns the metadata written next to the weights
+    (``<out_dir>/open_wham.pt`` and ``.json``).
 
     ``clips`` restricts the training clips to these stems (for tests); ``stop_after`` ends the
     run after that many steps of the ``config.steps`` schedule (the learning-rate decay still
     follows ``config.steps``), which is how a checkpoint of a longer schedule is reproduced.
     """
+    motions = load_corpus(data_dir, names=clips)
+    names = [m.name for m in motions]
+    meta = fit(motions, config, Path(out_dir) / "open_wham.pt", seed=seed, device=device, threads=threads,
+               log=log, stop_after=stop_after, data_hash_value=data_hash(data_dir, names))
+    if evaluate:
+        meta["metrics_held_out"] = held_out_metrics(Path(out_dir) / "open_wham.pt", data_dir=data_dir)
+        (Path(out_dir) / "open_wham.json").write_text(json.dumps(meta, indent=1))
+        log(json.dumps(meta["metrics_held_out"]))
+    return meta
+
+
+def checkpoint_path(weights_path: str | Path) -> Path:
+    """The resume checkpoint kept next to the weights: MODEL.pt → MODEL.ckpt."""
+    return Path(weights_path).with_suffix(".ckpt")
+
+
+def fit(motions: list, config: TrainConfig, weights_path: str | Path, seed: int = 0, device: str = "auto",
+        threads: int = 1, log=print, stop_after: int | None = None, data_hash_value: str = "",
+        init: str | Path | None = None, resume: bool = False, progress=None, held_out_names=()) -> dict:
+    """Train (or fine-tune from ``init`` weights) on retargeted motions; write ``weights_path``,
+    its ``.json`` and a resume checkpoint (``checkpoint_path``) every ``config.save_every`` steps.
+
+    ``resume`` continues from the checkpoint (same config and data, else InputError) with the
+    optimiser, schedule and random states it saved, so a resumed run ends with the same weights
+    as an uninterrupted one. ``progress``: an engine progress sink (stage "train").
+    """
     started = time.time()
     torch.manual_seed(seed)
     torch.set_num_threads(threads)
     dev = pick_device(device)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    motions = load_corpus(data_dir, names=clips)
+    weights_path = Path(weights_path)
+    weights_path.parent.mkdir(parents=True, exist_ok=True)
     names = [m.name for m in motions]
-    dhash = data_hash(data_dir, names)
     settings = SyntheticSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in config.synthetic.items()})
     sampler = WindowSampler([MotionArrays.from_motion(m) for m in motions], settings)
-    net_cfg = OpenWhamConfig.from_dict(config.model)
-    model = OpenWham(net_cfg).to(dev)
+    init_meta = {}
+    if init is not None:
+        from ..solvers.open_solver import load_open_model
+
+        init_model, init_meta, init_sha = load_open_model(init)
+        net_cfg = OpenWhamConfig.from_dict(init_meta.get("network", {}))  # the init's architecture
+        model = OpenWham(net_cfg)
+        model.load_state_dict(init_model.state_dict())
+        model.to(dev)
+        init_meta = {"path": str(init), "sha256": init_sha}
+    else:
+        net_cfg = OpenWhamConfig.from_dict(config.model)
+        model = OpenWham(net_cfg).to(dev)
     weights = {**LOSS_WEIGHTS, **config.loss_weights}
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     gamma = (config.lr_final / config.lr) ** (1.0 / max(config.steps, 1))
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma)
     rng = np.random.default_rng(seed)
+    history: list = []
+    first = 1
+    ckpt = checkpoint_path(weights_path)
+    if resume:
+        if not ckpt.is_file():
+            raise MissingAssetError(f"nothing to resume: no checkpoint {ckpt} (it is written every "
+                                    f"{config.save_every} steps of a run)")
+        try:
+            state = torch.load(ckpt, map_location=dev, weights_only=False)
+        except Exception as exc:  # a truncated or foreign file
+            raise InputError(f"cannot read the checkpoint {ckpt}: {exc}") from exc
+        if state.get("train") != asdict(config) or state.get("data_hash") != data_hash_value or state.get("seed") != seed:
+            raise InputError(f"checkpoint {ckpt} was made with another config, seed or data; "
+                             f"start again without --resume")
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        rng.bit_generator.state = state["numpy_rng"]
+        torch.set_rng_state(state["torch_rng"])
+        history, first = state["history"], state["step"] + 1
+        init_meta = state.get("init", init_meta)
+        log(f"resuming at step {first} from {ckpt}")
     log(f"open WHAM: {parameter_count(model)} parameters, {len(motions)} clips ({sum(m.n_frames for m in motions)} "
-        f"frames at {TRAIN_FPS:g} fps), data {dhash[:12]}, device {dev}, {config.steps} steps × {config.batch}")
-    history = []
-    meta = {}
+        f"frames at {motions[0].fps:g} fps), data {data_hash_value[:12]}, device {dev}, {config.steps} steps × "
+        f"{config.batch}" + (f", from {init_meta['path']}" if init_meta.get("path") else ""))
+    meta: dict = {}
     model.train()
     last = config.steps if stop_after is None else min(stop_after, config.steps)
-    for step in range(1, last + 1):
+    for step in range(first, last + 1):
         b = to_torch(sampler.batch(rng, config.batch), dev)
         teacher = None
         if config.contact_teacher > 0:
@@ -209,12 +267,18 @@ def train(seed: int, config: TrainConfig, out_dir: str | Path, data_dir: str | P
                    "minutes": round((time.time() - started) / 60, 2)}
             history.append(row)
             log(json.dumps(row))
+        if progress is not None:
+            progress.update("train", step, last, f"step {step}/{last}, loss {float(total.detach()):.3f}")
         if step % config.save_every == 0 or step == last:
-            meta = _save(model, out_dir, seed, config, net_cfg, dhash, names, history, started, step, dev)
-    if evaluate:
-        meta["metrics_held_out"] = held_out_metrics(out_dir / "open_wham.pt", data_dir=data_dir)
-        (out_dir / "open_wham.json").write_text(json.dumps(meta, indent=1))
-        log(json.dumps(meta["metrics_held_out"]))
+            meta = _save(model, weights_path, seed, config, net_cfg, data_hash_value, names, history, started, step,
+                         dev, init_meta, held_out_names)
+            torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                        "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                        "history": history, "step": step, "train": asdict(config), "seed": seed,
+                        "data_hash": data_hash_value, "init": init_meta}, ckpt.with_suffix(".ckpt.tmp"))
+            ckpt.with_suffix(".ckpt.tmp").replace(ckpt)
+    if not meta:  # resumed at the end: nothing left to run
+        meta = json.loads(weights_path.with_suffix(".json").read_text())
     return meta
 
 
@@ -257,18 +321,21 @@ def held_out_metrics(weights, data_dir: str | Path = DEFAULT_DATA, seed: int = B
             "estimated_angvel": {k: round(v, 2) for k, v in evaluate_open(weights, seqs, "est").items()}}
 
 
-def _save(model, out_dir, seed, config, net_cfg, dhash, names, history, started, step, dev) -> dict:
+def _save(model, weights_path, seed, config, net_cfg, dhash, names, history, started, step, dev,
+          init_meta=None, held_out_names=()) -> dict:
+    weights_path = Path(weights_path)
     state = {k: v.detach().float().cpu() for k, v in model.state_dict().items()}
-    tmp = out_dir / "open_wham.pt.tmp"
+    tmp = weights_path.with_suffix(".pt.tmp")
     torch.save(state, tmp)
-    tmp.replace(out_dir / "open_wham.pt")
+    tmp.replace(weights_path)
     meta = {"format": "wham_capture.open_wham", "version": 1, "network": net_cfg.to_dict(),
             "train": asdict(config), "seed": seed, "data_hash": dhash, "train_clips": sorted(names),
-            "held_out_clips": list(cmu_retarget.HELD_OUT), "steps_done": step, "device": str(dev),
-            "torch": torch.__version__, "minutes": round((time.time() - started) / 60, 2),
-            "history": history,
-            "command": "python -m wham_blender.train_open " + " ".join(sys.argv[1:])}
-    (out_dir / "open_wham.json").write_text(json.dumps(meta, indent=1))
+            "held_out_clips": list(held_out_names) or list(cmu_retarget.HELD_OUT), "steps_done": step,
+            "device": str(dev), "torch": torch.__version__, "minutes": round((time.time() - started) / 60, 2),
+            "history": history, "init": init_meta or {},
+            "command": "python -m " + ("wham_blender " if sys.argv[1:2] == ["train"] else
+                                       "wham_blender.training.trainer ") + " ".join(sys.argv[1:])}
+    weights_path.with_suffix(".json").write_text(json.dumps(meta, indent=1))
     return meta
 
 
