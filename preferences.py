@@ -63,6 +63,14 @@ class WHAM_AddonPreferences(AddonPreferences):
                                 description="Python with the engine's packages, e.g. <extension>/.venv/bin/python")
     cache_dir: StringProperty(name="Cache Folder", subtype='DIR_PATH',
                               description="Where stage results are kept (empty = the extension's user folder)")
+    open_model: StringProperty(name="Trained Open Model", subtype='FILE_PATH', update=_engine_inputs_changed,
+                               description="Open WHAM weights trained on your library (MODEL.pt, its .json next to "
+                               "it); empty = the shipped ones")
+    train_bvh_dir: StringProperty(name="BVH Library", subtype='DIR_PATH',
+                                  description="Folder of BVH files (CMU/iClone joint names) to train the open model on")
+    train_output: StringProperty(name="Trained Model File", subtype='FILE_PATH',
+                                 description="Where training writes MODEL.pt (empty = open_wham_trained.pt in the "
+                                 "library folder)")
 
     def draw(self, context):
         layout = self.layout
@@ -78,6 +86,11 @@ class WHAM_AddonPreferences(AddonPreferences):
         sub.active = self.engine_mode != 'INTERNAL'
         sub.prop(self, "python_path")
         col.prop(self, "cache_dir")
+        col = layout.column(heading="Training")
+        col.prop(self, "open_model")
+        col.prop(self, "train_bvh_dir")
+        col.prop(self, "train_output")
+        col.operator("wham.train_library", icon='ARMATURE_DATA')
         layout.operator("wham.check_setup", icon='CHECKMARK')
         draw_setup_checks(layout, context.scene.wham_capture if context.scene else None)
 

@@ -382,6 +382,23 @@ def engine_argv(python: str, stage: str, clip: str, inputs: dict, output: str, s
     return argv + to_argv(settings, stages) + ["--progress", "json"]
 
 
+def train_argv(python: str, bvh_dir: str, output: str, init: str = "", device: str = "auto") -> list[str]:
+    """``python -m wham_blender train`` for the preferences' "Train on my BVH library" button;
+    resumes when the output's checkpoint (MODEL.ckpt) is already there."""
+    argv = [python, "-m", "wham_blender", "train", "--bvh", bvh_dir, "-o", output, "--device", device]
+    if init:
+        argv += ["--init", init]
+    if Path(output).with_suffix(".ckpt").is_file():
+        argv.append("--resume")
+    return argv + ["--progress", "json"]
+
+
+def train_job(python: str, bvh_dir: str, output: str, init: str = "", device: str = "auto") -> Job:
+    """Train the open WHAM on a BVH folder in a subprocess; the result is the weights' path. A failed
+    or cancelled run keeps its files (the checkpoint resumes it next time)."""
+    return SubprocessJob("Train", train_argv(python, bvh_dir, output, init, device), lambda: output)
+
+
 # --- the engine steps as jobs ---------------------------------------------------------------
 
 def _engine(module: str):

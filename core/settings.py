@@ -30,6 +30,7 @@ class EngineOptions:
     device: str = "cpu"
     smpl_dir: str = ""
     checkpoint: str = ""
+    open_model: str = ""          # trained open WHAM weights (MODEL.pt of `train`); "" = the shipped ones
     detector_dir: str = ""
     cache_dir: str = ""
 
@@ -65,6 +66,7 @@ def engine_options(prefs) -> EngineOptions:
     return EngineOptions(engine_mode=prefs.engine_mode, python_path=_abspath(prefs.python_path),
                          device=prefs.device or "cpu", smpl_dir=_abspath(prefs.smpl_dir),
                          checkpoint=_abspath(prefs.checkpoint), detector_dir=_abspath(prefs.detector_dir),
+                         open_model=_abspath(getattr(prefs, "open_model", "")),
                          cache_dir=_abspath(prefs.cache_dir) or default_cache_dir())
 
 
@@ -89,7 +91,7 @@ def settings_from_props(props, prefs) -> StepSettings:
         gyro_offset=None if props.gyro_auto_offset else float(props.gyro_offset),
         gyro_orientation=props.gyro_orientation.strip(), person=person,
         smpl_dir=engine.smpl_dir, checkpoint=engine.checkpoint if props.model == 'CHECKPOINT' else "",
-        device=engine.device, flip_test=bool(props.flip_test) if props.model == 'CHECKPOINT' else None,
+        open_model=engine.open_model if props.model == 'DEFAULT' else "", device=engine.device, flip_test=bool(props.flip_test) if props.model == 'CHECKPOINT' else None,
         focal_mm=props.focal_mm or None, sensor_mm=props.sensor_mm if props.focal_mm else None,
         frame_start=int(props.frame_start), frame_stop=int(props.frame_stop) or None,
         stride=int(props.stride), cache_dir=engine.cache_dir, hmr2_checkpoint=official.get("hmr2", ""),
@@ -158,7 +160,7 @@ def step_keys(props, prefs, clip_path: str | None = None) -> dict[str, str]:
         "track": (props.frame_start, props.frame_stop, props.stride),
         "camera": (props.camera_mode, props.gyro_path, props.gyro_auto_offset, round(props.gyro_offset, 4),
                    props.gyro_orientation, round(props.focal_mm, 3), round(props.sensor_mm, 3)),
-        "solve": (props.model, engine.checkpoint if props.model == 'CHECKPOINT' else "", engine.smpl_dir,
+        "solve": (props.model, engine.checkpoint if props.model == 'CHECKPOINT' else engine.open_model, engine.smpl_dir,
                   props.flip_test, engine.device, props.person_mode,
                   tuple(t.track_id for t in props.tracks if t.use) if props.person_mode == 'SELECTED' else ()),
         "bake": (props.root_mode, props.with_mesh, props.with_contacts, props.with_camera,

@@ -1,7 +1,7 @@
 """Thin operators under ``wham.``: validate, call core/engine, report in one line.
 
 One module per concern: clip, track, camera (and gyro), solve, bake, export, capture (all
-steps), preview, cancel, setup_check; ``base`` holds the modal-timer/background job runner they
+steps), preview, cancel, setup_check, train; ``base`` holds the modal-timer/background job runner they
 share.
 """
 import bpy
@@ -16,11 +16,12 @@ from .preview import WHAM_OT_render_preview
 from .setup_check import WHAM_OT_check_setup
 from .solve import WHAM_OT_solve
 from .track import WHAM_OT_select_tracks, WHAM_OT_track
+from .train import WHAM_OT_train_library
 
 CLASSES = (
     WHAM_OT_import_clip, WHAM_OT_track, WHAM_OT_select_tracks, WHAM_OT_estimate_camera,
     WHAM_OT_import_gyro, WHAM_OT_solve, WHAM_OT_bake, WHAM_OT_export_fbx, WHAM_OT_export_glb,
-    WHAM_OT_capture, WHAM_OT_render_preview, WHAM_OT_cancel, WHAM_OT_check_setup,
+    WHAM_OT_capture, WHAM_OT_render_preview, WHAM_OT_cancel, WHAM_OT_check_setup, WHAM_OT_train_library,
 )
 
 

@@ -10,7 +10,7 @@ import test_ui_support as support
 bpy = pytest.importorskip("bpy")
 
 OPERATORS = ("import_clip", "track", "select_tracks", "estimate_camera", "import_gyro", "solve", "bake",
-             "export_fbx", "export_glb", "capture", "render_preview", "cancel", "check_setup")
+             "export_fbx", "export_glb", "capture", "render_preview", "cancel", "check_setup", "train_library")
 
 
 def _ours() -> list[str]:

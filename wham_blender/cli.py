@@ -97,8 +97,11 @@ def cmd_bake(args) -> str:
 def cmd_train(args) -> str:
     """Train or fine-tune the open WHAM on a BVH folder (imports the training package lazily: the
     capture path never loads it)."""
-    from .training.library import train_library
-
+    try:
+        from .training.library import train_library
+    except ImportError as exc:  # the extension zip leaves the training package out
+        raise WhamError(f"training is not part of this installation ({exc.name} is missing): run the command "
+                        f"from a clone of the repository") from None
     meta = train_library(args.bvh, args.output, init=args.init or None, config=args.config or None,
                          steps=args.steps, batch=args.batch, seed=args.seed, device=args.device,
                          threads=args.threads, resume=args.resume, held_out=args.held_out,
