@@ -2,8 +2,8 @@
 
 The folder is searched recursively for ``.bvh`` files; each is retargeted onto the default
 skeleton by ``retarget.load_cmu_motion`` (the CMU/iClone joint names, or any names a JSON name
-map turns into them). A held-out split never trains: the stems of ``retarget.HELD_OUT`` when the
-library has them (the CMU corpus), otherwise every ``1 / held_out`` th clip in name order
+map turns into them). A held-out split never trains: the clips of ``retarget.HELD_OUT_SUBJECTS`` when
+the library has them (the CMU corpus: subject 007), otherwise every ``1 / held_out`` th clip in name order
 (at least one clip when there are two or more). At the end the accuracy table of the
 held-out clips is printed (synthetic renders as ``bench/accuracy.py`` builds them): the trained
 model and, for comparison, the model it started from.
@@ -18,7 +18,7 @@ from ..errors import InputError, MissingAssetError
 from . import retarget
 from .trainer import TRAIN_FPS, TrainConfig, checkpoint_path, evaluate_open, fit
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "models" / "open_wham_train.json"
+DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "models" / "open_wham_library.json"
 SHIPPED_WEIGHTS = Path(__file__).resolve().parents[1] / "models" / "open_wham.pt"
 
 
@@ -41,9 +41,9 @@ def split_library(paths: list[Path], held_out: float = 0.1) -> tuple[list[Path],
     """(training, held-out) paths: retarget.HELD_OUT's stems where present, else every k-th clip."""
     if not 0.0 <= held_out < 1.0:
         raise InputError(f"--held-out must be a fraction in [0, 1), got {held_out}")
-    known = [p for p in paths if retarget.is_held_out(p)]
-    if known:
-        return [p for p in paths if not retarget.is_held_out(p)], known
+    known = [p for p in paths if retarget.is_held_out_subject(p)]
+    if known and len(known) < len(paths):   # the CMU corpus: subject 007 stays held out
+        return [p for p in paths if not retarget.is_held_out_subject(p)], known
     if held_out == 0.0 or len(paths) < 2:
         return list(paths), []
     k = max(2, int(round(1.0 / held_out)))

@@ -45,15 +45,31 @@ HELD_OUT: tuple[str, ...] = tuple(f"007_{i:02d}" for i in range(1, 13)) + (
 )
 
 
+# Issue 19's split: every clip trains except subject 007 (the 12 walks the benchmarks render).
+HELD_OUT_SUBJECTS: tuple[str, ...] = ("007",)
+
+
+def is_held_out_subject(path_or_stem: str | Path) -> bool:
+    """True for clips of :data:`HELD_OUT_SUBJECTS` (stem ``<subject>_<clip>``)."""
+    return Path(path_or_stem).stem.split("_")[0] in HELD_OUT_SUBJECTS
+
+
 def is_held_out(path_or_stem: str | Path) -> bool:
     """True when a clip (path or stem such as ``"007_03"``) is reserved for evaluation."""
     return Path(path_or_stem).stem in HELD_OUT
 
 
-def split_clips(paths) -> tuple[list[Path], list[Path]]:
-    """Split clip paths into (training, held-out) lists, each sorted."""
+def split_clips(paths, rule: str = "clips") -> tuple[list[Path], list[Path]]:
+    """Split clip paths into (training, held-out) lists, each sorted.
+
+    ``rule``: "clips" holds out :data:`HELD_OUT` (16 clips, the shipped run's split), "subject"
+    only :data:`HELD_OUT_SUBJECTS` (12 clips; 49 of the 61 CMU clips train).
+    """
+    if rule not in ("clips", "subject"):
+        raise InputError(f"held-out rule must be 'clips' or 'subject', got '{rule}'")
+    test = is_held_out if rule == "clips" else is_held_out_subject
     paths = sorted(Path(p) for p in paths)
-    return [p for p in paths if not is_held_out(p)], [p for p in paths if is_held_out(p)]
+    return [p for p in paths if not test(p)], [p for p in paths if test(p)]
 
 
 # ------------------------------------------------------------------------------------------

@@ -87,6 +87,16 @@ class SyntheticSettings:
     # windows whose mean horizontal pelvis speed is below 0.1 m/s are kept with this probability
     # (redrawn otherwise): 19 % of the 45 clips' windows are still (docs/training.md, Diagnosis)
     still_keep: float = 1.0
+    # --- augmentations of issue 19 (defaults off so the shipped run reproduces; the library
+    # config wham_blender/models/open_wham_library.json turns them on) ---
+    mirror_prob: float = 0.0         # window mirrored left ↔ right (x → −x, sides swapped)
+    height_min: float = 1.70         # stature drawn uniformly in [height_min, height_max] metres
+    height_max: float = 1.70
+    bone_std: float = 0.0            # per-bone length factor N(1, bone_std), the same on both sides
+    focal_min: float = 1.0           # focal = √(W²+H²) × log-uniform [focal_min, focal_max]
+    focal_max: float = 1.0
+    dropout_prob: float = 0.0        # per window: detector misses (every keypoint masked) ...
+    dropout_max: int = 15            # ... in 1–3 runs of 1..dropout_max frames
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
@@ -180,7 +190,8 @@ def _noisy_interpolation(rng, start: np.ndarray, end: np.ndarray, n: int, noise:
 
 # ------------------------------------------------------------------------------ camera
 def virtual_camera(rng: np.random.Generator, pelvis_up: np.ndarray, width: int, height: int,
-                   settings: SyntheticSettings = SyntheticSettings()) -> tuple[np.ndarray, np.ndarray]:
+                   settings: SyntheticSettings = SyntheticSettings(),
+                   focal: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """A virtual camera following the official augmentor's distributions.
 
     Args:
@@ -189,7 +200,7 @@ def virtual_camera(rng: np.random.Generator, pelvis_up: np.ndarray, width: int, 
         R (T, 3, 3) y-up-world-to-camera rotations, t (T, 3): x_cam = R x + t.
     """
     T = len(pelvis_up)
-    focal = float(np.hypot(width, height))
+    focal = float(np.hypot(width, height)) if focal is None else float(focal)
     yaw = rng.uniform(0, 2 * np.pi)
     pitch = rng.normal(scale=settings.pitch_std)
     roll = rng.normal(scale=settings.roll_std)
@@ -281,12 +292,14 @@ def normalise_keypoints(kp: np.ndarray, bbox: np.ndarray, width: int, height: in
 # ------------------------------------------------------------------------------ sequence
 def synthesize(motion: dict, rng: np.random.Generator, settings: SyntheticSettings = SyntheticSettings(),
                image_size: tuple[int, int] | None = None, rest_joints: np.ndarray | None = None,
-               yaw: float | None = None) -> dict:
+               yaw: float | None = None, augment: bool = False) -> dict:
     """One synthetic sequence from resampled motion arrays (T = init frame + network frames).
 
     Args:
         motion: dict from :func:`resample` (y-up world, 30 fps).
         rng: the random generator (its state decides everything).
+        augment: also draw the focal spread and detector dropouts of ``settings`` (training
+            windows; the benchmark's sequences keep f = √(W²+H²) and no dropouts).
     Returns:
         dict of numpy arrays; per-frame entries cover the T−1 network frames, ``init_*`` the first.
     """
@@ -295,6 +308,8 @@ def synthesize(motion: dict, rng: np.random.Generator, settings: SyntheticSettin
         raise InputError("a synthetic sequence needs at least 2 frames")
     W, H = image_size if image_size is not None else IMAGE_SIZES[rng.integers(len(IMAGE_SIZES))]
     f = float(np.hypot(W, H))
+    if augment and settings.focal_max > settings.focal_min:
+        f *= float(np.exp(rng.uniform(np.log(settings.focal_min), np.log(settings.focal_max))))
     K = np.array([[f, 0, W / 2.0], [0, f, H / 2.0], [0, 0, 1.0]])
 
     theta = rng.uniform(0, 2 * np.pi) if yaw is None else yaw
@@ -304,7 +319,7 @@ def synthesize(motion: dict, rng: np.random.Generator, settings: SyntheticSettin
     turn = lambda p: p @ Ry.T  # noqa: E731
     pelvis, coco, sites, joints = (turn(motion[k]) for k in ("root_pos", "coco", "sites", "joints"))
 
-    R, tvec = virtual_camera(rng, pelvis, W, H, settings)
+    R, tvec = virtual_camera(rng, pelvis, W, H, settings, focal=f)
     to_cam = lambda p: np.einsum("tij,t...j->t...i", R, p) + tvec.reshape(T, *([1] * (p.ndim - 2)), 3)  # noqa: E731
     coco_cam, pel_cam, joints_cam = to_cam(coco), to_cam(pelvis), to_cam(joints)
 
@@ -313,6 +328,8 @@ def synthesize(motion: dict, rng: np.random.Generator, settings: SyntheticSettin
     mask = keypoint_mask(rng, T, settings.mask_prob)
     outside = (uv[..., 0] < 0) | (uv[..., 0] >= W) | (uv[..., 1] < 0) | (uv[..., 1] >= H) | (noisy[..., 2] < 0.1)
     mask |= outside
+    if augment:
+        mask |= detector_dropouts(rng, T, settings)[:, None]
     score = np.where(mask, rng.uniform(0.0, 0.25, size=mask.shape), rng.uniform(0.5, 1.0, size=mask.shape))
     kp2d = np.concatenate((uv, score[..., None]), -1)
     bbox = bbox_from_keypoints(kp2d).astype(np.float64)
@@ -362,6 +379,79 @@ def _init_frame(rng, pose0: np.ndarray, kp0: np.ndarray, settings: SyntheticSett
     return pose0 @ noise, kp0 + rng.normal(scale=settings.init_kp_std, size=kp0.shape), False
 
 
+# ------------------------------------------------------------------------------ augmentation
+# SMPL joint ↔ its mirror partner; COCO-17 and heel/toe sites the same.
+SMPL_MIRROR = (0, 2, 1, 3, 5, 4, 6, 8, 7, 9, 11, 10, 12, 14, 13, 15, 17, 16, 19, 18, 21, 20, 23, 22)
+COCO_MIRROR = (0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9, 12, 11, 14, 13, 16, 15)
+SITE_MIRROR = (2, 3, 0, 1)
+MIRROR_X = np.diag([-1.0, 1.0, 1.0])
+
+
+def mirror_motion(motion: dict) -> dict:
+    """The left ↔ right mirror image of a resampled motion (y-up world, +x = the body's left).
+
+    Positions: x → −x with the sides swapped; local rotations R → M R_partner M (M = diag(−1, 1, 1)),
+    which is the exact mirror for a left-right symmetric skeleton (the default one is).
+    """
+    rot = MIRROR_X @ motion["local_rot"][:, list(SMPL_MIRROR)] @ MIRROR_X
+    flip = lambda p: p * np.array([-1.0, 1.0, 1.0])  # noqa: E731
+    out = dict(motion)
+    out.update(local_rot=rot, root_pos=flip(motion["root_pos"]), coco=flip(motion["coco"][:, list(COCO_MIRROR)]),
+               sites=flip(motion["sites"][:, list(SITE_MIRROR)]), joints=flip(motion["joints"][:, list(SMPL_MIRROR)]))
+    return out
+
+
+def varied_rest_joints(rng, settings: SyntheticSettings) -> tuple[np.ndarray, float]:
+    """A body of another stature and proportions: (rest joints (24, 3), height)."""
+    h = float(rng.uniform(settings.height_min, settings.height_max))
+    rest = skeleton.default_rest_joints(h)
+    if settings.bone_std <= 0:
+        return rest, h
+    factor = np.ones(skeleton.NUM_JOINTS)
+    for j in range(1, skeleton.NUM_JOINTS):
+        if SMPL_MIRROR[j] >= j:  # one draw per left/right pair (and per centre bone)
+            factor[j] = factor[SMPL_MIRROR[j]] = np.clip(1.0 + rng.normal(scale=settings.bone_std), 0.7, 1.3)
+    offsets = skeleton.bone_offsets(rest) * factor[:, None]
+    out = np.zeros_like(rest)
+    for j in range(1, skeleton.NUM_JOINTS):
+        out[j] = out[skeleton.PARENTS[j]] + offsets[j]
+    return out, h
+
+
+def _leg(rest: np.ndarray) -> float:
+    return float(sum(np.linalg.norm(rest[a] - rest[b]) for a, b in ((1, 4), (4, 7))))
+
+
+def rebuild_body(motion: dict, rest: np.ndarray, height: float, source_rest: np.ndarray) -> dict:
+    """The motion's joint rotations on another body: the pelvis path scaled by the leg-length ratio
+    (strides match the new legs), joints, heel/toe sites and COCO points from FK."""
+    from ..body.kinematics import coco_from_joints, sites_from_joints
+
+    scale = _leg(rest) / _leg(source_rest)
+    root = motion["root_pos"] * scale
+    glob, joints = skeleton.forward_kinematics(motion["local_rot"], rest, root)
+    sites = sites_from_joints(joints, glob, skeleton.default_rest_joints(height), height)
+    floor = float(np.percentile(motion["sites"][..., 1].min(axis=1), 2.0)) * scale
+    new_floor = float(np.percentile(sites[..., 1].min(axis=1), 2.0))
+    shift = np.array([0.0, new_floor - floor, 0.0])  # keep the floor where the source had it
+    joints, sites, root = joints - shift, sites - shift, root - shift
+    out = dict(motion)
+    out.update(root_pos=root, joints=joints, sites=sites, coco=coco_from_joints(joints, glob, height))
+    return out
+
+
+def detector_dropouts(rng, T: int, settings: SyntheticSettings) -> np.ndarray:
+    """(T,) bool: frames where the detector lost the person (every keypoint masked)."""
+    out = np.zeros(T, bool)
+    if settings.dropout_prob <= 0 or rng.uniform() >= settings.dropout_prob:
+        return out
+    for _ in range(int(rng.integers(1, 4))):
+        n = int(rng.integers(1, settings.dropout_max + 1))
+        start = int(rng.integers(1, max(T - n, 2)))  # never the initialisation frame
+        out[start:start + n] = True
+    return out
+
+
 # ---------------------------------------------------------------------------- training windows
 STILL_SPEED = 0.1  # m/s: a window whose pelvis moves slower than this on average is "still"
 
@@ -390,7 +480,13 @@ class WindowSampler:
             m, motion = self._draw(rng)
             if s.still_keep >= 1.0 or _window_speed(motion) >= STILL_SPEED or rng.uniform() < s.still_keep:
                 break
-        return synthesize(motion, rng, s, rest_joints=m.rest_joints)
+        rest = m.rest_joints
+        if s.mirror_prob > 0 and rng.uniform() < s.mirror_prob:
+            motion = mirror_motion(motion)
+        if s.height_max > s.height_min or s.bone_std > 0:
+            rest, height = varied_rest_joints(rng, s)
+            motion = rebuild_body(motion, rest, height, m.rest_joints)
+        return synthesize(motion, rng, s, rest_joints=rest, augment=True)
 
     def _draw(self, rng: np.random.Generator):
         s = self.settings

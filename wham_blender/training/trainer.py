@@ -51,6 +51,9 @@ class TrainConfig:
     # probability per window that the velocity reset and the refiner use the true contacts
     # instead of the predicted ones (teacher forcing of the reset; docs/training.md, Diagnosis)
     contact_teacher: float = 0.0
+    # held-out split of the CMU corpus: "clips" (retarget.HELD_OUT, 45 training clips) or
+    # "subject" (only subject 007 held out, 49 training clips)
+    held_out: str = "clips"
     model: dict = field(default_factory=dict)
     synthetic: dict = field(default_factory=dict)
     loss_weights: dict = field(default_factory=dict)
@@ -77,7 +80,8 @@ LOSS_WEIGHTS = {"kp3d": 10.0, "pose": 2.0, "joints": 10.0, "cam": 1.0, "contact"
 
 
 # ------------------------------------------------------------------------------------ data
-def load_corpus(data_dir: str | Path, held_out: bool = False, fps: float = TRAIN_FPS, names=None) -> list:
+def load_corpus(data_dir: str | Path, held_out: bool = False, fps: float = TRAIN_FPS, names=None,
+                rule: str = "clips") -> list:
     """Retargeted CMU clips of the training split (or the held-out split) as SkeletonMotion;
     ``names`` keeps only those clip stems (for quick tests)."""
     data_dir = Path(data_dir)
@@ -85,7 +89,7 @@ def load_corpus(data_dir: str | Path, held_out: bool = False, fps: float = TRAIN
     if not paths:
         raise MissingAssetError(f"no CMU BVH clips under {data_dir} (expected <subject>/<clip>.bvh, "
                                 f"see ../shared/data/cmu/README.md)")
-    train, test = cmu_retarget.split_clips(paths)
+    train, test = cmu_retarget.split_clips(paths, rule)
     chosen = [p for p in (test if held_out else train) if names is None or p.stem in set(names)]
     return [cmu_retarget.load_cmu_motion(p, fps=fps) for p in chosen]
 
@@ -163,12 +167,13 @@ def train(seed: int, config: TrainConfig, out_dir: str | Path, data_dir: str | P
     run after that many steps of the ``config.steps`` schedule (the learning-rate decay still
     follows ``config.steps``), which is how a checkpoint of a longer schedule is reproduced.
     """
-    motions = load_corpus(data_dir, names=clips)
+    motions = load_corpus(data_dir, names=clips, rule=config.held_out)
     names = [m.name for m in motions]
     meta = fit(motions, config, Path(out_dir) / "open_wham.pt", seed=seed, device=device, threads=threads,
                log=log, stop_after=stop_after, data_hash_value=data_hash(data_dir, names))
     if evaluate:
-        meta["metrics_held_out"] = held_out_metrics(Path(out_dir) / "open_wham.pt", data_dir=data_dir)
+        meta["metrics_held_out"] = held_out_metrics(Path(out_dir) / "open_wham.pt", data_dir=data_dir,
+                                                    rule=config.held_out)
         (Path(out_dir) / "open_wham.json").write_text(json.dumps(meta, indent=1))
         log(json.dumps(meta["metrics_held_out"]))
     return meta
@@ -286,11 +291,12 @@ def fit(motions: list, config: TrainConfig, weights_path: str | Path, seed: int 
 BENCH_SEED = 0
 
 
-def held_out_sequences(data_dir: str | Path = DEFAULT_DATA, seed: int = BENCH_SEED, names=None) -> list[dict]:
+def held_out_sequences(data_dir: str | Path = DEFAULT_DATA, seed: int = BENCH_SEED, names=None,
+                       rule: str = "clips") -> list[dict]:
     """Fixed-seed synthetic sequences of the held-out clips (``synthetic.benchmark_sequence``)."""
     from .synthetic import benchmark_sequence
 
-    motions = load_corpus(data_dir, held_out=True, fps=30.0, names=names)
+    motions = load_corpus(data_dir, held_out=True, fps=30.0, names=names, rule=rule)
     return [benchmark_sequence(m, seed) for m in motions]
 
 
@@ -313,9 +319,11 @@ def evaluate_open(weights, sequences: list[dict], camera: str = "true") -> dict[
     return pool(scores)
 
 
-def held_out_metrics(weights, data_dir: str | Path = DEFAULT_DATA, seed: int = BENCH_SEED) -> dict:
-    """The numbers stored in ``open_wham.json``: held-out metrics with true and estimated camera."""
-    seqs = held_out_sequences(data_dir, seed)
+def held_out_metrics(weights, data_dir: str | Path = DEFAULT_DATA, seed: int = BENCH_SEED,
+                     rule: str = "clips") -> dict:
+    """The numbers stored in ``open_wham.json``: held-out metrics with true and estimated camera
+    (``rule`` "subject": subject 007 only, the clips a "subject" run never saw)."""
+    seqs = held_out_sequences(data_dir, seed, rule=rule)
     return {"seed": seed, "clips": [s["name"] for s in seqs],
             "true_angvel": {k: round(v, 2) for k, v in evaluate_open(weights, seqs, "true").items()},
             "estimated_angvel": {k: round(v, 2) for k, v in evaluate_open(weights, seqs, "est").items()}}
