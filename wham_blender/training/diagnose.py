@@ -103,7 +103,8 @@ def reset_with_truth(sampler, rng, n: int) -> dict:
     return rows
 
 
-def short_run(steps: int, batch: int, overrides: dict, seed: int = 0, eval_windows: int = 64, log=print) -> dict:
+def short_run(steps: int, batch: int, overrides: dict, seed: int = 0, eval_windows: int = 64, log=print,
+              save: str | None = None) -> dict:
     """A short training from scratch with config overrides, then window_metrics on fixed held-out
     windows (clips of retarget.HELD_OUT, seed 1)."""
     import time
@@ -125,9 +126,12 @@ def short_run(steps: int, batch: int, overrides: dict, seed: int = 0, eval_windo
     torch.manual_seed(seed)
     torch.set_num_threads(1)
     settings = SyntheticSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in config.synthetic.items()})
-    sampler = WindowSampler([MotionArrays.from_motion(m) for m in load_corpus(DEFAULT_DATA_DIR)], settings)
-    held = WindowSampler([MotionArrays.from_motion(m) for m in load_corpus(DEFAULT_DATA_DIR, held_out=True)],
-                         SyntheticSettings())
+    sampler = WindowSampler([MotionArrays.from_motion(m) for m in
+                             load_corpus(DEFAULT_DATA_DIR, rule=config.held_out)], settings)
+    # validation: windows of the 12 held-out subject-007 walks only (the 16-clip HELD_OUT set is
+    # dominated by 002_06, a 19 s bend-and-lift with 94 % of its frames fully planted)
+    held = WindowSampler([MotionArrays.from_motion(m) for m in
+                          load_corpus(DEFAULT_DATA_DIR, held_out=True, rule="subject")], SyntheticSettings())
     vb = to_torch(held.batch(np.random.default_rng(1), eval_windows), "cpu")
     model = OpenWham(OpenWhamConfig.from_dict(config.model))
     weights = {**LOSS_WEIGHTS, **config.loss_weights}
@@ -147,7 +151,9 @@ def short_run(steps: int, batch: int, overrides: dict, seed: int = 0, eval_windo
         opt.step()
         sched.step()
         if step % 50 == 0:
-            log(json.dumps({"step": step, "loss": round(float(total), 3), "s_per_step": round((time.time() - t0) / step, 2)}))
+            log(json.dumps({"step": step, "loss": round(float(total.detach()), 3), "s_per_step": round((time.time() - t0) / step, 2)}))
+    if save:
+        torch.save(model.state_dict(), save)
     model.eval()
     with torch.no_grad():
         metrics = window_metrics(forward_batch(model, vb), vb)
@@ -164,12 +170,13 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=200)
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--set", default="{}", help="JSON config overrides for `short`")
+    p.add_argument("--save", default=None, help="`short`: also save the trained state dict here")
     p.add_argument("--data", default=str(DEFAULT_DATA))
     p.add_argument("--windows", type=int, default=256)
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     if args.what == "short":
-        print(json.dumps(short_run(args.steps, args.batch, json.loads(args.set), args.seed)), flush=True)
+        print(json.dumps(short_run(args.steps, args.batch, json.loads(args.set), args.seed, save=args.save)), flush=True)
         return 0
     motions = load_corpus(args.data)
     if args.what == "reset":

@@ -87,6 +87,10 @@ class SyntheticSettings:
     # windows whose mean horizontal pelvis speed is below 0.1 m/s are kept with this probability
     # (redrawn otherwise): 19 % of the 45 clips' windows are still (docs/training.md, Diagnosis)
     still_keep: float = 1.0
+    # 0..1: windows are accepted so that the shares of the speed bins SPEED_BINS move from the
+    # corpus's (0) to equal shares (1). The 45 clips' windows are 19 % still and have a median
+    # pelvis speed of 0.21 m/s, the held-out walks 1.0 m/s (docs/training.md, Diagnosis).
+    speed_balance: float = 0.0
     # --- augmentations of issue 19 (defaults off so the shipped run reproduces; the library
     # config wham_blender/models/open_wham_library.json turns them on) ---
     mirror_prob: float = 0.0         # window mirrored left ↔ right (x → −x, sides swapped)
@@ -462,6 +466,13 @@ def _window_speed(motion: dict) -> float:
     return float(np.linalg.norm(d, axis=-1).mean() * NETWORK_FPS)
 
 
+SPEED_BINS = (0.1, 0.5, 1.0)  # m/s edges: still, slow, walking, fast
+
+
+def speed_bin(speed: float) -> int:
+    return int(np.searchsorted(SPEED_BINS, speed, side="right"))
+
+
 class WindowSampler:
     """Draws random training windows from a list of clips (speed, yaw, camera, noise per window)."""
 
@@ -473,12 +484,29 @@ class WindowSampler:
         span = (settings.window + 1) * settings.speed_max
         usable = np.array([max(m.n_frames * NETWORK_FPS / m.fps - span, 1.0) for m in motions])
         self.weights = usable / usable.sum()
+        self.accept = np.ones(len(SPEED_BINS) + 1)
+        if settings.speed_balance > 0:
+            self.accept = self._acceptance(settings.speed_balance)
+
+    def _acceptance(self, lam: float) -> np.ndarray:
+        """Acceptance probability per speed bin, from the bins' shares over 2000 draws (own seed)."""
+        rng = np.random.default_rng(12345)
+        counts = np.zeros(len(SPEED_BINS) + 1)
+        for _ in range(2000):
+            counts[speed_bin(_window_speed(self._draw(rng)[1]))] += 1
+        share = np.maximum(counts / counts.sum(), 1e-3)
+        target = (1 - lam) * share + lam / len(share)
+        ratio = target / share
+        return ratio / ratio.max()
 
     def window(self, rng: np.random.Generator) -> dict:
         s = self.settings
-        for _ in range(20):
+        for _ in range(50):
             m, motion = self._draw(rng)
-            if s.still_keep >= 1.0 or _window_speed(motion) >= STILL_SPEED or rng.uniform() < s.still_keep:
+            speed = _window_speed(motion)
+            if s.speed_balance > 0 and rng.uniform() >= self.accept[speed_bin(speed)]:
+                continue
+            if s.still_keep >= 1.0 or speed >= STILL_SPEED or rng.uniform() < s.still_keep:
                 break
         rest = m.rest_joints
         if s.mirror_prob > 0 and rng.uniform() < s.mirror_prob:
