@@ -75,8 +75,9 @@ def test_varied_bodies_are_symmetric_in_range_and_keep_feet_planted(walk):
         b = synthetic.rebuild_body(w, rest, h, walk.rest_joints)
         _, joints = skeleton.forward_kinematics(b["local_rot"], rest, b["root_pos"])
         assert np.abs(joints - b["joints"]).max() < 1e-9
-        # stride scales with the leg, so planted feet stay planted (contact agreement ≥ 85 %)
-        assert ((contact_labels(b["sites"], 30.0) > 0.5) == base).mean() > 0.85
+        # stride scales with the leg, so planted feet stay planted: label agreement measured
+        # ≥ 0.970 over 80 bodies (seeds 0–3), threshold with a margin
+        assert ((contact_labels(b["sites"], 30.0) > 0.5) == base).mean() > 0.93
         # the floor stays where it was (within a millimetre: the source floor is scaled with the path)
         assert abs(np.percentile(b["sites"][..., 1].min(1), 2.0) - np.percentile(w["sites"][..., 1].min(1), 2.0)) < 1e-3
 
@@ -98,9 +99,10 @@ def test_augmented_windows_have_the_plain_shapes_focal_spread_and_dropouts(walk)
         # the projection uses the drawn focal: K and the focal agree
         assert w["K"][0, 0] == pytest.approx(float(w["focal"]))
     scale = np.array(focal) / np.array(diag)
+    # log-uniform on [0.55, 1.25]: measured std 0.19–0.24 over seeds 0–3
     assert scale.min() >= 0.55 - 1e-9 and scale.max() <= 1.25 + 1e-9 and scale.std() > 0.1
     whole = np.array([r.any() for r in runs])
-    assert 0.1 < whole.mean() < 0.6          # ≈ dropout_prob windows lose the person for a while
+    assert 0.1 < whole.mean() < 0.6          # p = 0.3 (+ out of frame): measured 0.33–0.38, seeds 0–3
     for r in runs:                            # each lost run is at most dropout_max frames (runs may touch)
         assert r.sum() <= 3 * ON.dropout_max
 
