@@ -29,6 +29,10 @@ sees and what it should predict:
    camera and its weak-perspective camera, y-down world root orientation, ego-frame root velocity,
    world trajectory, soft contact labels (spec §7).
 
+Training windows can also be mirrored, played on another body (stature and bone lengths),
+filmed with another focal length, lose the person for a few frames, and be balanced by speed
+(``SyntheticSettings``' issue-19 fields; off by default).
+
 The initialisation frame is either the truth with noise (the body pose rotated per joint by
 N(0, 0.1 rad), the root by N(0, 0.15 rad), 3D joints ±2 cm) or, with probability ``blind_init``,
 the "blind" initialisation the solver's first pass uses (see ``open_model.blind_init``). Either

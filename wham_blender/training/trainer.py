@@ -2,8 +2,11 @@
 
 Usage::
 
-    python -m wham_blender.train_open --seed 0 --config wham_blender/models/open_wham_train.json \\
+    python -m wham_blender.training.trainer --seed 0 --config wham_blender/models/open_wham_train.json \\
         --out /tmp/open_wham_run [--data ../shared/data/cmu] [--device auto]
+
+(a studio's own BVH folder: ``python -m wham_blender train``, ``training/library.py``, which
+calls :func:`fit` here).
 
 writes ``<out>/open_wham.pt`` (state dict, float32) and ``<out>/open_wham.json`` (network
 config, training config, seed, data hash, per-step loss log, held-out metrics at the end).
@@ -348,7 +351,7 @@ def _save(model, weights_path, seed, config, net_cfg, dhash, names, history, sta
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m wham_blender.train_open", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m wham_blender.training.trainer", description=__doc__.split("\n")[0])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--config", default=None, help="JSON file with TrainConfig keys")
     parser.add_argument("--out", required=True, help="output folder for open_wham.pt/.json")
