@@ -70,8 +70,8 @@ def load_open_model(weights: str | Path | None = None, device: str = "cpu") -> t
     meta_path = path.with_suffix(".json")
     if not path.is_file():
         raise MissingAssetError(f"open WHAM weights not found: {path} (train them with "
-                               f"`python -m wham_blender train --bvh DIR -o MODEL.pt` and pass --model MODEL.pt, or copy open_wham.pt "
-                               f"and .json into wham_blender/models/)")
+                               f"`python -m wham_blender train --bvh DIR -o MODEL.pt` and pass --model "
+                               f"MODEL.pt, or copy open_wham.pt and .json into wham_blender/models/)")
     if not meta_path.is_file():
         raise MissingAssetError(f"open WHAM config not found: {meta_path} (it is written next to the weights)")
     key = (str(path.resolve()), path.stat().st_mtime_ns, device)
