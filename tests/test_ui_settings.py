@@ -118,3 +118,22 @@ def test_cli_options_give_the_same_settings_through_the_engine_cli(tmp_path):
     args = cli.build_parser().parse_args(argv[3:])
     assert settings_from_args(args) == settings
     assert args.progress == "json"
+
+
+def test_the_trained_open_model_preference_reaches_the_solve(tmp_path, prefs):
+    """Preferences → Trained Open Model is the solve's --model (Open Default only) and part of its key."""
+    from wham_capture.core.settings import step_keys
+    from wham_capture.wham_blender.settings import to_argv
+
+    props = bpy.context.scene.wham_capture
+    props.clip_path = str(tmp_path / "clip.mp4")
+    before = step_keys(props, prefs)["solve"]
+    prefs.open_model = str(tmp_path / "studio.pt")
+    c = _settings().capture
+    assert c.open_model == str(tmp_path / "studio.pt")
+    assert to_argv(c, ["solve"])[-2:] == ["--model", str(tmp_path / "studio.pt")]
+    assert step_keys(props, prefs)["solve"] != before
+    props.model = 'CHECKPOINT'
+    prefs.checkpoint = str(tmp_path / "wham.pth.tar")
+    assert _settings().capture.open_model == ""
+    prefs.open_model, prefs.checkpoint = "", ""
