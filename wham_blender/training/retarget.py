@@ -21,7 +21,7 @@ Clips in :data:`HELD_OUT` are for evaluation only (see :func:`is_held_out`).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -45,15 +45,31 @@ HELD_OUT: tuple[str, ...] = tuple(f"007_{i:02d}" for i in range(1, 13)) + (
 )
 
 
+# Issue 19's split: every clip trains except subject 007 (the 12 walks the benchmarks render).
+HELD_OUT_SUBJECTS: tuple[str, ...] = ("007",)
+
+
+def is_held_out_subject(path_or_stem: str | Path) -> bool:
+    """True for clips of :data:`HELD_OUT_SUBJECTS` (stem ``<subject>_<clip>``)."""
+    return Path(path_or_stem).stem.split("_")[0] in HELD_OUT_SUBJECTS
+
+
 def is_held_out(path_or_stem: str | Path) -> bool:
     """True when a clip (path or stem such as ``"007_03"``) is reserved for evaluation."""
     return Path(path_or_stem).stem in HELD_OUT
 
 
-def split_clips(paths) -> tuple[list[Path], list[Path]]:
-    """Split clip paths into (training, held-out) lists, each sorted."""
+def split_clips(paths, rule: str = "clips") -> tuple[list[Path], list[Path]]:
+    """Split clip paths into (training, held-out) lists, each sorted.
+
+    ``rule``: "clips" holds out :data:`HELD_OUT` (16 clips, the shipped run's split), "subject"
+    only :data:`HELD_OUT_SUBJECTS` (12 clips; 49 of the 61 CMU clips train).
+    """
+    if rule not in ("clips", "subject"):
+        raise InputError(f"held-out rule must be 'clips' or 'subject', got '{rule}'")
+    test = is_held_out if rule == "clips" else is_held_out_subject
     paths = sorted(Path(p) for p in paths)
-    return [p for p in paths if not is_held_out(p)], [p for p in paths if is_held_out(p)]
+    return [p for p in paths if not test(p)], [p for p in paths if test(p)]
 
 
 # ------------------------------------------------------------------------------------------
@@ -220,8 +236,12 @@ def _leg_length(joints: np.ndarray) -> float:
 
 
 def load_cmu_motion(bvh_path: str | Path, fps: float = WHAM_FPS,
-                    height: float = skeleton.DEFAULT_HEIGHT) -> SkeletonMotion:
+                    height: float = skeleton.DEFAULT_HEIGHT, name_map: dict | None = None) -> SkeletonMotion:
     """Retarget one CMU BVH clip onto the default skeleton of ``height`` metres.
+
+    ``name_map`` renames the file's joints before the fit ({joint name in the file: CMU/iClone
+    name of :data:`CMU_JOINT_MAP` / :data:`CMU_HINT_JOINTS`}), so a library whose skeleton has the
+    same joints under other names retargets the same way.
 
     Raises:
         MissingAssetError: the file does not exist.
@@ -233,6 +253,8 @@ def load_cmu_motion(bvh_path: str | Path, fps: float = WHAM_FPS,
     if not 0.5 < height < 2.5:
         raise InputError(f"height must be a human stature in metres (0.5–2.5), got {height}")
     clip = read_bvh(bvh_path)
+    if name_map:
+        clip = replace(clip, names=tuple(name_map.get(n, n) for n in clip.names))
     if clip.n_frames < 2:
         raise InputError(f"{bvh_path}: needs at least 2 frames, has {clip.n_frames}")
     cmu_joints, hint_points = cmu_positions(clip)
