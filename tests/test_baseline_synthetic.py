@@ -341,8 +341,8 @@ def test_choosing_the_open_model_without_its_weights_names_the_file(tmp_path):
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0
     assert "MissingAssetError" in proc.stderr and "open_wham.pt" in proc.stderr
-    assert sorted(p.name for p in (tmp_path / "wham_blender" / "models").iterdir()) == \
-        ["open_wham.json", "open_wham_train.json"]  # nothing written
+    shipped = sorted(p.name for p in (REPO / "wham_blender" / "models").iterdir() if p.name != "open_wham.pt")
+    assert sorted(p.name for p in (tmp_path / "wham_blender" / "models").iterdir()) == shipped  # nothing written
 
 
 def test_track_gaps_are_gaps_in_time(motion):
