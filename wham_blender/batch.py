@@ -154,11 +154,6 @@ def gyro_for(clip: Path, gyro_dir: str) -> str:
     return ""
 
 
-def file_digest(path) -> str:
-    """SHA-256 of a file's content (the one content key, io/cache.py)."""
-    return content_key(path)
-
-
 def _stat_fingerprint(path: str) -> list:
     """Size and modification time of a model file, or of the files directly in a model folder."""
     p = Path(path)
@@ -196,13 +191,13 @@ def output_settings(options: BatchOptions, gyro: str) -> dict:
     if options.smpl:
         models["bake --smpl"] = _stat_fingerprint(options.smpl)
     return {"key_version": KEY_VERSION, "engine_version": _engine_version(), "capture_args": args,
-            "models": models, "gyro": file_digest(gyro) if gyro else "", "preset": options.preset,
+            "models": models, "gyro": content_key(gyro) if gyro else "", "preset": options.preset,
             "formats": sorted(options.formats), "root_mode": options.root_mode, "no_mesh": options.no_mesh}
 
 
 def clip_key(clip: Path, options: BatchOptions, gyro: str = "") -> str:
     """Content key of one clip's outputs: its bytes plus the settings that change the outputs."""
-    blob = json.dumps({"clip": file_digest(clip), "settings": output_settings(options, gyro)}, sort_keys=True)
+    blob = json.dumps({"clip": content_key(clip), "settings": output_settings(options, gyro)}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
 
 

@@ -59,14 +59,6 @@ def run_tracking(video_path, settings: CaptureSettings = CaptureSettings(), prog
     return tracks
 
 
-def camera_intrinsics(width: int, height: int, settings: CaptureSettings) -> np.ndarray:
-    """K from the user's focal length / FOV, or WHAM's default √(W²+H²)."""
-    from .camera.intrinsics import intrinsics_matrix
-
-    return intrinsics_matrix(width, height, focal_px=settings.focal_px, focal_mm=settings.focal_mm,
-                             sensor_width_mm=settings.sensor_mm, fov_deg=settings.fov_deg)
-
-
 def _camera_choice(video_path, settings: CaptureSettings, video):
     """(camera mode, K, footage settings, focal source) of a capture.
 

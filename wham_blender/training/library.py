@@ -15,6 +15,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from ..errors import InputError, MissingAssetError
+from ..io.jsonfile import read_json
 from . import retarget
 from .trainer import TRAIN_FPS, TrainConfig, checkpoint_path, evaluate_open, fit
 
@@ -55,12 +56,7 @@ def load_name_map(path: str | Path | None) -> dict | None:
     if not path:
         return None
     path = Path(path)
-    if not path.is_file():
-        raise MissingAssetError(f"name map not found: {path}")
-    try:
-        data = json.loads(path.read_text())
-    except ValueError as exc:
-        raise InputError(f"name map {path} is not valid JSON: {exc}") from exc
+    data = read_json(path, "name map")
     if not isinstance(data, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in data.items()):
         raise InputError(f"name map {path} must be one JSON object {{\"name in the file\": \"CMU name\"}}")
     return data

@@ -32,6 +32,7 @@ import torch
 
 from . import retarget as cmu_retarget
 from ..errors import InputError, MissingAssetError
+from ..io.jsonfile import read_json
 from ..solvers.open_model import OpenWham, OpenWhamConfig, full_to_weak_camera, parameter_count
 from .synthetic import MotionArrays, SyntheticSettings, WindowSampler
 
@@ -66,12 +67,7 @@ class TrainConfig:
         if path is None:
             return cls()
         path = Path(path)
-        if not path.is_file():
-            raise MissingAssetError(f"training config not found: {path}")
-        try:
-            data = json.loads(path.read_text())
-        except ValueError as exc:
-            raise InputError(f"training config {path} is not valid JSON: {exc}") from exc
+        data = read_json(path, "training config")
         unknown = set(data) - set(cls.__dataclass_fields__)
         if unknown:
             raise InputError(f"training config {path}: unknown keys {sorted(unknown)}")
