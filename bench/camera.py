@@ -27,6 +27,7 @@ from test_camera_synthetic import make_clip, rotation_errors_deg, write_video  #
 from wham_blender.camera import footage as camera_motion, gyro  # noqa: E402
 
 from wham_blender.camera.gyro import GyroLog  # noqa: E402
+from wham_blender.io.video import iter_frames  # noqa: E402
 from wham_blender.errors import CaptureError
 
 
@@ -134,13 +135,15 @@ def main():
         clip = make_clip(n=args.frames, width=1280, height=720, seed=1)
         video = write_video(clip, Path(tmp) / "bench720.avi")
         t = time.perf_counter()
-        count = sum(1 for _ in camera_motion._iter_frames(Path(video), 0, args.frames))
+        count = sum(1 for _ in iter_frames(str(video), 0, args.frames))
         print(f"| decoding only (upper bound for any footage method) | 1280×720 | {count} | "
               f"{count / (time.perf_counter() - t):.1f} | – | – | – | MJPEG via the front end's reader |", flush=True)
         footage = bench_footage(video, clip, args.frames, "footage (default, tracked at 640 px)")
         bench_footage(video, clip, args.frames, "footage, fast preset (480 px, 300 corners, 11 px LK)",
                       process_width=480, max_corners=300, lk_window=11, lk_iterations=10)
         bench_footage(video, clip, args.frames, "footage, full 1280 px", process_width=1280)
+        for width in (480, 400, 320):  # the KLT resolution study (issue 18)
+            bench_footage(video, clip, args.frames, f"footage, tracked at {width} px", process_width=width)
         bench_footage(video, clip, args.frames, "footage + MediaPipe segmentation", segment_people=True)
         bench_footage(video, clip, args.frames, "footage, no link classification", classify_links=False)
         t = time.perf_counter()

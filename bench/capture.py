@@ -108,9 +108,13 @@ def bench_clip(clip: Path, settings: CaptureSettings, sequential: bool) -> tuple
     rows, done = [], {}
     started = time.perf_counter()
     if not sequential and pipeline._shares_decode(pipeline.STAGES, settings, {}, video):
-        (tracks, camera), wall, cpu, peak = timed(lambda: pipeline._track_and_camera(clip, settings, None, video))
+        (tracks, camera), wall, cpu, peak = timed(lambda: pipeline._track_and_camera(clip, settings, None, video,
+                                                                                    solve=True))
         done.update(tracks=tracks, camera=camera)
-        rows.append(("track + camera (one decode)", wall, cpu, n / wall, peak))
+        parts = tracks.live.get("busy_seconds", {})
+        rows.append((f"track + camera{' + hands' if 'hands' in parts else ''} (one decode)", wall, cpu, n / wall, peak))
+        for name, seconds in parts.items():  # each thread's working time (they overlap in wall time)
+            rows.append((f"  {name} thread", seconds, float("nan"), n / seconds if seconds else float("nan"), float("nan")))
     for stage in pipeline.STAGES:
         if stage.result in done:
             continue
@@ -149,10 +153,14 @@ def main(argv=None) -> int:
             print(f"### {name} ({results.width}×{results.height}, {results.n_frames} frames)\n")
             print("| stage | wall s | CPU s | frames/s (wall) | peak MiB |")
             print("|---|---:|---:|---:|---:|")
+            stages = [r for r in rows if not r[0].startswith("  ")]
             for stage, wall, cpu, fps, peak in rows:
-                print(f"| {stage} | {wall:.1f} | {cpu:.1f} | {fps:.1f} | {peak:.0f} |")
-            print(f"| **whole capture** | {sum(r[1] for r in rows):.1f} | {sum(r[2] for r in rows):.1f} | "
-                  f"{results.n_frames / sum(r[1] for r in rows):.1f} | {max(r[4] for r in rows):.0f} |")
+                if stage.startswith("  "):  # a thread of the one-decode pass: its busy time
+                    print(f"| &nbsp;&nbsp;{stage.strip()} (busy) | {wall:.1f} | | {fps:.1f} | |")
+                else:
+                    print(f"| {stage} | {wall:.1f} | {cpu:.1f} | {fps:.1f} | {peak:.0f} |")
+            print(f"| **whole capture** | {sum(r[1] for r in stages):.1f} | {sum(r[2] for r in stages):.1f} | "
+                  f"{results.n_frames / sum(r[1] for r in stages):.1f} | {max(r[4] for r in stages):.0f} |")
             print(f"\n{realtime:.2f}× real time (stages only; no start-up)")
             if name == "sample" and TRUTH.is_file():
                 acc = accuracy(results)

@@ -71,7 +71,7 @@ def test_one_decode_feeds_tracking_and_the_camera_together(sample, tmp_path):
     video = pipeline.probe_clip(clip)
     assert pipeline._shares_decode(pipeline.STAGES, settings, {}, video)
     decoded = []
-    alone = track_people(clip, video_info=video, on_frame=lambda i, rgb, boxes: decoded.append(i))
+    alone = track_people(clip, video_info=video, on_frame=lambda i, *_: decoded.append(i))
     out = pipeline.run_stages(clip, settings, stages=pipeline.STAGES[:2])
     assert decoded == list(range(video.n_frames))
     assert sorted(out["tracks"].tracks) == sorted(alone.tracks)

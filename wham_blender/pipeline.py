@@ -36,7 +36,7 @@ def run_tracking(video_path, settings: CaptureSettings = CaptureSettings(), prog
                  on_frame=None):
     """Stage 1: detect and track people, with 2D keypoints (cached per clip and settings).
 
-    ``on_frame(index, rgb, boxes)`` sees every decoded frame (see ``_track_and_camera``)."""
+    ``on_frame(index, rgb, people, ids)`` sees every decoded frame (see ``_track_and_camera``)."""
     from .people import tracking
     from .people.detection import DetectionSettings
     from .people.official import refine_keypoints_with_vitpose, yolo_proposer
@@ -110,68 +110,167 @@ def _shares_decode(stages, settings: CaptureSettings, done: dict, video) -> bool
     return whole_clip and mode in ("auto", "footage")
 
 
-def _track_and_camera(video_path, settings: CaptureSettings, progress, video):
-    """Stages 1 and 2 at once: the clip is decoded once; each frame goes to the tracker here and, with
-    the people boxes the tracker found in it, to the camera tracker in a second thread (bounded
-    queue), so both cores work and no frame is decoded twice. Tracks from the cache leave the
-    camera with no frames: it then runs on its own, masking with the cached tracks."""
-    import queue
-    import threading
+class _Worker:
+    """A thread fed items through a bounded queue (``consume(iterator)`` runs in it); its error is
+    re-raised in the caller's thread. Used by the one-decode pass for the camera and the hands.
 
-    from .camera import footage
+    ``busy_seconds``: wall time the thread spent working (not waiting for items); ``blocked_seconds``:
+    wall time :meth:`put` waited for room (the feeder was ahead of this worker)."""
 
-    from .world.focal import record_focal
+    _END = object()
 
-    mode, K, footage_settings, focal_source = _camera_choice(video_path, settings, video)
-    frames_in: queue.Queue = queue.Queue(maxsize=16)
-    live_boxes: dict[int, list] = {}
-    end = object()
-    state = {"motion": None, "error": None, "frames": 0}
+    def __init__(self, name: str, consume, depth: int = 16):
+        import queue
+        import threading
 
-    def frames():
-        while (item := frames_in.get()) is not end:
-            state["frames"] += 1
+        self.items: queue.Queue = queue.Queue(maxsize=depth)
+        self.error, self.fed, self._consume = None, 0, consume
+        self.busy_seconds = self.blocked_seconds = 0.0
+        self.thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self.thread.start()
+
+    def _iterate(self):
+        import time
+
+        while True:
+            start = time.perf_counter()
+            item = self.items.get()
+            self._waited += time.perf_counter() - start
+            if item is self._END:
+                return
+            self.fed += 1
             yield item
 
-    def camera_worker():
+    def _run(self):
+        import time
+
+        self._waited, start = 0.0, time.perf_counter()
         try:
-            state["motion"] = footage.estimate_camera(str(video_path), intrinsics=K, method=mode,
-                                                      settings=footage_settings, video_info=video,
-                                                      frames=frames(), live_boxes=live_boxes)
+            self._consume(self._iterate())
         except BaseException as exc:  # re-raised in the caller's thread
-            state["error"] = exc
+            self.error = exc
+        finally:
+            self.busy_seconds = time.perf_counter() - start - self._waited
 
-    worker = threading.Thread(target=camera_worker, name="wham-camera", daemon=True)
+    def put(self, item) -> None:
+        """Hand on one item (waits while the queue is full; raises the worker's error if it died)."""
+        import queue
+        import time
 
-    def on_frame(index, rgb, boxes):
-        live_boxes[index] = boxes
-        while worker.is_alive():
+        start = time.perf_counter()
+        try:
+            while self.thread.is_alive():
+                try:
+                    self.items.put(item, timeout=0.1)
+                    return
+                except queue.Full:
+                    continue
+            if self.error is not None:
+                raise self.error
+        finally:
+            self.blocked_seconds += time.perf_counter() - start
+
+    def finish(self) -> None:
+        """No more items: wait for the worker (its error is raised by :meth:`check`)."""
+        import queue
+
+        while self.thread.is_alive():
             try:
-                frames_in.put((index, rgb), timeout=0.1)
-                return
-            except queue.Full:
-                continue
-        if state["error"] is not None and state["frames"]:
-            raise state["error"]
-
-    def finish():
-        while worker.is_alive():
-            try:
-                frames_in.put(end, timeout=0.1)
+                self.items.put(self._END, timeout=0.1)
                 break
             except queue.Full:
                 continue
-        worker.join()
+        self.thread.join()
 
-    worker.start()
+    def check(self) -> None:
+        if self.error is not None:
+            raise self.error
+
+
+def _warm_up(settings: CaptureSettings):
+    """Import what the solve stage needs (torch, SciPy's filters, the world stage) in a thread of
+    its own while the clip is tracked, so the solve does not start with seconds of imports."""
+    import threading
+
+    def imports():
+        import importlib
+
+        for name in (".solvers.baseline", ".world.refine", ".body.fingers", ".solvers.hands"):
+            importlib.import_module(name, __package__)
+        if settings.refine or settings.checkpoint or settings.solver == "open_wham":
+            import torch  # noqa: F401
+
+    thread = threading.Thread(target=imports, name="wham-warm-up", daemon=True)
+    thread.start()
+    return thread
+
+
+def _track_and_camera(video_path, settings: CaptureSettings, progress, video, solve: bool = False):
+    """Stages 1 and 2 at once: the clip is decoded once; each frame goes to the tracker here and,
+    with the people the tracker found in it, to the camera tracker and (``solve``: the solve stage
+    follows, and finds hands) to the hand finder, each in a thread of its own with a bounded queue,
+    so both cores work and no frame is decoded twice; the solve stage's imports are made meanwhile. The hands found are handed on in
+    ``tracks.live["hands"]`` (``solvers.hands.attach_hands`` takes them). Tracks from the cache
+    leave the workers with no frames: the camera then runs on its own, masking with the cached
+    tracks, and the hands are found in the solve stage."""
+    from .camera import footage
+    from .people.keypoints import is_valid_detection
+    from .world.focal import record_focal
+
+    mode, K, footage_settings, focal_source = _camera_choice(video_path, settings, video)
+    live_boxes: dict[int, list] = {}
+    state = {"motion": None}
+
+    def camera(frames):
+        state["motion"] = footage.estimate_camera(str(video_path), intrinsics=K, method=mode,
+                                                  settings=footage_settings, video_info=video,
+                                                  frames=frames, live_boxes=live_boxes)
+
+    workers = [_Worker("wham-camera", camera)]
+    live = None
+    if solve:
+        _warm_up(settings)
+    if solve and settings.hands:
+        from .people.hands import LiveHands
+        from .solvers.hands import hand_settings
+
+        live = LiveHands(hand_settings(settings))
+
+        def find_hands(frames):
+            try:
+                for index, rgb, people in frames:
+                    live.feed(index, rgb, people)
+            finally:
+                live.close()
+
+        workers.append(_Worker("wham-hands", find_hands))
+
+    def on_frame(index, rgb, people, ids):
+        live_boxes[index] = [tuple(map(float, p.box)) for p in people]
+        workers[0].put((index, rgb))
+        if live is not None:
+            workers[1].put((index, rgb, [(int(t), p.landmarks_2d, p.box) for p, t in zip(people, ids)
+                                         if t >= 0 and is_valid_detection(p.keypoints)]))
+
+    import time
+
+    started = time.perf_counter()
     try:
         tracks = run_tracking(video_path, settings, progress, video, on_frame=on_frame)
     finally:
-        finish()
-    if state["frames"] == 0:  # the tracks came from the cache: nothing was decoded here
+        tracked = time.perf_counter()
+        for worker in workers:
+            worker.finish()
+    # wall time each thread worked (bench/capture.py); the tracker's excludes waiting for the others
+    tracks.live["busy_seconds"] = {
+        "track": tracked - started - sum(w.blocked_seconds for w in workers),
+        **{w.thread.name.removeprefix("wham-"): w.busy_seconds for w in workers}}
+    if workers[0].fed == 0:  # the tracks came from the cache: nothing was decoded here
         return tracks, run_camera(video_path, tracks, settings, progress, video)
-    if state["error"] is not None:
-        raise state["error"]
+    for worker in workers:
+        worker.check()
+    if live is not None:
+        tracks.live["hands"] = live
     record_focal(state["motion"], focal_source)
     return tracks, state["motion"]
 
@@ -369,7 +468,8 @@ def run_stages(video_path, settings: CaptureSettings = CaptureSettings(), progre
     video = probe_clip(video_path)
     out = dict(done or {})
     if _shares_decode(stages, settings, out, video):
-        out["tracks"], out["camera"] = _track_and_camera(video_path, settings, progress, video)
+        solve = any(s.name == "solve" for s in stages)
+        out["tracks"], out["camera"] = _track_and_camera(video_path, settings, progress, video, solve=solve)
         stages = [s for s in stages if s.name not in ("track", "camera")]
     for stage in stages:
         out[stage.result] = stage.run(video_path, *(out.get(n) for n in stage.inputs), settings=settings,

@@ -204,9 +204,85 @@ def _tracks_key(tracks) -> str:
     return h.hexdigest()
 
 
+class _PersonHands:
+    """One person's two hand trackers and the state carried from frame to frame."""
+
+    def __init__(self, settings: HandSettings):
+        self.runners = [_HandRunner(settings), _HandRunner(settings)]
+        self.prev = [None, None]          # last frame's 21 hand points per side (pixels)
+        self.hit = [False, False]         # found in the current frame (the other side's search uses it)
+        self.searched = [-10 ** 9, -10 ** 9]
+        self.search = None                # a still-mode Hands for the box search, made on first use
+
+    def close(self) -> None:
+        for r in self.runners:
+            r.reset()
+        if self.search is not None:
+            self.search.close()
+
+    def frame(self, rgb, i: int, landmarks, bbox, boxes, settings: HandSettings) -> list:
+        """Both hands in one frame (row ``i`` of the person): ``[(px, world, score) | None] * 2``.
+
+        ``landmarks`` (33, 3) BlazePose pixels or None, ``bbox`` (3,) the person's WHAM box,
+        ``boxes`` (2, 3) the pose's hand crops (:func:`hand_boxes`). A side the stride skips is None."""
+        self.hit = [False, False]
+        out = [None, None]
+        for s in range(2):
+            if (i + s) % settings.stride == 0:
+                out[s] = _detect_one(rgb, self, i, s, landmarks, bbox, boxes[s], settings)
+                self.hit[s] = out[s] is not None
+        return out
+
+
+class LiveHands:
+    """Hands found while the clip is tracked (``pipeline._track_and_camera``): the frames of the one
+    decode are fed here, in a thread of their own, with the people the tracker saw in each.
+
+    Per frame at most ``max_people`` tracklets (the tallest) get hands, so a crowd costs no more
+    than a pair; what is missed is found afterwards by :func:`detect_hands`, which takes every
+    row found here and processes only the rest. Results are keyed by (tracklet id, frame), and
+    ``Tracks.origins`` maps the final tracks' rows back to them."""
+
+    def __init__(self, settings: HandSettings = HandSettings(), max_people: int = 2):
+        self.settings, self.max_people = settings, int(max_people)
+        self.people: dict[int, _PersonHands] = {}
+        self.rows: dict[int, int] = {}
+        self.found: dict[tuple[int, int], list] = {}
+        self.seconds = self.cpu_seconds = 0.0
+        self.person_frames = 0
+
+    def feed(self, index: int, rgb: np.ndarray, people) -> None:
+        """One frame: ``people`` = [(tracklet id, (33, 3) landmarks, (4,) xyxy box)] of valid detections."""
+        start, start_cpu = time.perf_counter(), time.process_time()
+        people = sorted(people, key=lambda p: -float(p[2][3] - p[2][1]))[:self.max_people]
+        for tid, landmarks, box in people:
+            state = self.people.get(tid)
+            if state is None:
+                state = self.people[tid] = _PersonHands(self.settings)
+            i = self.rows.get(tid, 0)
+            self.rows[tid] = i + 1
+            landmarks = np.asarray(landmarks, np.float64)
+            x0, y0, x1, y1 = map(float, box)
+            bbox = np.array([(x0 + x1) / 2, (y0 + y1) / 2, max(x1 - x0, y1 - y0) / 200.0])
+            boxes = hand_boxes(landmarks[None], self.settings)[0]
+            self.found[(int(tid), int(index))] = [boxes, state.frame(rgb, i, landmarks, bbox, boxes, self.settings)]
+            self.person_frames += 1
+        self.seconds += time.perf_counter() - start
+        self.cpu_seconds += time.process_time() - start_cpu
+
+    def close(self) -> None:
+        for state in self.people.values():
+            state.close()
+        self.people.clear()
+
+
 def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), progress=None,
-                 cache_dir=None, track_ids=None) -> HandTracks:
-    """Hand landmarks of every tracked person (or of ``track_ids``) in one pass over the clip."""
+                 cache_dir=None, track_ids=None, live: LiveHands | None = None) -> HandTracks:
+    """Hand landmarks of every tracked person (or of ``track_ids``) in one pass over the clip.
+
+    ``live``: hands already found during tracking (:class:`LiveHands`, with ``tracks.origins``);
+    only the rows it did not cover are processed here, and the clip is not decoded when it
+    covered them all."""
     from ..io.video import file_sha256
 
     sink = progress_mod.ensure(progress)
@@ -219,28 +295,34 @@ def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), pr
                        ids=ids, settings=settings.to_dict(), version=FORMAT_VERSION)
     if cache is not None and os.path.exists(cache):
         return HandTracks.load(cache)
-    per = {}
+    per, todo = {}, {}
+    origins = getattr(tracks, "origins", None) or {}
     for tid in ids:
         t = tracks.tracks[tid]
         F = len(t.frame_ids)
         lm2d = t.landmarks_2d
         boxes = np.full((F, 2, 3), np.nan) if lm2d is None else hand_boxes(lm2d, settings)
-        per[tid] = dict(track=t, boxes=boxes, row={int(f): i for i, f in enumerate(t.frame_ids)},
-                        image=np.full((F, 2, 21, 3), np.nan), world=np.full((F, 2, 21, 3), np.nan),
-                        conf=np.zeros((F, 2)), runners=[_HandRunner(settings), _HandRunner(settings)],
-                        prev=[None, None], source=np.zeros((F, 2), np.int8), search=None,
-                        searched=[-10 ** 9, -10 ** 9])
-    frames = sorted({int(f) for tid in ids for f in tracks.tracks[tid].frame_ids})
-    seconds, cpu, person_frames = 0.0, 0.0, 0
+        p = per[tid] = dict(track=t, boxes=boxes, row={int(f): i for i, f in enumerate(t.frame_ids)},
+                            image=np.full((F, 2, 21, 3), np.nan), world=np.full((F, 2, 21, 3), np.nan),
+                            conf=np.zeros((F, 2)), state=None)
+        origin = origins.get(tid)
+        for i, f in enumerate(t.frame_ids):
+            got = None if live is None or origin is None else live.found.get((int(origin[i]), int(f)))
+            if got is None:
+                todo.setdefault(int(f), []).append(tid)
+                continue
+            for s, hand in enumerate(got[1]):
+                if hand is not None:
+                    _store(p, i, s, *hand)
+    seconds, cpu, person_frames = (live.seconds, live.cpu_seconds, live.person_frames) if live else (0.0, 0.0, 0)
     try:
-        if frames:
-            seconds, cpu, person_frames = _run_frames(video_path, tracks, ids, per, frames, settings, sink)
+        if todo:
+            more = _run_frames(video_path, tracks, per, todo, settings, sink)
+            seconds, cpu, person_frames = seconds + more[0], cpu + more[1], person_frames + more[2]
     finally:
         for p in per.values():
-            for r in p["runners"]:
-                r.reset()
-            if p["search"] is not None:
-                p["search"].close()
+            if p["state"] is not None:
+                p["state"].close()
     if settings.stride > 1:
         for p in per.values():
             _interpolate_skipped(p, settings.stride)
@@ -254,28 +336,30 @@ def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), pr
     return result
 
 
-def _run_frames(video_path, tracks, ids, per, frames, settings: HandSettings, sink):
-    """One pass over the clip's tracked frames; returns (wall s, CPU s, person-frames)."""
+def _run_frames(video_path, tracks, per, todo: dict, settings: HandSettings, sink):
+    """One pass over the frames in ``todo`` ({frame: [track ids]}); returns (wall s, CPU s, person-frames)."""
     from ..io.video import iter_frames
 
     seconds, cpu, person_frames = 0.0, 0.0, 0
     stride = int(getattr(tracks, "settings", {}).get("stride", 1) or 1)
-    wanted = set(frames)
+    frames = sorted(todo)
     total = len(frames)
     done = 0
     for index, rgb in iter_frames(str(video_path), frames[0], frames[-1] + 1, max(stride, 1)):
-        if index not in wanted:
+        if index not in todo:
             continue
         start, start_cpu = time.perf_counter(), time.process_time()
-        for tid in ids:
+        for tid in todo[index]:
             p = per[tid]
-            i = p["row"].get(index)
-            if i is None:
-                continue
+            i = p["row"][index]
+            if p["state"] is None:
+                p["state"] = _PersonHands(settings)
+            t = p["track"]
+            landmarks = None if t.landmarks_2d is None else t.landmarks_2d[i]
             person_frames += 1
-            for s in range(2):
-                if (i + s) % settings.stride == 0:
-                    _detect_one(rgb, p, i, s, settings)
+            for s, hand in enumerate(p["state"].frame(rgb, i, landmarks, t.bbox[i], p["boxes"][i], settings)):
+                if hand is not None:
+                    _store(p, i, s, *hand)
         seconds += time.perf_counter() - start
         cpu += time.process_time() - start_cpu
         done += 1
@@ -303,15 +387,16 @@ def _landmark_box(px: np.ndarray, settings: HandSettings) -> np.ndarray:
     return np.array([*(lo + hi) / 2, max(settings.track_scale * float(np.max(hi - lo)), settings.box_min_px)])
 
 
-def _detect_one(rgb: np.ndarray, p: dict, i: int, s: int, settings: HandSettings) -> None:
-    """One hand of one person in one frame: crop from last frame's hand, else the pose, else search."""
-    t = p["track"]
+def _detect_one(rgb: np.ndarray, state: _PersonHands, i: int, s: int, landmarks, bbox, pose_box,
+                settings: HandSettings):
+    """One hand of one person in one frame: crop from last frame's hand, else the pose, else search.
+
+    Returns ``(px (21, 3), world (21, 3), score)`` or None; ``state.prev`` follows the result."""
     side_name = SIDES[s]
-    runner = p["runners"][s]
-    pose_box = p["boxes"][i, s]
-    prev = p["prev"][s]
+    runner = state.runners[s]
+    prev = state.prev[s]
     wi = _POSE_POINTS[side_name][0]
-    pose_wrist = None if t.landmarks_2d is None or t.landmarks_2d[i, wi, 2] < 0.5 else t.landmarks_2d[i, wi, :2]
+    pose_wrist = None if landmarks is None or landmarks[wi, 2] < 0.5 else landmarks[wi, :2]
     box, anchor, strict = None, None, False
     if prev is not None:
         box = _landmark_box(prev, settings)
@@ -322,29 +407,25 @@ def _detect_one(rgb: np.ndarray, p: dict, i: int, s: int, settings: HandSettings
     if box is None and np.isfinite(pose_box[2]):
         box, anchor = pose_box, pose_wrist
     if box is None:
-        found = _search(rgb, p, i, s, settings)
-        if found is not None:
-            _store(p, i, s, *found)
-        else:
-            p["prev"][s] = None
-        return
+        found = _search(rgb, state, i, s, landmarks, bbox, settings)
+        state.prev[s] = None if found is None else found[0]
+        return found
     cx, cy, side = box
     crop = crop_square(rgb, cx, cy, side, settings.crop_px)
     found = runner.run(crop)
+    state.prev[s] = None
     if found is None:
-        p["prev"][s] = None
-        return
+        return None
     norm, world, score, label = found
     if strict and label != _MP_LABEL[side_name]:
         runner.reset()
-        p["prev"][s] = None
-        return
+        return None
     px = _to_pixels(norm, cx, cy, side, settings)
     if anchor is not None and np.linalg.norm(px[0, :2] - anchor) > settings.max_wrist_offset * side:
         runner.reset()  # tracking the wrong hand: start over with a palm search next frame
-        p["prev"][s] = None
-        return
-    _store(p, i, s, px, world, score)
+        return None
+    state.prev[s] = px
+    return px, world, score
 
 
 def _to_pixels(norm: np.ndarray, cx: float, cy: float, side: float, settings: HandSettings) -> np.ndarray:
@@ -359,21 +440,18 @@ def _store(p: dict, i: int, s: int, px: np.ndarray, world: np.ndarray, score: fl
     p["image"][i, s] = px
     p["world"][i, s] = world
     p["conf"][i, s] = score
-    p["prev"][s] = px
-    p["source"][i, s] = 1
 
 
-def _search(rgb: np.ndarray, p: dict, i: int, s: int, settings: HandSettings):
+def _search(rgb: np.ndarray, state: _PersonHands, i: int, s: int, landmarks, bbox, settings: HandSettings):
     """Both hands searched in the person's box (the pose lost this hand): the one MediaPipe calls
     this side (its labels are mirrored: "Right" is the person's left in an unmirrored image)."""
-    if not settings.search or i - p["searched"][s] < settings.search_every:
+    if not settings.search or i - state.searched[s] < settings.search_every:
         return None
-    p["searched"][s] = i
-    t = p["track"]
-    cx, cy, scale = t.bbox[i]
+    state.searched[s] = i
+    cx, cy, scale = bbox
     side = float(scale) * 200.0
-    if t.landmarks_2d is not None:  # within arm's reach of this side's shoulder
-        lm = t.landmarks_2d[i]
+    if landmarks is not None:  # within arm's reach of this side's shoulder
+        lm = landmarks
         torso = np.linalg.norm((lm[11, :2] + lm[12, :2]) / 2 - (lm[23, :2] + lm[24, :2]) / 2)
         if torso > 0:
             cx, cy = lm[_POSE_POINTS[SIDES[s]][4], :2]
@@ -381,13 +459,14 @@ def _search(rgb: np.ndarray, p: dict, i: int, s: int, settings: HandSettings):
     if not side > 0:
         return None
     crop = crop_square(rgb, cx, cy, side, settings.search_px)
-    if p["search"] is None:
+    if state.search is None:
         from mediapipe.python.solutions import hands as mp_hands
-        p["search"] = mp_hands.Hands(static_image_mode=True, max_num_hands=2, model_complexity=settings.model_complexity,
-                                     min_detection_confidence=settings.min_detection)
-    result = p["search"].process(crop)
+        state.search = mp_hands.Hands(static_image_mode=True, max_num_hands=2,
+                                      model_complexity=settings.model_complexity,
+                                      min_detection_confidence=settings.min_detection)
+    result = state.search.process(crop)
     want = _MP_LABEL[SIDES[s]]
-    other = p["prev"][1 - s] if p["source"][i, 1 - s] else None
+    other = state.prev[1 - s] if state.hit[1 - s] else None
     for lm, wl, hd in zip(result.multi_hand_landmarks or [], result.multi_hand_world_landmarks or [],
                           result.multi_handedness or []):
         label = hd.classification[0]

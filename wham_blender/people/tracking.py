@@ -158,6 +158,11 @@ class Tracks:
     video: VideoInfo
     tracks: dict[int, Track]
     settings: dict = field(default_factory=dict)
+    # in memory only (never saved): per track, the raw tracklet id of every row, so what was found
+    # per tracklet while tracking (people/hands.LiveHands) maps onto the final, relinked tracks
+    origins: dict = field(default_factory=dict, repr=False, compare=False)
+    # in memory only: what later stages' work found during the tracking pass, e.g. {"hands": LiveHands}
+    live: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def fps(self) -> float:
@@ -188,7 +193,8 @@ class Tracks:
         missing = [i for i in ids if i not in self.tracks]
         if missing:
             raise InputError(f"no track with id {missing}; tracks are {sorted(self.tracks)}")
-        return Tracks(self.video, {i: self.tracks[i] for i in ids}, dict(self.settings))
+        return Tracks(self.video, {i: self.tracks[i] for i in ids}, dict(self.settings),
+                      {i: self.origins[i] for i in ids if i in self.origins}, dict(self.live))
 
     def save(self, path) -> None:
         """Write an ``.npz`` (no pickles): metadata as one JSON entry, arrays per ``track_<id>/``."""
@@ -237,8 +243,9 @@ def track_people(video_path, settings: TrackingSettings | None = None, progress=
             ``detect(rgb) -> (boxes (N, 4) xyxy, scores (N,))`` and a ``cache_key`` str, e.g.
             ``onnx_detector.OnnxPersonDetector``).
         video_info: the clip's VideoInfo when the caller has probed it already.
-        on_frame: ``on_frame(index, rgb, person boxes xyxy)`` after each decoded frame is tracked
-            (not called when the tracks come from the cache).
+        on_frame: ``on_frame(index, rgb, people, ids)`` after each decoded frame is tracked: the
+            frame's ``PoseEstimate`` list and the tracker's id of each (−1: none); not called when
+            the tracks come from the cache.
     Returns:
         ``Tracks`` with ids 0, 1, … in order of first appearance.
     Raises:
@@ -504,6 +511,7 @@ class _Collected:
     """Per raw track id, the valid frames gathered during the run."""
 
     frames: list = field(default_factory=list)
+    origin: list = field(default_factory=list)  # the raw tracklet id of each row
     keypoints: list = field(default_factory=list)
     world: list = field(default_factory=list)
     image: list = field(default_factory=list)
@@ -527,24 +535,24 @@ def _run_tracking(info: VideoInfo, settings: TrackingSettings, sink, detector, o
             ids = tracker.update(np.array([p.box for p in people]).reshape(-1, 4),
                                  np.array([p.score for p in people], np.float32))
             finder.adopt(rgb, people, ids)
-            if on_frame is not None:  # e.g. the camera stage, fed from this one decode
-                on_frame(index, rgb, [tuple(map(float, p.box)) for p in people])
+            if on_frame is not None:  # e.g. the camera stage and the hands, fed from this one decode
+                on_frame(index, rgb, people, ids)
             for person, tid in zip(people, ids):
                 if tid >= 0 and is_valid_detection(person.keypoints):
-                    _collect(collected.setdefault(int(tid), _Collected()), index, person, rgb)
+                    _collect(collected.setdefault(int(tid), _Collected()), index, person, rgb, int(tid))
             sink.update("track people", done + 1, total)
     relinked = _relink(collected, settings, fps)
-    tracks = [_make_track(0, np.array(c.frames, np.int64), np.stack(c.keypoints), fps,
-                          np.stack(c.world), np.stack(c.image))
-              for c in relinked if len(c.frames) >= settings.min_track_frames]
-    tracks.sort(key=lambda t: int(t.frame_ids[0]))
-    for new_id, track in enumerate(tracks):
-        track.track_id = new_id
-    return Tracks(info, {t.track_id: t for t in tracks}, settings.to_dict())
+    kept = [c for c in relinked if len(c.frames) >= settings.min_track_frames]
+    kept.sort(key=lambda c: int(c.frames[0]))
+    tracks = [_make_track(new_id, np.array(c.frames, np.int64), np.stack(c.keypoints), fps,
+                          np.stack(c.world), np.stack(c.image)) for new_id, c in enumerate(kept)]
+    origins = {new_id: np.array(c.origin, np.int64) for new_id, c in enumerate(kept)}
+    return Tracks(info, {t.track_id: t for t in tracks}, settings.to_dict(), origins)
 
 
-def _collect(store: _Collected, index: int, person, rgb: np.ndarray) -> None:
+def _collect(store: _Collected, index: int, person, rgb: np.ndarray, origin: int = -1) -> None:
     store.frames.append(index)
+    store.origin.append(origin)
     store.keypoints.append(person.keypoints)
     store.world.append(person.landmarks_world)
     store.image.append(person.landmarks_2d)
@@ -643,6 +651,7 @@ def _concat_collected(chain: list[_Collected]) -> _Collected:
     out = _Collected()
     for part in chain:
         out.frames += part.frames
+        out.origin += part.origin
         out.keypoints += part.keypoints
         out.world += part.world
         out.image += part.image

@@ -42,17 +42,27 @@ def hands_for_person(person, hand_track, fps: float, refine_wrists: bool = True)
     return person
 
 
+def hand_settings(settings):
+    """The people/hands settings of a capture's ``CaptureSettings``."""
+    from ..people.hands import HandSettings
+
+    return HandSettings(model_complexity=1 if getattr(settings, "hand_model", "lite") == "full" else 0,
+                        stride=int(getattr(settings, "hand_stride", 1)))
+
+
 def attach_hands(video_path, tracks, persons: dict, settings, progress=None) -> dict:
-    """Hands of every solved person (``persons`` {track id: PersonResult}, changed in place)."""
-    from ..people.hands import HandSettings, detect_hands
+    """Hands of every solved person (``persons`` {track id: PersonResult}, changed in place).
+
+    Rows whose hands were found during tracking (``tracks.live["hands"]``, the one-decode capture)
+    are taken from there; only the rest of the clip is read again."""
+    from ..people.hands import detect_hands
 
     sink = progress_mod.ensure(progress)
     ids = [tid for tid in persons if tid in tracks.tracks]
     sink.update("find hands", 0, 1, f"{len(ids)} person(s)")
-    hand_settings = HandSettings(model_complexity=1 if getattr(settings, "hand_model", "lite") == "full" else 0,
-                                 stride=int(getattr(settings, "hand_stride", 1)))
-    found = detect_hands(str(video_path), tracks, hand_settings, progress=progress,
-                         cache_dir=settings.cache_dir or None, track_ids=ids) if ids else None
+    found = detect_hands(str(video_path), tracks, hand_settings(settings), progress=progress,
+                         cache_dir=settings.cache_dir or None, track_ids=ids,
+                         live=getattr(tracks, "live", {}).get("hands")) if ids else None
     for tid, person in persons.items():
         hand_track = None if found is None else found.hands.get(tid)
         hands_for_person(person, hand_track, float(tracks.fps))
