@@ -4,7 +4,11 @@ Clips (made from the bundled sample, so no other asset is needed):
 - ``sample``: ``samples/sample.mp4`` as it is (640×360, 30 fps, 180 frames), with its truth;
 - ``720p``: the sample upscaled to 1280×720 and played forwards then backwards three times (18 s,
   so the camera path stays continuous), H.264;
-- ``1080p``: the same at 1920×1080, 6 s.
+- ``1080p``: the same at 1920×1080, 6 s;
+- ``crowd``: the stand-in for OpenCV's ``vtest.avi`` (not available offline here): 768×576 at 10 fps,
+  30 s, ten pedestrians — the rendered walker of ``tests/data/two_people_cross.mp4`` cut out
+  (``tests/test_frontend_clips.rendered_walker``), scaled 0.8–1.3× and walking across a textured
+  background both ways at different speeds, re-entering on the other side.
 
 Usage: ``.venv/bin/python -m bench.capture [--clips sample 720p 1080p] [--sequential]``.
 Prints a Markdown table per clip: one row per stage (tracking and the footage camera share one
@@ -19,6 +23,8 @@ from __future__ import annotations
 
 import argparse
 import os
+
+import numpy as np
 import resource
 import sys
 import tempfile
@@ -70,7 +76,8 @@ def make_clip(name: str, folder: Path) -> Path:
     """The benchmark clip ``name`` (see the module docstring), written under ``folder``."""
     if name == "sample":
         return SAMPLE
-    import av
+    if name == "crowd":
+        return _write(folder / "crowd.mp4", crowd_frames(), (768, 576), 10)
 
     from wham_blender.io.video import iter_frames
 
@@ -78,18 +85,54 @@ def make_clip(name: str, folder: Path) -> Path:
     import cv2
 
     frames = [cv2.resize(rgb, size, interpolation=cv2.INTER_LINEAR) for _, rgb in iter_frames(str(SAMPLE))]
-    path = folder / f"{name}.mp4"
+    played = (rgb for p in range(passes) for rgb in (frames if p % 2 == 0 else frames[::-1]))
+    return _write(folder / f"{name}.mp4", played, size, 30)
+
+
+def _write(path: Path, frames, size, fps) -> Path:
+    """H.264 (CRF 20) of ``frames`` (RGB uint8) at ``fps``."""
+    import av
+
     with av.open(str(path), "w") as out:
-        stream = out.add_stream("libx264", rate=30)
+        stream = out.add_stream("libx264", rate=fps)
         stream.width, stream.height, stream.pix_fmt = size[0], size[1], "yuv420p"
         stream.options = {"crf": "20", "preset": "veryfast"}
-        for p in range(passes):
-            for rgb in (frames if p % 2 == 0 else frames[::-1]):
-                for packet in stream.encode(av.VideoFrame.from_ndarray(rgb, format="rgb24")):
-                    out.mux(packet)
+        for rgb in frames:
+            for packet in stream.encode(av.VideoFrame.from_ndarray(rgb, format="rgb24")):
+                out.mux(packet)
         for packet in stream.encode():
             out.mux(packet)
     return path
+
+
+def crowd_frames(n: int = 300, people: int = 10, size=(768, 576), seed: int = 0):
+    """Frames of the ``crowd`` clip (see the module docstring)."""
+    import cv2
+
+    sys.path.insert(0, str(REPO / "tests"))
+    from test_frontend_clips import paste_people, rendered_walker, textured_background
+
+    patches, _ = rendered_walker(30)
+    rng = np.random.default_rng(seed)
+    width, height = size
+    background = textured_background(width, height, seed=seed)
+    scales = rng.uniform(0.8, 1.3, people)
+    speeds = rng.uniform(3.0, 8.0, people) * rng.choice([-1, 1], people)
+    rows = np.linspace(20, height - 1.3 * 170 - 10, people).astype(int)
+    starts = rng.uniform(0, width, people)
+    looks = []
+    for scale, speed in zip(scales, speeds):
+        size_i = (int(110 * scale), int(170 * scale))
+        seq = [cv2.resize(p, size_i, interpolation=cv2.INTER_AREA) for p in patches]
+        looks.append([q[:, ::-1].copy() for q in seq] if speed < 0 else seq)
+    for t in range(n):
+        images, positions = [], []
+        for i in range(people):
+            span = width + looks[i][0].shape[1]
+            x = int((starts[i] + speeds[i] * t) % span) - looks[i][0].shape[1]
+            images.append(looks[i][(t + 3 * i) % 30])
+            positions.append((x, int(rows[i])))
+        yield paste_people(background, images, positions)
 
 
 def timed(fn):
@@ -126,6 +169,20 @@ def bench_clip(clip: Path, settings: CaptureSettings, sequential: bool) -> tuple
     return rows, done["results"], total / (n / float(video.fps))
 
 
+def whole_command(clip: Path, folder: Path) -> tuple[float, float]:
+    """(wall s, CPU s) of ``python -m wham_blender capture CLIP -o RESULT.npz`` as a user runs it
+    (start-up, preflight, every stage and the results file; README defaults)."""
+    import subprocess
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "wham_blender", "capture", str(clip), "-o", str(folder / "result.npz")],
+                   cwd=REPO, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
 def accuracy(results) -> dict:
     """The motion benchmark's columns for the sample against its truth."""
     from bench.footage_metrics import camera_errors, motion_errors
@@ -140,8 +197,9 @@ def accuracy(results) -> dict:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--clips", nargs="+", default=["sample", "720p", "1080p"], choices=("sample", "720p", "1080p"))
+    parser.add_argument("--clips", nargs="+", default=["sample", "720p", "1080p"], choices=("sample", "720p", "1080p", "crowd"))
     parser.add_argument("--sequential", action="store_true", help="track, then camera (two decodes)")
+    parser.add_argument("--no-command", action="store_true", help="skip timing the whole CLI command")
     args = parser.parse_args(argv)
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; "
           f"{'sequential stages' if args.sequential else 'one decode for tracking and camera'}\n")
@@ -162,6 +220,11 @@ def main(argv=None) -> int:
             print(f"| **whole capture** | {sum(r[1] for r in stages):.1f} | {sum(r[2] for r in stages):.1f} | "
                   f"{results.n_frames / sum(r[1] for r in stages):.1f} | {max(r[4] for r in stages):.0f} |")
             print(f"\n{realtime:.2f}× real time (stages only; no start-up)")
+            if not args.no_command:
+                wall, cpu = whole_command(clip, Path(tmp))
+                duration = results.n_frames / float(results.fps)
+                print(f"whole command `python -m wham_blender capture`: {wall:.1f} s wall, {cpu:.1f} s CPU "
+                      f"= {wall / duration:.2f}× real time ({duration:.0f} s clip)")
             if name == "sample" and TRUTH.is_file():
                 acc = accuracy(results)
                 print("accuracy vs truth (default focal guess): "

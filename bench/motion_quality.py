@@ -120,7 +120,8 @@ def quality(solved, truth, track_id: int | None = None, floor_at_zero: bool = Tr
     return row
 
 
-def capture_variants(mp4: Path, truth_path: Path, clip: Clip, solver: str, work: Path, progress=None) -> dict:
+def capture_variants(mp4: Path, truth_path: Path, clip: Clip, solver: str, work: Path, progress=None,
+                     open_model: str = "") -> dict:
     """{'before': row, 'floor': row, 'refined': row, 'timing': {...}} for one clip and solver.
 
     'before' is this engine before issue 15: the default focal guess (or the given one), the
@@ -133,7 +134,7 @@ def capture_variants(mp4: Path, truth_path: Path, clip: Clip, solver: str, work:
 
     truth = results_mod.load(truth_path)
     focal = float(truth.intrinsics[0, 0]) if clip.focal_given else None
-    base = CaptureSettings(focal_px=focal, solver=solver, cache_dir=str(work / "cache"))
+    base = CaptureSettings(focal_px=focal, solver=solver, cache_dir=str(work / "cache"), open_model=open_model)
     tracks = pipeline.run_tracking(mp4, base, progress)
     out, timing = {}, {}
     camera_old = pipeline.run_camera(mp4, tracks, pipeline.with_overrides(base, estimate_focal=False), progress)
@@ -163,7 +164,7 @@ def _solve_without_world(mp4, tracks, camera, settings):
     cam_R = np.einsum("tij,jk->tik", np.asarray(camera.cam_R, np.float64), pipeline.FLIP_YZ)
     tid = tracks.subject_id()
     solver = settings.solver or pipeline.default_solver()
-    person = pipeline._solve_one(solver, tracks.tracks[tid], camera, cam_R, tracks.fps, tracks.video)
+    person = pipeline._solve_one(solver, tracks.tracks[tid], camera, cam_R, tracks.fps, tracks.video, settings)
     info = tracks.video
     return Results(fps=float(info.fps), n_frames=len(cam_R), width=int(info.width), height=int(info.height),
                    intrinsics=np.asarray(camera.intrinsics, np.float32), cam_R=cam_R.astype(np.float32),
@@ -188,6 +189,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default="/tmp/motion_quality", help="renders, tracks and captures go here")
     ap.add_argument("--clips", nargs="+", default=[c.name for c in CLIPS], choices=[c.name for c in CLIPS])
     ap.add_argument("--solvers", nargs="+", default=["baseline", "open_wham"], choices=["baseline", "open_wham"])
+    ap.add_argument("--open-model", default="", help="open-WHAM weights to use instead of the shipped ones "
+                                                      "(a `train` command's MODEL.pt)")
     ap.add_argument("--render-only", action="store_true")
     ap.add_argument("--json", help="also write the rows to this JSON file")
     args = ap.parse_args(argv)
@@ -203,9 +206,11 @@ def main(argv=None) -> int:
         if args.render_only:
             continue
         for solver in args.solvers:
-            result = capture_variants(mp4, truth, clip, solver, cache)
+            model = args.open_model if solver == "open_wham" else ""
+            result = capture_variants(mp4, truth, clip, solver, cache, open_model=model)
+            label = f"{solver} ({Path(model).name})" if model else solver
             for stage in ("before", "floor", "refined"):
-                rows.append({"clip": clip.name, "solver": solver, "stage": stage, **result[stage],
+                rows.append({"clip": clip.name, "solver": label, "stage": stage, **result[stage],
                              **({"timing": result["timing"]} if stage == "refined" else {})})
             print(f"{clip.name} {solver}: {json.dumps(result['timing'])}", file=sys.stderr)
             print(format_table(rows[-3:]), file=sys.stderr)

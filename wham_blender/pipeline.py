@@ -198,7 +198,7 @@ def _warm_up(settings: CaptureSettings):
         for name in (".solvers.baseline", ".world.refine", ".body.fingers", ".solvers.hands"):
             importlib.import_module(name, __package__)
         if settings.refine or settings.checkpoint or settings.solver == "open_wham":
-            import torch  # noqa: F401
+            importlib.import_module("torch")
 
     thread = threading.Thread(target=imports, name="wham-warm-up", daemon=True)
     thread.start()

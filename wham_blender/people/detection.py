@@ -66,9 +66,6 @@ class DetectionSettings:
         max_people: at most this many people per frame.
         look_again: when a track's follower loses its person, look once more in still mode
             through a window ``look_again_margin`` × the predicted box around the prediction.
-        follow_max_px: a follower's window larger than this is scaled down to it first (its
-            person then spans at most half of it, about the landmark model's 256-px input), so
-            the cost per person does not grow with the frame size.
         search_interval_max: while the tracks are healthy (someone is followed, every followed
             person is found, none is lost) and a search finds nobody new, the next search waits twice as long, up to
             this many frames; a new person, a lost track or a missed follow brings it back to
@@ -91,7 +88,6 @@ class DetectionSettings:
     max_people: int = 8
     look_again: bool = True
     look_again_margin: float = 3.0
-    follow_max_px: int = 640
     search_interval_max: int = 30
 
 
@@ -181,7 +177,7 @@ class HogPersonDetector:
 class BlazePose:
     """MediaPipe BlazePose (the bundled full model) on the whole frame or on a square window."""
 
-    def __init__(self, tracking: bool, min_visibility: float = 0.0, max_side: int | None = None):
+    def __init__(self, tracking: bool, min_visibility: float = 0.0):
         try:
             from mediapipe.python.solutions import pose as mp_pose
         except ImportError as exc:
@@ -192,7 +188,6 @@ class BlazePose:
         self._pose = mp_pose.Pose(static_image_mode=not tracking, model_complexity=1,
                                   smooth_landmarks=tracking, enable_segmentation=False)
         self.min_visibility = float(min_visibility)
-        self.max_side = None if not max_side else int(max_side)
 
     def close(self) -> None:
         self._pose.close()
@@ -204,8 +199,7 @@ class BlazePose:
         Args:
             rgb: the frame, (H, W, 3) uint8.
             region: (4,) xyxy window in frame pixels (zero-padded outside the frame), or None
-                for the whole frame. A window larger than ``max_side`` is scaled down to it
-                before MediaPipe sees it (the landmark model's input is 256 px anyway).
+                for the whole frame.
             paint: people (``PoseEstimate``) to paint out of the image first (:func:`paint_out`).
         Returns:
             the estimate in frame pixels, or None when BlazePose finds nobody.
@@ -219,12 +213,6 @@ class BlazePose:
         size = np.array([image.shape[1], image.shape[0]], np.float64)
         if min(image.shape[:2]) < MIN_POSE_SIDE or image.ndim != 3 or image.shape[2] != 3:
             return None  # nobody fits; never hand MediaPipe a degenerate image
-        if region is not None and self.max_side and max(image.shape[:2]) > self.max_side:
-            import cv2
-
-            scale = self.max_side / max(image.shape[:2])
-            image = cv2.resize(image, (max(1, round(image.shape[1] * scale)), max(1, round(image.shape[0] * scale))),
-                               interpolation=cv2.INTER_AREA)  # landmarks are normalised: `size` maps them back
         result = self._pose.process(np.ascontiguousarray(image))
         if result.pose_landmarks is None:
             return None
@@ -357,8 +345,7 @@ class FrameDetector:
             old = self._followers.pop(tid, None)
             if old is not None:
                 old.model.close()
-            model = BlazePose(tracking=True, min_visibility=self.settings.min_visibility,
-                              max_side=self.settings.follow_max_px)
+            model = BlazePose(tracking=True, min_visibility=self.settings.min_visibility)
             others = [p for p in people if p is not person]
             model.estimate(rgb, person.region, paint=others)  # seed its tracking state
             if person.region is None:
