@@ -129,7 +129,7 @@ def capture_variants(mp4: Path, truth_path: Path, clip: Clip, solver: str, work:
     'refined' the default capture.
     """
     from wham_blender import pipeline
-    from wham_blender.settings import CaptureSettings
+    from wham_blender.settings import CaptureSettings, with_overrides
     from wham_blender.io import results as results_mod
 
     truth = results_mod.load(truth_path)
@@ -137,12 +137,12 @@ def capture_variants(mp4: Path, truth_path: Path, clip: Clip, solver: str, work:
     base = CaptureSettings(focal_px=focal, solver=solver, cache_dir=str(work / "cache"), open_model=open_model)
     tracks = pipeline.run_tracking(mp4, base, progress)
     out, timing = {}, {}
-    camera_old = pipeline.run_camera(mp4, tracks, pipeline.with_overrides(base, estimate_focal=False), progress)
+    camera_old = pipeline.run_camera(mp4, tracks, with_overrides(base, estimate_focal=False), progress)
     t0 = time.monotonic()
     out["before"] = quality(_solve_without_world(mp4, tracks, camera_old, base), truth, floor_at_zero=False)
     timing["solve_s"] = time.monotonic() - t0
     camera = pipeline.run_camera(mp4, tracks, base, progress)
-    out["floor"] = quality(pipeline.run_solve(mp4, tracks, camera, pipeline.with_overrides(base, refine=False)), truth)
+    out["floor"] = quality(pipeline.run_solve(mp4, tracks, camera, with_overrides(base, refine=False)), truth)
     t0 = time.monotonic()
     refined = pipeline.run_solve(mp4, tracks, camera, base)
     timing["solve_refine_s"] = time.monotonic() - t0

@@ -131,3 +131,31 @@ def test_the_extension_zip_leaves_training_out():
 
     manifest = tomllib.loads((REPO / "blender_manifest.toml").read_text())
     assert "/wham_blender/training/" in manifest["build"]["paths_exclude_pattern"]
+
+
+def test_bench_scripts_name_only_engine_attributes_that_exist():
+    """A restructure that renames an engine function must not leave a bench script calling the old
+    name (bench/camera.py and bench/motion_quality.py once did): every ``module.name`` of an
+    imported wham_blender module in bench/*.py exists."""
+    import importlib
+
+    missing = []
+    for path in sorted((REPO / "bench").glob("*.py")):
+        tree = ast.parse(path.read_text())
+        aliases = {}
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("wham_blender"):
+                for a in node.names:
+                    try:
+                        importlib.import_module(f"{node.module}.{a.name}")
+                        aliases[a.asname or a.name] = f"{node.module}.{a.name}"
+                    except ImportError:
+                        if not hasattr(importlib.import_module(node.module), a.name):
+                            missing.append(f"{path.name}: {node.module}.{a.name}")
+            elif isinstance(node, ast.Import):
+                aliases.update({a.asname or a.name: a.name for a in node.names if a.name.startswith("wham_blender")})
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases:
+                if not hasattr(importlib.import_module(aliases[node.value.id]), node.attr):
+                    missing.append(f"{path.name}:{node.lineno}: {aliases[node.value.id]}.{node.attr}")
+    assert not missing, missing
