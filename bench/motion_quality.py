@@ -10,7 +10,10 @@ captures each with every open solver, refinement off and on, and prints one tabl
   lying within 2 cm of the results' floor, y = 0;
 - ``FS``: foot skating, mm/frame, on the same planted frames (WHAM's definition);
 - ``jitter`` (and ``jit_true``, the truth's own): third difference of the joints, 10 m/s³;
-- ``RTE`` %, ``W-MPJPE100``, ``WA-MPJPE100``, ``PA-MPJPE`` mm (wham_blender.training.metrics).
+- ``RTE`` %, ``W-MPJPE100``, ``WA-MPJPE100``, ``PA-MPJPE`` mm (wham_blender.training.metrics);
+- ``path%``: the pelvis's horizontal path length against the truth's (both measured in 1/3 s steps,
+  so jitter does not count as travel), 100 = as far as the truth;
+- ``contactF1``: the results' contacts (> 0.5 per heel/toe point) against the truth's planted points.
 
 Run (about 2 minutes per clip per solver on two cores; renders are cached in ``--cache``)::
 
@@ -69,7 +72,8 @@ def render(clip: Clip, cache: Path, cmu: Path = SHARED_CMU) -> tuple[Path, Path]
     return mp4, truth
 
 
-COLUMNS = ("tilt_deg", "plant2cm", "FS", "jitter", "jitter_true", "RTE", "W-MPJPE100", "WA-MPJPE100", "PA-MPJPE")
+COLUMNS = ("tilt_deg", "plant2cm", "FS", "jitter", "jitter_true", "RTE", "W-MPJPE100", "WA-MPJPE100", "PA-MPJPE",
+           "path%", "contactF1")
 GOALS = {"tilt_deg": 1.0, "plant2cm": 0.90, "FS": 4.0, "jitter_ratio": 1.3, "RTE": 3.0, "W-MPJPE100": 150.0,
          "PA-MPJPE": 60.0}
 
@@ -79,6 +83,13 @@ def world_rotation_to_truth(cam_R: np.ndarray, cam_R_true: np.ndarray) -> np.nda
     M = np.einsum("tji,tjk->ik", np.asarray(cam_R_true, np.float64), np.asarray(cam_R, np.float64))
     u, _, vt = np.linalg.svd(M)
     return u @ np.diag([1, 1, np.sign(np.linalg.det(u @ vt))]) @ vt
+
+
+def path_length(trans: np.ndarray, fps: float, step_s: float = 1.0 / 3.0) -> float:
+    """Horizontal (x, z) length of a y-up path, summed over steps of ``step_s``."""
+    step = max(1, int(round(step_s * fps)))
+    xz = np.asarray(trans, np.float64)[::step][:, [0, 2]]
+    return float(np.linalg.norm(np.diff(xz, axis=0), axis=1).sum())
 
 
 def quality(solved, truth, track_id: int | None = None, floor_at_zero: bool = True) -> dict:
@@ -115,6 +126,11 @@ def quality(solved, truth, track_id: int | None = None, floor_at_zero: bool = Tr
            "jitter": float(metrics.jitter(pj, solved.fps).mean()),
            "jitter_true": float(metrics.jitter(tj, truth.fps).mean())}
     row.update({k: v for k, v in fm.motion_errors(pred, true).items() if k in COLUMNS or k == "MPJPE"})
+    row["path%"] = 100.0 * path_length(np.asarray(pred.trans_world)[ip] @ M.T, solved.fps) / max(
+        path_length(np.asarray(true.trans_world)[it], truth.fps), 1e-6)
+    contact = np.asarray(pred.contact)[ip] > 0.5
+    hits = float((contact & planted)[:-1].sum())
+    row["contactF1"] = 2 * hits / max(float(contact[:-1].sum() + planted[:-1].sum()), 1.0)
     row["focal_px"] = float(solved.intrinsics[0, 0])
     row["focal_source"] = solved.info.get("camera", {}).get("focal_source", "?")
     return row
@@ -179,7 +195,8 @@ def format_table(rows: list[dict]) -> str:
         cells = [r["clip"], r["solver"], r["stage"], f"{r['focal_px']:.0f} {r['focal_source']}"]
         for c in COLUMNS:
             v = r.get(c, float("nan"))
-            cells.append(f"{100 * v:.0f} %" if c == "plant2cm" else f"{v:.2f}" if c in ("tilt_deg", "RTE") else f"{v:.1f}")
+            cells.append(f"{100 * v:.0f} %" if c == "plant2cm" else f"{v:.2f}" if c in ("tilt_deg", "RTE", "contactF1")
+                         else f"{v:.1f}")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
