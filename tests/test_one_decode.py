@@ -61,17 +61,22 @@ def test_rows_the_live_pass_skipped_are_found_afterwards(one_pass):
         assert np.all(late_found[found_before] > 0.2)
 
 
-def test_a_crowd_gets_live_hands_for_its_tallest_only():
+def test_a_crowd_is_left_to_the_later_pass_and_idle_trackers_are_freed():
     from wham_blender.people.hands import LiveHands
 
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 255, (360, 640, 3), np.uint8)
     marks = np.zeros((33, 3), np.float32)  # no visible hand: the pose gives no crop, nothing is searched
     people = [(tid, marks, np.array([10 * tid, 0, 10 * tid + 20, 40 + tid], np.float32)) for tid in range(5)]
-    live = LiveHands(max_people=2)
-    live.feed(0, rgb, people)
+    live = LiveHands(max_people=2, idle_frames=3)
+    live.feed(0, rgb, people)            # five people: a crowd, nothing done here
+    assert not live.found and live.person_frames == 0
+    live.feed(1, rgb, people[:2])        # two: both
+    assert sorted(live.found) == [(0, 1), (1, 1)] and sorted(live.people) == [0, 1]
+    for index in range(2, 6):            # only tracklet 0 stays: 1's trackers are closed after 3 idle frames
+        live.feed(index, rgb, people[:1])
+    assert sorted(live.people) == [0] and live.person_frames == 6
     live.close()
-    assert sorted(t for t, _ in live.found) == [3, 4] and live.person_frames == 2
 
 
 def test_the_search_waits_longer_while_the_tracks_are_healthy():

@@ -238,15 +238,21 @@ class LiveHands:
     """Hands found while the clip is tracked (``pipeline._track_and_camera``): the frames of the one
     decode are fed here, in a thread of their own, with the people the tracker saw in each.
 
-    Per frame at most ``max_people`` tracklets (the tallest) get hands, so a crowd costs no more
-    than a pair; what is missed is found afterwards by :func:`detect_hands`, which takes every
-    row found here and processes only the rest. Results are keyed by (tracklet id, frame), and
-    ``Tracks.origins`` maps the final tracks' rows back to them."""
+    Only frames with at most ``max_people`` valid people are done here: a crowd's frames are left
+    to the later pass, which finds the hands of the people actually solved (by default one), since
+    hands for everyone would overload the core the camera shares (measured on the bench's crowd clip:
+    the whole command 57 s instead of 56 s even with only the tallest person's hands). The trackers of a
+    tracklet not fed for ``idle_frames`` are closed, so memory stays bounded however many people
+    come and go (each MediaPipe Hands graph holds about 50 MB). What is missed here is found
+    afterwards by :func:`detect_hands`, which takes every row found here and processes only the
+    rest. Results are keyed by (tracklet id, frame), and ``Tracks.origins`` maps the final tracks'
+    rows back to them."""
 
-    def __init__(self, settings: HandSettings = HandSettings(), max_people: int = 2):
-        self.settings, self.max_people = settings, int(max_people)
+    def __init__(self, settings: HandSettings = HandSettings(), max_people: int = 2, idle_frames: int = 30):
+        self.settings, self.max_people, self.idle_frames = settings, int(max_people), int(idle_frames)
         self.people: dict[int, _PersonHands] = {}
         self.rows: dict[int, int] = {}
+        self.last: dict[int, int] = {}   # the last frame each tracklet's hands were looked for
         self.found: dict[tuple[int, int], list] = {}
         self.seconds = self.cpu_seconds = 0.0
         self.person_frames = 0
@@ -254,7 +260,8 @@ class LiveHands:
     def feed(self, index: int, rgb: np.ndarray, people) -> None:
         """One frame: ``people`` = [(tracklet id, (33, 3) landmarks, (4,) xyxy box)] of valid detections."""
         start, start_cpu = time.perf_counter(), time.process_time()
-        people = sorted(people, key=lambda p: -float(p[2][3] - p[2][1]))[:self.max_people]
+        if len(people) > self.max_people:
+            people = []  # a crowd: left to the later pass (see the class docstring)
         for tid, landmarks, box in people:
             state = self.people.get(tid)
             if state is None:
@@ -266,7 +273,10 @@ class LiveHands:
             bbox = np.array([(x0 + x1) / 2, (y0 + y1) / 2, max(x1 - x0, y1 - y0) / 200.0])
             boxes = hand_boxes(landmarks[None], self.settings)[0]
             self.found[(int(tid), int(index))] = [boxes, state.frame(rgb, i, landmarks, bbox, boxes, self.settings)]
+            self.last[tid] = int(index)
             self.person_frames += 1
+        for tid in [t for t, f in self.last.items() if index - f > self.idle_frames and t in self.people]:
+            self.people.pop(tid).close()  # gone (or not among the tallest) for a while: free its trackers
         self.seconds += time.perf_counter() - start
         self.cpu_seconds += time.process_time() - start_cpu
 

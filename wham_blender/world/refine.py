@@ -66,7 +66,9 @@ class RefineSettings:
     contact_smoothing: float = 2.0    # initial contacts: Gaussian σ of the foot paths, frames at 30 fps
     contact_dilate: int = 1           # frames added to each end of an initial contact
     plant_body_share: float = 0.8     # initial contacts: a foot slower than this share of the body's speed
-    threads: int = 1                  # one thread: the graph is small, and other work shares the cores
+    threads: int = 2                  # it runs at the capture's tail, when the other stages are done: two
+                                      # threads are 1.6× faster than one on the 2-core machine (4.3 against
+                                      # 6.9 ms/frame, 540 frames); fixed, not the core count, so results repeat
 
 
 def hysteresis_contacts(sites: np.ndarray, fps: float, s: RefineSettings = RefineSettings()) -> np.ndarray:
@@ -193,7 +195,7 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
 
     sink = progress_mod.ensure(progress)
     # timed after torch's import (a one-time cost of the process, ~3.5 s here, shared with the open solver)
-    t_start, cpu_start = time.monotonic(), time.thread_time()   # torch runs on this one thread
+    t_start, cpu_start = time.monotonic(), time.process_time()   # torch's threads count too
     s = settings
     threads = torch.get_num_threads()
     torch.set_num_threads(max(1, s.threads))
@@ -373,7 +375,7 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
     pose_cam[:, 0] = cam_R_rows @ pose_world[:, 0]
     trans_cam = np.einsum("fij,fj->fi", cam_R_rows, trans_world - np.asarray(centres, np.float64)[ids])
     new_contact = hysteresis_contacts(sites_np, fps, s)
-    elapsed, cpu = time.monotonic() - t_start, time.thread_time() - cpu_start
+    elapsed, cpu = time.monotonic() - t_start, time.process_time() - cpu_start
     info = dict(person.info)
     info["refine"] = {"scale": round(scale, 4), "height_m": round(height * scale, 3), "iterations": evals[0], "optimizer": s.optimizer,
                       "loss_start": {k: round(v, 6) for k, v in first.items()},
