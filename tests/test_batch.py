@@ -193,8 +193,12 @@ def test_the_key_follows_clip_content_and_output_settings_not_names_or_cache(cli
 
 
 def interrupt_when(argv: list[str], marker: str, sig: int) -> tuple[int, str, str]:
-    """Run a batch, send ``sig`` when a stderr line contains ``marker``; (status, stderr before, after)."""
-    proc = subprocess.Popen(argv, cwd=conftest.REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    """Run a batch, send ``sig`` when a stderr line contains ``marker``; (status, stderr before, after).
+
+    The batch starts with SIGINT at its default, as from a terminal: a suite launched in the
+    background of a non-interactive shell inherits SIGINT ignored, and Python keeps that."""
+    proc = subprocess.Popen(argv, cwd=conftest.REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     seen = []
     for line in proc.stderr:
         seen.append(line)
