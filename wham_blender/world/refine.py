@@ -66,9 +66,9 @@ class RefineSettings:
     contact_smoothing: float = 2.0    # initial contacts: Gaussian σ of the foot paths, frames at 30 fps
     contact_dilate: int = 1           # frames added to each end of an initial contact
     plant_body_share: float = 0.8     # initial contacts: a foot slower than this share of the body's speed
-    threads: int = 2                  # it runs at the capture's tail, when the other stages are done: two
-                                      # threads are 1.6× faster than one on the 2-core machine (4.3 against
-                                      # 6.9 ms/frame, 540 frames); fixed, not the core count, so results repeat
+    threads: int = 1                  # one thread: two are 1.6× faster in wall time at the capture's tail
+                                      # (4.3 against 6.9 ms/frame, 540 frames) but burn 2.5× the CPU, which
+                                      # batch workers sharing the cores pay for (docs/benchmarks.md)
 
 
 def hysteresis_contacts(sites: np.ndarray, fps: float, s: RefineSettings = RefineSettings()) -> np.ndarray:
