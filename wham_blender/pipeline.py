@@ -8,6 +8,9 @@ is cheap and needs neither torch nor OpenCV.
 from __future__ import annotations
 
 import importlib.util
+import queue
+import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -120,9 +123,6 @@ class _Worker:
     _END = object()
 
     def __init__(self, name: str, consume, depth: int = 16):
-        import queue
-        import threading
-
         self.items: queue.Queue = queue.Queue(maxsize=depth)
         self.error, self.fed, self._consume = None, 0, consume
         self.busy_seconds = self.blocked_seconds = 0.0
@@ -130,8 +130,6 @@ class _Worker:
         self.thread.start()
 
     def _iterate(self):
-        import time
-
         while True:
             start = time.perf_counter()
             item = self.items.get()
@@ -142,8 +140,6 @@ class _Worker:
             yield item
 
     def _run(self):
-        import time
-
         self._waited, start = 0.0, time.perf_counter()
         try:
             self._consume(self._iterate())
@@ -154,9 +150,6 @@ class _Worker:
 
     def put(self, item) -> None:
         """Hand on one item (waits while the queue is full; raises the worker's error if it died)."""
-        import queue
-        import time
-
         start = time.perf_counter()
         try:
             while self.thread.is_alive():
@@ -172,8 +165,6 @@ class _Worker:
 
     def finish(self) -> None:
         """No more items: wait for the worker (its error is raised by :meth:`check`)."""
-        import queue
-
         while self.thread.is_alive():
             try:
                 self.items.put(self._END, timeout=0.1)
@@ -190,8 +181,6 @@ class _Worker:
 def _warm_up(settings: CaptureSettings):
     """Import what the solve stage needs (torch, SciPy's filters, the world stage) in a thread of
     its own while the clip is tracked, so the solve does not start with seconds of imports."""
-    import threading
-
     def imports():
         import importlib
 
@@ -251,8 +240,6 @@ def _track_and_camera(video_path, settings: CaptureSettings, progress, video, so
         if live is not None:
             workers[1].put((index, rgb, [(int(t), p.landmarks_2d, p.box) for p, t in zip(people, ids)
                                          if t >= 0 and is_valid_detection(p.keypoints)]))
-
-    import time
 
     started = time.perf_counter()
     try:

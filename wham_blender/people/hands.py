@@ -272,7 +272,7 @@ class LiveHands:
             x0, y0, x1, y1 = map(float, box)
             bbox = np.array([(x0 + x1) / 2, (y0 + y1) / 2, max(x1 - x0, y1 - y0) / 200.0])
             boxes = hand_boxes(landmarks[None], self.settings)[0]
-            self.found[(int(tid), int(index))] = [boxes, state.frame(rgb, i, landmarks, bbox, boxes, self.settings)]
+            self.found[(int(tid), int(index))] = state.frame(rgb, i, landmarks, bbox, boxes, self.settings)
             self.last[tid] = int(index)
             self.person_frames += 1
         for tid in [t for t, f in self.last.items() if index - f > self.idle_frames and t in self.people]:
@@ -321,7 +321,7 @@ def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), pr
             if got is None:
                 todo.setdefault(int(f), []).append(tid)
                 continue
-            for s, hand in enumerate(got[1]):
+            for s, hand in enumerate(got):
                 if hand is not None:
                     _store(p, i, s, *hand)
     seconds, cpu, person_frames = (live.seconds, live.cpu_seconds, live.person_frames) if live else (0.0, 0.0, 0)
