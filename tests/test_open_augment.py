@@ -123,3 +123,46 @@ def test_defaults_leave_the_shipped_training_data_unchanged(walk):
     b = synthetic.WindowSampler([walk], s).batch(np.random.default_rng(5), 2)
     assert all(np.array_equal(a[k], b[k]) for k in a)
     assert float(a["focal"][0]) == pytest.approx(float(np.hypot(*a["res"][0])))
+
+
+QUIET = replace(synthetic.SyntheticSettings(), bias_std=0.0, jitter_std=0.0, peak_prob=0.0)
+
+
+def test_leg_swaps_exchange_only_the_knees_and_ankles_in_short_runs(walk):
+    """MediaPipe swaps the legs when they cross (bench/keypoint_noise.py: 5.7 % of the renders'
+    frames): the generator's swaps exchange left and right knee and ankle, nothing else."""
+    coco = _window(walk)["coco"] + np.array([0.0, 0.0, 6.0])
+    s = replace(QUIET, swap_prob=0.02, swap_max=8)
+    shares = []
+    for seed in range(20):
+        noisy = synthetic.keypoint_noise(np.random.default_rng(seed), coco, s)
+        moved = np.abs(noisy - coco).max(axis=-1) > 0
+        assert not moved[:, [j for j in range(17) if j not in synthetic.LEG_POINTS]].any()
+        swapped = moved[:, synthetic.LEG_POINTS].any(axis=1)
+        for left, right in ((13, 14), (15, 16)):
+            assert np.array_equal(noisy[swapped, left], coco[swapped, right])
+            assert np.array_equal(noisy[swapped, right], coco[swapped, left])
+        shares.append(swapped.mean())
+    expected = s.swap_prob * (s.swap_max + 1) / 2           # runs start with p and last 4.5 frames
+    assert 0.6 * expected < np.mean(shares) < 1.3 * expected
+
+
+def test_slow_noise_is_correlated_over_frames_at_its_set_size():
+    """The correlated error has the set std and the lag-1 correlation of a Gaussian smoothing of
+    white noise over slow_sigma frames (exp(−1 / 4σ²)), across seeds."""
+    for sigma in (1.0, 2.0, 4.0):
+        noise = np.concatenate([synthetic.slow_noise(np.random.default_rng(seed), 300, 0.017, sigma)
+                                for seed in range(10)], axis=1)
+        assert noise.std() == pytest.approx(0.017, rel=0.12)
+        lag1 = np.corrcoef(noise[1:].ravel(), noise[:-1].ravel())[0, 1]
+        assert lag1 == pytest.approx(np.exp(-1 / (4 * sigma ** 2)), abs=0.03)
+
+
+def test_leg_jitter_scales_only_the_knees_and_ankles(walk):
+    coco = _window(walk, n=300)["coco"] + np.array([0.0, 0.0, 6.0])
+    s = replace(QUIET, jitter_std=0.004, leg_jitter=5.5)
+    err = synthetic.keypoint_noise(np.random.default_rng(3), coco, s) - coco
+    legs = synthetic.LEG_POINTS
+    others = [j for j in range(17) if j not in legs]
+    assert err[:, others].std() == pytest.approx(0.004, rel=0.05)
+    assert err[:, legs].std() == pytest.approx(0.004 * 5.5, rel=0.08)

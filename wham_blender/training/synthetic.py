@@ -105,6 +105,12 @@ class SyntheticSettings:
     focal_max: float = 1.0
     dropout_prob: float = 0.0        # per window: detector misses (every keypoint masked) ...
     dropout_max: int = 15            # ... in 1–3 runs of 1..dropout_max frames
+    # --- MediaPipe's measured noise (bench/keypoint_noise.py; defaults off, as above) ---
+    slow_std: float = 0.0            # temporally correlated error (m): white noise smoothed by a
+    slow_sigma: float = 2.0          # ... Gaussian of this many frames, rescaled to slow_std
+    leg_jitter: float = 1.0          # jitter multiplier on the knees and ankles (COCO 13–16)
+    swap_prob: float = 0.0           # per frame: a run of left ↔ right knee + ankle swaps starts ...
+    swap_max: int = 8                # ... lasting 1..swap_max frames
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
@@ -247,13 +253,53 @@ def _keep_in_frame(R, t, pel_down, width, height, focal, settings):
 
 
 # ---------------------------------------------------------------------------- keypoints
+LEG_POINTS = np.array([13, 14, 15, 16])   # COCO-17 knees and ankles (left, right, left, right)
+
+
 def keypoint_noise(rng, coco_cam: np.ndarray, settings: SyntheticSettings = SyntheticSettings()) -> np.ndarray:
-    """Bias + jitter + rare peaks added to camera-frame keypoints (T, 17, 3), metres."""
+    """Bias + jitter + rare peaks added to camera-frame keypoints (T, 17, 3), metres.
+
+    With the measured-noise fields on, also a temporally correlated error, stronger jitter on the
+    knees and ankles and runs of left/right leg swaps (MediaPipe's failure when the legs cross);
+    with them off no extra random numbers are drawn, so older runs reproduce bit for bit.
+    """
     T = len(coco_cam)
     bias = rng.normal(scale=settings.bias_std, size=(1, 17, 3))
     jit = rng.normal(scale=settings.jitter_std, size=(T, 17, 3))
+    if settings.leg_jitter != 1.0:
+        jit[:, LEG_POINTS] *= settings.leg_jitter
     peaks = (rng.uniform(size=(T, 17, 1)) < settings.peak_prob) * rng.normal(scale=settings.peak_std, size=(T, 17, 3))
-    return coco_cam + bias + jit + peaks
+    noisy = coco_cam + bias + jit + peaks
+    if settings.slow_std > 0:
+        noisy = noisy + slow_noise(rng, T, settings.slow_std, settings.slow_sigma)
+    if settings.swap_prob > 0:
+        swapped = leg_swaps(rng, T, settings.swap_prob, settings.swap_max)
+        noisy[np.ix_(swapped, LEG_POINTS)] = noisy[np.ix_(swapped, LEG_POINTS[[1, 0, 3, 2]])]
+    return noisy
+
+
+def slow_noise(rng, T: int, std: float, sigma: float) -> np.ndarray:
+    """(T, 17, 3) correlated error: white noise smoothed over ``sigma`` frames, std ``std``."""
+    from scipy.ndimage import gaussian_filter1d
+
+    white = rng.normal(size=(T, 17, 3))
+    smooth = gaussian_filter1d(white, sigma, axis=0, mode="reflect")
+    return smooth * (std / max(float(np.sqrt(np.sum(_gauss_kernel(sigma) ** 2))), 1e-9))
+
+
+def _gauss_kernel(sigma: float) -> np.ndarray:
+    """The normalised kernel scipy's gaussian_filter1d uses (truncate 4): its L2 norm scales the std."""
+    r = int(4.0 * sigma + 0.5)
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    return k / k.sum()
+
+
+def leg_swaps(rng, T: int, p: float, longest: int) -> np.ndarray:
+    """(T,) bool: frames whose left and right knees and ankles are swapped (runs of 1..longest)."""
+    out = np.zeros(T, bool)
+    for start in np.flatnonzero(rng.uniform(size=T) < p):
+        out[start:start + int(rng.integers(1, longest + 1))] = True
+    return out
 
 
 def keypoint_mask(rng, T: int, p: float) -> np.ndarray:
