@@ -166,3 +166,28 @@ def test_leg_jitter_scales_only_the_knees_and_ankles(walk):
     others = [j for j in range(17) if j not in legs]
     assert err[:, others].std() == pytest.approx(0.004, rel=0.05)
     assert err[:, legs].std() == pytest.approx(0.004 * 5.5, rel=0.08)
+
+
+def test_a_following_camera_keeps_the_walker_where_it_began_and_a_static_one_does_not(walk):
+    """The camera operator who follows the subject (pans and tilts about a fixed centre): the
+    pelvis stays near its first-frame pixel while the walker crosses a static view; the camera's
+    centre does not move; with the aim error on, the subject wanders a little, as by hand."""
+    window = _window(walk)
+    size = (480, 270)
+    drift = {"follow": [], "static": [], "aim error": []}
+    for seed in range(6):
+        for name, s in (("follow", replace(QUIET, follow_prob=1.0, follow_error=0.0)),
+                        ("static", replace(QUIET, motion_prob=0.0)),
+                        ("aim error", replace(QUIET, follow_prob=1.0, follow_error=0.01))):
+            seq = synthetic.synthesize(window, np.random.default_rng(seed), s, image_size=size)
+            pelvis = seq["kp2d"][:, [11, 12], :2].mean(1)
+            drift[name].append(np.abs(pelvis - pelvis[0]).max())
+            if name == "follow":
+                centres = -np.einsum("tji,tj->ti", seq["cam_R"], seq["cam_t"])
+                assert np.ptp(centres, axis=0).max() < 1e-6
+    follow, static, aimed = (np.array(drift[k]) for k in ("follow", "static", "aim error"))
+    print("drift px: follow", follow.round(1), "static", static.round(1), "aim error", aimed.round(1))
+    assert np.median(follow) < 3.0 and follow.max() < 20.0   # px on a 480 px frame; the most where the
+    #                                                          walker passes 0.6 m from the camera
+    assert np.median(static) > 10 * np.median(follow)        # the walker crosses a still view
+    assert np.median(follow) < np.median(aimed) < np.median(static)

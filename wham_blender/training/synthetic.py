@@ -111,6 +111,10 @@ class SyntheticSettings:
     leg_jitter: float = 1.0          # jitter multiplier on the knees and ankles (COCO 13–16)
     swap_prob: float = 0.0           # per frame: a run of left ↔ right knee + ankle swaps starts ...
     swap_max: int = 8                # ... lasting 1..swap_max frames
+    # --- a camera operator who follows the subject (real footage's most common camera; off) ---
+    follow_prob: float = 0.0         # per window: the camera pans and tilts to keep the pelvis where it began
+    follow_smooth: float = 4.0       # ... aiming at the pelvis path smoothed over this many frames (σ)
+    follow_error: float = 0.01       # ... with a slowly wandering aim error of this std (rad)
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
@@ -228,6 +232,18 @@ def virtual_camera(rng: np.random.Generator, pelvis_up: np.ndarray, width: int, 
     t0 = place - R0_down @ pel_down[0]
     R_down = np.repeat(R0_down[None], T, 0)
     t = np.repeat(t0[None], T, 0)
+    if settings.follow_prob > 0 and rng.uniform() < settings.follow_prob:
+        centre = -R0_down.T @ t0
+        R_down = _follow(rng, R0_down, centre, pel_down, settings)
+        t = -np.einsum("tij,j->ti", R_down, centre)
+        for _ in range(4):                     # step back along the first view; the centre stays one point
+            pushed = _keep_in_frame(R_down, t, pel_down, width, height, focal, settings)
+            if np.array_equal(pushed, t):
+                break
+            centre = centre - R0_down.T @ (pushed[0] - t[0]) * 1.5
+            R_down = _follow(rng, R0_down, centre, pel_down, settings)
+            t = -np.einsum("tij,j->ti", R_down, centre)
+        return R_down @ Y_DOWN, t
     if rng.uniform() < settings.motion_prob:
         Rf = R0_down @ Rotation.from_rotvec(rng.normal(scale=settings.move_rot_std)).as_matrix()
         R_down = _from_6d(_noisy_interpolation(rng, _rot6d(R0_down), _rot6d(Rf), T, settings.interp_noise))
@@ -235,6 +251,34 @@ def virtual_camera(rng: np.random.Generator, pelvis_up: np.ndarray, width: int, 
         t = t + _noisy_interpolation(rng, np.zeros(3), end, T, settings.interp_noise)
     t = _keep_in_frame(R_down, t, pel_down, width, height, focal, settings)
     return R_down @ Y_DOWN, t
+
+
+def _follow(rng, R0: np.ndarray, centre: np.ndarray, pel_down: np.ndarray, settings: SyntheticSettings) -> np.ndarray:
+    """(T, 3, 3) y-down rotations of a camera standing at ``centre`` that pans (about the vertical)
+    and tilts to keep the smoothed pelvis where it was in the first frame, with a slow aim error."""
+    from scipy.ndimage import gaussian_filter1d
+
+    T = len(pel_down)
+    aim = pel_down
+    if T > 1 and settings.follow_smooth > 0:   # odd extension at the ends: a straight walk is aimed at without lag
+        pad = min(T - 1, int(3 * settings.follow_smooth) + 1)
+        ext = np.concatenate((2 * pel_down[0] - pel_down[pad:0:-1], pel_down, 2 * pel_down[-1] - pel_down[-2:-pad - 2:-1]))
+        aim = gaussian_filter1d(ext, settings.follow_smooth, axis=0, mode="nearest")[pad:pad + T]
+    w = aim - centre
+    azimuth = np.arctan2(w[:, 0], w[:, 2])
+    elevation = np.arctan2(-w[:, 1], np.linalg.norm(w[:, [0, 2]], axis=-1))
+    pan = -(np.unwrap(azimuth) - azimuth[0])
+    tilt = elevation[0] - elevation
+    if settings.follow_error > 0:
+        err = slow_noise(rng, T, settings.follow_error, 10.0)[:, 0, :2]
+        pan, tilt = pan + err[:, 0], tilt + err[:, 1]
+    horizontal = np.array([w[0, 2], 0.0, -w[0, 0]]) / max(float(np.linalg.norm(w[0, [0, 2]])), 1e-9)
+    out = np.empty((T, 3, 3))
+    for i in range(T):
+        turn = Rotation.from_rotvec([0.0, pan[i], 0.0])
+        lift = Rotation.from_rotvec(horizontal * tilt[i])
+        out[i] = R0 @ (lift * turn).as_matrix()
+    return out
 
 
 def _keep_in_frame(R, t, pel_down, width, height, focal, settings):
