@@ -97,8 +97,9 @@ def hysteresis_contacts(sites: np.ndarray, fps: float, s: RefineSettings = Refin
 
 
 def initial_contacts(person, sites: np.ndarray, fps: float, s: RefineSettings, root: np.ndarray | None = None) -> np.ndarray:
-    """Planted heel/toe points to hold during refinement: the solver's contacts (> 0.5) where it
-    gives some, else speed/height hysteresis on the solver's motion."""
+    """Planted heel/toe points to hold during refinement, read from the solver's motion alone (its
+    contact outputs are not used: the open network's are view-dependent, docs/training.md D9):
+    per foot, slower than the body and the other foot, and low; hysteresis on clips under 5 frames."""
     from scipy.ndimage import gaussian_filter1d
 
     sites = np.asarray(sites, np.float64)
