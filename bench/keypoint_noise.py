@@ -23,7 +23,6 @@ the synthetic rows.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -92,13 +91,13 @@ def measure(tracks, truth) -> dict:
 def synthetic(settings, seeds: int, clips=("007_01", "007_03", "007_05", "007_08")) -> tuple[list[dict], float]:
     """``stats`` of the generator's keypoint noise and its masked share on held-out walks, seen from
     the side (x right, y down in metres; swaps and noise act on the camera-frame points)."""
+    from bench.motion_quality import SHARED_CMU
     from wham_blender.training import retarget
     from wham_blender.training.synthetic import keypoint_mask, keypoint_noise
 
-    data = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu" / "007"
     parts, masked = [], []
     for name in clips:
-        coco = retarget.load_cmu_motion(str(data / f"{name}.bvh"), fps=30.0).coco[:150]
+        coco = retarget.load_cmu_motion(str(SHARED_CMU / "007" / f"{name}.bvh"), fps=30.0).coco[:150]
         cam = coco * np.array([1.0, -1.0, 1.0]) + np.array([0.0, 0.0, 6.0])
         for seed in range(seeds):
             rng = np.random.default_rng(seed)
@@ -114,7 +113,9 @@ def main(argv=None) -> int:
     from wham_blender import pipeline
     from wham_blender.io import results as results_mod
     from wham_blender.settings import CaptureSettings
+    from wham_blender.training.library import DEFAULT_CONFIG
     from wham_blender.training.synthetic import SyntheticSettings
+    from wham_blender.training.trainer import TrainConfig
 
     ap = argparse.ArgumentParser(prog="python -m bench.keypoint_noise", description=__doc__.splitlines()[0])
     ap.add_argument("--cache", default="/tmp/motion_quality")
@@ -129,11 +130,8 @@ def main(argv=None) -> int:
         real.append(measure(tracks, results_mod.load(truth_path)))
         print(row(clip.name, real[-1:], real[-1]["masked"], real[-1]["lost"]))
     print(row("**MediaPipe, all**", real, np.mean([r["masked"] for r in real]), np.mean([r["lost"] for r in real])))
-    library = Path(__file__).resolve().parents[1] / "wham_blender" / "models" / "open_wham_library.json"
-    configured = json.loads(library.read_text())["synthetic"]
-    noise_keys = {k: v for k, v in configured.items() if k in SyntheticSettings.__dataclass_fields__}
-    for name, settings in (("synthetic, shipped settings", SyntheticSettings()),
-                           ("synthetic, library config", SyntheticSettings(**noise_keys))):
+    library = SyntheticSettings.from_dict(TrainConfig.load(DEFAULT_CONFIG).synthetic)
+    for name, settings in (("synthetic, shipped settings", SyntheticSettings()), ("synthetic, library config", library)):
         parts, masked = synthetic(settings, args.seeds)
         print(row(name, parts, masked, 0.0))
     return 0

@@ -252,7 +252,7 @@ class LiveHands:
         self.settings, self.max_people, self.idle_frames = settings, int(max_people), int(idle_frames)
         self.people: dict[int, _PersonHands] = {}
         self.rows: dict[int, int] = {}
-        self.last: dict[int, int] = {}   # the last frame each tracklet's hands were looked for
+        self.last: dict[int, int] = {}   # the last frame each open tracklet's hands were looked for
         self.found: dict[tuple[int, int], list] = {}
         self.seconds = self.cpu_seconds = 0.0
         self.person_frames = 0
@@ -275,8 +275,9 @@ class LiveHands:
             self.found[(int(tid), int(index))] = state.frame(rgb, i, landmarks, bbox, boxes, self.settings)
             self.last[tid] = int(index)
             self.person_frames += 1
-        for tid in [t for t, f in self.last.items() if index - f > self.idle_frames and t in self.people]:
-            self.people.pop(tid).close()  # gone (or not among the tallest) for a while: free its trackers
+        for tid in [t for t, f in self.last.items() if index - f > self.idle_frames]:
+            del self.last[tid]
+            self.people.pop(tid).close()  # not fed for a while (gone, or in a crowd): free its trackers
         self.seconds += time.perf_counter() - start
         self.cpu_seconds += time.process_time() - start_cpu
 

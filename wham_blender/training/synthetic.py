@@ -119,6 +119,11 @@ class SyntheticSettings:
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
 
+    @classmethod
+    def from_dict(cls, values: dict) -> "SyntheticSettings":
+        """The inverse of :meth:`to_dict` (a config's ``synthetic`` block; JSON lists back to tuples)."""
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+
 
 @dataclass(frozen=True)
 class MotionArrays:
@@ -273,12 +278,9 @@ def _follow(rng, R0: np.ndarray, centre: np.ndarray, pel_down: np.ndarray, setti
         err = slow_noise(rng, T, settings.follow_error, 10.0)[:, 0, :2]
         pan, tilt = pan + err[:, 0], tilt + err[:, 1]
     horizontal = np.array([w[0, 2], 0.0, -w[0, 0]]) / max(float(np.linalg.norm(w[0, [0, 2]])), 1e-9)
-    out = np.empty((T, 3, 3))
-    for i in range(T):
-        turn = Rotation.from_rotvec([0.0, pan[i], 0.0])
-        lift = Rotation.from_rotvec(horizontal * tilt[i])
-        out[i] = R0 @ (lift * turn).as_matrix()
-    return out
+    turn = Rotation.from_rotvec(np.stack((np.zeros(T), pan, np.zeros(T)), -1))
+    lift = Rotation.from_rotvec(horizontal[None] * tilt[:, None])
+    return R0 @ (lift * turn).as_matrix()
 
 
 def _keep_in_frame(R, t, pel_down, width, height, focal, settings):
@@ -328,11 +330,13 @@ def slow_noise(rng, T: int, std: float, sigma: float) -> np.ndarray:
 
     white = rng.normal(size=(T, 17, 3))
     smooth = gaussian_filter1d(white, sigma, axis=0, mode="reflect")
-    return smooth * (std / max(float(np.sqrt(np.sum(_gauss_kernel(sigma) ** 2))), 1e-9))
+    return smooth * (std / float(np.sqrt(np.sum(_gauss_kernel(sigma) ** 2))))
 
 
 def _gauss_kernel(sigma: float) -> np.ndarray:
-    """The normalised kernel scipy's gaussian_filter1d uses (truncate 4): its L2 norm scales the std."""
+    """The weights scipy's gaussian_filter1d uses (truncate 4), whose L2 norm is the std a smoothing
+    of unit white noise leaves. Written out rather than read off a filtered impulse, which differs in
+    the last bit and would change the recorded runs' windows."""
     r = int(4.0 * sigma + 0.5)
     k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
     return k / k.sum()

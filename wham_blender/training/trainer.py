@@ -200,7 +200,7 @@ def fit(motions: list, config: TrainConfig, weights_path: str | Path, seed: int 
     weights_path = Path(weights_path)
     weights_path.parent.mkdir(parents=True, exist_ok=True)
     names = [m.name for m in motions]
-    settings = SyntheticSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in config.synthetic.items()})
+    settings = SyntheticSettings.from_dict(config.synthetic)
     sampler = WindowSampler([MotionArrays.from_motion(m) for m in motions], settings)
     init_meta = {}
     if init is not None:

@@ -96,7 +96,7 @@ def hysteresis_contacts(sites: np.ndarray, fps: float, s: RefineSettings = Refin
     return out
 
 
-def initial_contacts(person, sites: np.ndarray, fps: float, s: RefineSettings, root: np.ndarray | None = None) -> np.ndarray:
+def initial_contacts(sites: np.ndarray, fps: float, s: RefineSettings, root: np.ndarray | None = None) -> np.ndarray:
     """Planted heel/toe points to hold during refinement, read from the solver's motion alone (its
     contact outputs are not used: the open network's are view-dependent, docs/training.md D9):
     per foot, slower than the body and the other foot, and low; hysteresis on clips under 5 frames."""
@@ -206,7 +206,7 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
         rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
         height = person_height(rest)
         _, _, sites0 = person_kinematics(person)
-        contact = initial_contacts(person, sites0, fps, s, np.asarray(person.trans_world, np.float64))
+        contact = initial_contacts(sites0, fps, s, np.asarray(person.trans_world, np.float64))
         dt = torch.float32
         T = lambda a: torch.as_tensor(np.asarray(a, np.float64), dtype=dt)  # noqa: E731
         R0 = T(person.pose_world)                         # (F, 24, 3, 3) local, root in world
