@@ -128,6 +128,8 @@ def cmd_train(args) -> str:
 
 def _progress_flag(p: argparse.ArgumentParser) -> None:
     p.add_argument("--progress", choices=("none", "json"), default="none", help="progress output on stderr")
+    p.add_argument("--verbose", action="store_true",
+                   help="let MediaPipe, TFLite and absl print their own log lines (hidden by default)")
 
 
 def cmd_batch(args) -> str:
@@ -229,6 +231,15 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "verbose", False):
+        return _run(args)
+    from .io.chatter import QuietNative
+
+    with QuietNative():
+        return _run(args)
+
+
+def _run(args) -> int:
     preflight.install_warnings()
     try:
         preflight.check(args)  # options, paths, outputs, file contents: before any work

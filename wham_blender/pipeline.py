@@ -39,7 +39,7 @@ def run_tracking(video_path, settings: CaptureSettings = CaptureSettings(), prog
                  on_frame=None):
     """Stage 1: detect and track people, with 2D keypoints (cached per clip and settings).
 
-    ``on_frame(index, rgb, people, ids)`` sees every decoded frame (see ``_track_and_camera``)."""
+    ``on_frame(index, rgb, people, ids, others)`` sees every decoded frame (see ``_track_and_camera``)."""
     from .people import tracking
     from .people.detection import DetectionSettings
     from .people.official import refine_keypoints_with_vitpose, yolo_proposer
@@ -51,7 +51,8 @@ def run_tracking(video_path, settings: CaptureSettings = CaptureSettings(), prog
         from .people.onnx_detector import OnnxPersonDetector
 
         detector = OnnxPersonDetector(settings.onnx_detector)
-    detection = DetectionSettings(search_interval=settings.search_interval, hog_proposals=settings.hog_proposals)
+    detection = DetectionSettings(search_interval=settings.search_interval, hog_proposals=settings.hog_proposals,
+                                  max_people=settings.followed_cap(), min_height=settings.min_person_height)
     tracks = tracking.track_people(
         str(video_path), progress=progress, cache_dir=settings.cache_dir or None, detector=detector, video_info=video,
         on_frame=on_frame,
@@ -234,8 +235,9 @@ def _track_and_camera(video_path, settings: CaptureSettings, progress, video, so
 
         workers.append(_Worker("wham-hands", find_hands))
 
-    def on_frame(index, rgb, people, ids):
-        live_boxes[index] = [tuple(map(float, p.box)) for p in people]
+    def on_frame(index, rgb, people, ids, others):
+        # the camera masks the followed people and everyone else seen at box level
+        live_boxes[index] = [tuple(map(float, b)) for b in [*(p.box for p in people), *others]]
         workers[0].put((index, rgb))
         if live is not None:
             workers[1].put((index, rgb, [(int(t), p.landmarks_2d, p.box) for p, t in zip(people, ids)

@@ -50,6 +50,8 @@ class CaptureSettings:
     search_interval: int = 10       # look for new people every N frames (tracked people: every frame)
     hog_proposals: bool = True      # OpenCV's HOG people detector adds proposals to the search
     min_track_frames: int = 30      # WHAM drops shorter tracks
+    max_people: int = 0             # people followed in full at once; 0 = for the selection (followed_cap)
+    min_person_height: float = 0.1  # people shorter than this fraction of the frame height are not followed
     device: str = "cpu"
     flip_test: bool | None = None   # None = on for the official checkpoint, off otherwise
     focal_px: float | None = None
@@ -97,6 +99,10 @@ class CaptureSettings:
             raise MissingAssetError(f"SMPL model folder not found: {self.smpl_dir}")
         if self.onnx_detector and not Path(self.onnx_detector).is_file():
             raise MissingAssetError(f"ONNX detector not found: {self.onnx_detector}")
+        if self.max_people < 0:
+            raise InputError(f"max_people must be 0 (for the selection) or at least 1, got {self.max_people}")
+        if not 0.0 <= self.min_person_height < 1.0:
+            raise InputError(f"min_person_height is a fraction of the frame height in [0, 1), got {self.min_person_height}")
         if self.search_interval < 1 or self.min_track_frames < 1:
             raise InputError("search_interval and min_track_frames must be at least 1")
         if self.hand_stride < 1:
@@ -109,6 +115,19 @@ class CaptureSettings:
             raise InputError(f"hand model '{self.hand_model}' is not one of {', '.join(HAND_MODELS)}")
         parse_person(self.person)
         return self
+
+    def followed_cap(self) -> int:
+        """How many people are followed in full at once (``max_people``, or for the selection:
+        the subject → 3, so the subject is still followed while two others pass close by; the
+        given ids → one more than their number; all → 8)."""
+        if self.max_people:
+            return int(self.max_people)
+        choice = parse_person(self.person)
+        if choice == "subject":
+            return 3
+        if choice == "all":
+            return 8
+        return max(3, len(choice) + 1)
 
     def official_models(self):
         """The user's official front-end files (see wham_blender/people/official.py)."""
@@ -202,6 +221,10 @@ FLAGS: tuple[Flag, ...] = (
     Flag("--fast", "search_interval", frozenset({TRACK}), "search for new people once a second and skip HOG", kind="alias"),
     Flag("--no-hog", "hog_proposals", frozenset({TRACK}), "do not use OpenCV's HOG people detector for proposals", kind="false"),
     Flag("--min-track-frames", "min_track_frames", frozenset({TRACK}), "drop tracks shorter than this (WHAM: 30)", int),
+    Flag("--max-people", "max_people", frozenset({TRACK}), "follow at most N people in full at once (default 0: "
+         "3 for the subject, 8 for --person all); everyone else is tracked by their boxes only", int),
+    Flag("--min-person-height", "min_person_height", frozenset({TRACK}),
+         "do not follow people shorter than this fraction of the frame height (default 0.1)", float),
     Flag("--camera", "camera", frozenset({CAMERA}), "camera motion source (auto: gyro if --gyro is given, else footage)",
          choices=CAMERA_MODES),
     Flag("--gyro", "gyro_path", frozenset({CAMERA}), "gyro log (.gcsv, Sensor Logger CSV, plain CSV, or camera file)"),
@@ -218,7 +241,8 @@ FLAGS: tuple[Flag, ...] = (
     Flag("--focal-mm", "focal_mm", frozenset({CAMERA}), "focal length in mm (needs --sensor-mm)", float),
     Flag("--sensor-mm", "sensor_mm", frozenset({CAMERA}), "sensor width in mm", float),
     Flag("--fov", "fov_deg", frozenset({CAMERA}), "horizontal field of view in degrees", float),
-    Flag("--person", "person", frozenset({SOLVE}), "'subject' (default), 'all', or track ids like 1,4"),
+    Flag("--person", "person", frozenset({TRACK, SOLVE}), "'subject' (default), 'all', or track ids like 1,4 "
+         "(also sets how many people tracking follows in full, see --max-people)"),
     Flag("--smpl", "smpl_dir", frozenset({SOLVE}), "SMPL model folder (SMPL_NEUTRAL.pkl + WHAM regressors)"),
     Flag("--checkpoint", "checkpoint", frozenset({SOLVE}), "official WHAM checkpoint (.pth.tar); default: open model"),
     Flag("--solver", "solver", frozenset({SOLVE}), "open solver without a checkpoint (default: the benchmark's winner)",

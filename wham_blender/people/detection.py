@@ -63,7 +63,17 @@ class DetectionSettings:
         covered_iou: a proposal box overlapping a found person more than this is skipped.
         min_visibility: BlazePose visibility below which a landmark is treated as unseen.
         min_score: poses with a lower :func:`detection_score` are discarded.
-        max_people: at most this many people per frame.
+        max_people: at most this many people are **followed in full** (BlazePose every frame) at
+            once; everyone else seen is tracked by their boxes only (``SeenPeople``). This is also
+            the number of BlazePose tracking graphs ever made (:class:`PosePool`), so memory and
+            time depend on it, never on the number of people in view. When every slot is taken,
+            a newly found person takes the slot of the shortest followed one only when taller
+            by ``replace_ratio``.
+        min_height: people whose box is shorter than this fraction of the frame height are not
+            followed (too small to solve; the crowd in the background of a street).
+        min_inside: people with less than this fraction of their landmarks inside the frame are
+            not followed (mostly outside the frame; they are followed once they come in).
+        replace_ratio: see ``max_people``.
         look_again: when a track's follower loses its person, look once more in still mode
             through a window ``look_again_margin`` × the predicted box around the prediction.
         search_interval_max: while the tracks are healthy (someone is followed, every followed
@@ -86,6 +96,9 @@ class DetectionSettings:
     min_visibility: float = 0.0
     min_score: float = 0.3
     max_people: int = 8
+    min_height: float = 0.1
+    min_inside: float = 0.5
+    replace_ratio: float = 1.25
     look_again: bool = True
     look_again_margin: float = 3.0
     search_interval_max: int = 30
@@ -104,6 +117,7 @@ class PoseEstimate:
         score: :func:`detection_score` of the keypoints.
         source: id of the track whose follower found it, −1 when the search found it.
         region: (4,) xyxy window BlazePose looked through (None: the whole frame).
+        held: found by a look-again for a track that keeps its follower (it claims no new slot).
     """
 
     keypoints: np.ndarray
@@ -113,6 +127,7 @@ class PoseEstimate:
     score: float
     source: int = -1
     region: np.ndarray | None = None
+    held: bool = False
 
 
 def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -192,6 +207,10 @@ class BlazePose:
     def close(self) -> None:
         self._pose.close()
 
+    def reset(self) -> None:
+        """Forget the tracking state (the graph restarts its run; nothing is rebuilt)."""
+        self._pose.reset()
+
     def estimate(self, rgb: np.ndarray, region: np.ndarray | None = None,
                  paint=()) -> PoseEstimate | None:
         """Pose of the most prominent person in ``region``.
@@ -236,7 +255,7 @@ class BlazePose:
 
 @dataclass
 class _Follower:
-    """A track's own BlazePose in tracking mode and the window it looks through.
+    """A track's BlazePose (tracking mode, from the pool) and the window it looks through.
 
     The window keeps the size and the offset from the person it had when the person was found,
     and moves with the track's predicted box, so the person stays where BlazePose's tracking
@@ -246,6 +265,7 @@ class _Follower:
     model: BlazePose
     side: float | None          # window side in px; None: the whole frame
     offset: np.ndarray          # window centre − person box centre, px
+    height: float = 0.0         # the person's box height when last found, px (their priority)
 
     def window(self, box: np.ndarray) -> np.ndarray | None:
         if self.side is None:
@@ -254,11 +274,57 @@ class _Follower:
         return np.concatenate([centre - self.side / 2, centre + self.side / 2]).astype(np.float32)
 
 
+class PosePool:
+    """A fixed set of BlazePose tracking graphs, made on first need and reused.
+
+    Each MediaPipe Pose graph holds about 110 MB (measured, docs/stage-people.md "Memory"), and a
+    graph closed after a few frames does not give all of it back, so followers never make or close
+    graphs of their own: they take one from here (``reset`` between people, which restarts the
+    graph's run in ≈ 30 ms without rebuilding it) and give it back when their person is gone.
+    ``created`` counts the graphs ever made; it never exceeds ``size``.
+    """
+
+    def __init__(self, size: int, min_visibility: float = 0.0):
+        self.size, self.min_visibility = max(1, int(size)), float(min_visibility)
+        self._free: list[BlazePose] = []
+        self._all: list[BlazePose] = []
+
+    @property
+    def created(self) -> int:
+        return len(self._all)
+
+    @property
+    def available(self) -> int:
+        """Graphs that :meth:`acquire` can hand out now (free ones and ones not made yet)."""
+        return len(self._free) + self.size - len(self._all)
+
+    def acquire(self) -> BlazePose | None:
+        """A graph with no tracking state, or None when all ``size`` are in use."""
+        if self._free:
+            model = self._free.pop()
+            model.reset()
+            return model
+        if len(self._all) >= self.size:
+            return None
+        model = BlazePose(tracking=True, min_visibility=self.min_visibility)
+        self._all.append(model)
+        return model
+
+    def release(self, model: BlazePose) -> None:
+        self._free.append(model)
+
+    def close(self) -> None:
+        for model in self._all:
+            model.close()
+        self._all.clear()
+        self._free.clear()
+
+
 class FrameDetector:
-    """Everyone in a frame: each live track followed by its own BlazePose, plus a periodic search.
+    """The followed people in a frame, each by a BlazePose of the pool, plus a periodic search.
 
     Per frame:
-    1. **follow**: every live track's own BlazePose, in tracking mode, looks through a window
+    1. **follow**: every followed track's BlazePose, in tracking mode, looks through a window
        that moves with the track's predicted box. In tracking mode BlazePose follows the person
        from the previous frame's landmarks without re-running its person detector, which keys
        on the face and misses small, side-on or turned-away people that the landmark model
@@ -269,10 +335,15 @@ class FrameDetector:
        (still mode) on the whole frame again and again with everyone found painted out, on
        overlapping square tiles (people too small for the whole-frame detector), and on square
        crops of the proposal detector's boxes (OpenCV HOG, or a plug-in such as
-       ``onnx_detector.OnnxPersonDetector``). Only people not found yet are kept.
+       ``onnx_detector.OnnxPersonDetector``). Only people not found yet who may be followed are
+       kept (tall enough, inside the frame, and a free slot or taller than the shortest
+       followed person by ``replace_ratio``), and the number of BlazePose looks a search makes
+       is bounded by the free slots, so a crowd costs a search no more than an empty street.
 
-    After the tracker has given ids, :meth:`adopt` starts a follower for each track whose
-    person came from the search, seeded on the same image the search saw.
+    Everyone the proposal detector saw in a search is in :attr:`proposals` (boxes, for the
+    box-level tracking of people who are not followed). After the tracker has given ids,
+    :meth:`adopt` gives a pool graph to each track whose person came from the search, seeded on
+    the same image the search saw. :attr:`looks` counts BlazePose calls.
     """
 
     def __init__(self, settings: DetectionSettings | None = None, proposer=None):
@@ -281,14 +352,23 @@ class FrameDetector:
             proposer = HogPersonDetector(self.settings.hog_min_height, self.settings.hog_threshold)
         self.proposer = proposer
         self._still = BlazePose(tracking=False, min_visibility=self.settings.min_visibility)
+        self.pool = PosePool(self.settings.max_people, self.settings.min_visibility)
         self._followers: dict[int, _Follower] = {}
+        self._lost_followed: set[int] = set()   # followed tracks whose person was lost: looked for
         self._count = 0
         self._next_search = 0
         self._interval = max(1, int(self.settings.search_interval))
+        self.proposals: np.ndarray | None = None  # (N, 4) xyxy of this frame's search, None: no search
+        self.looks = 0
+
+    @property
+    def followed(self) -> list[int]:
+        """Ids of the tracks followed in full now."""
+        return list(self._followers)
 
     def close(self) -> None:
-        for model in [self._still, *(f.model for f in self._followers.values())]:
-            model.close()
+        self._still.close()
+        self.pool.close()
         self._followers.clear()
 
     def __enter__(self):
@@ -298,29 +378,36 @@ class FrameDetector:
         self.close()
 
     def detect(self, rgb: np.ndarray, track_boxes=None, lost_boxes=None) -> list[PoseEstimate]:
-        """Pose estimates of the distinct people in one frame.
+        """Pose estimates of the followed people and the new ones found in one frame.
 
         Args:
             rgb: the upright frame, (H, W, 3) uint8.
-            track_boxes: ``{track id: (4,) xyxy predicted box}`` of the live tracks (or None).
+            track_boxes: ``{track id: (4,) xyxy predicted box}`` of the live tracks (or None);
+                only the followed ones among them are looked at.
             lost_boxes: ``{track id: (4,) xyxy predicted box}`` of tracks lost for too long to
-                keep a follower: each gets a still-mode look around its prediction in every
-                frame (a local search), after the followed tracks.
+                keep a follower: each that was followed gets a still-mode look around its
+                prediction in every frame (a local search), after the followed tracks.
         Returns:
             one ``PoseEstimate`` per person; ``source`` is the id of the track whose follower
             found it, or −1 for the search.
         """
         track_boxes = dict(track_boxes or {})
+        lost_boxes = dict(lost_boxes or {})
         for tid in [t for t in self._followers if t not in track_boxes]:
-            self._followers.pop(tid).model.close()  # the track ended
-        people = self._follow(rgb, track_boxes)
-        healthy = bool(track_boxes) and not lost_boxes and sum(p.source >= 0 for p in people) == len(self._followers) \
-            and len(people) >= len(track_boxes)
-        self._look_for_lost(rgb, dict(lost_boxes or {}), people)
+            self.pool.release(self._followers.pop(tid).model)  # the track was lost
+            if tid in lost_boxes:
+                self._lost_followed.add(tid)
+        self._lost_followed &= set(lost_boxes)
+        followed = {t: b for t, b in track_boxes.items() if t in self._followers}
+        people = self._follow(rgb, followed)
+        healthy = bool(followed) and not self._lost_followed and \
+            sum(p.source >= 0 for p in people) == len(self._followers) and len(people) >= len(followed)
+        self._look_for_lost(rgb, {t: lost_boxes[t] for t in self._lost_followed}, people)
         base = max(1, int(self.settings.search_interval))
         if not healthy:
             self._next_search = min(self._next_search, self._count + base)
             self._interval = base
+        self.proposals = None
         if self._count >= self._next_search:
             before = len(people)
             self._search(rgb, people)
@@ -331,48 +418,94 @@ class FrameDetector:
         return people
 
     def adopt(self, rgb: np.ndarray, people: list[PoseEstimate], track_ids) -> None:
-        """Start followers for tracks whose person the search found (call after the tracker).
+        """Give followers to tracks whose person the search found (call after the tracker).
+
+        A track that had a follower keeps its graph (reset and seeded again); a new one takes a
+        free graph of the pool, or the graph of the shortest followed person when it is taller
+        than them by ``replace_ratio`` (tallest first); otherwise it stays unfollowed.
 
         Args:
             rgb: the same frame given to :meth:`detect`.
             people: what :meth:`detect` returned.
             track_ids: (N,) the tracker's id per person (−1: none).
         """
-        for person, tid in zip(people, track_ids):
-            tid = int(tid)
-            if tid < 0 or person.source == tid:
-                continue
+        new = [(p, int(t)) for p, t in zip(people, track_ids) if int(t) >= 0 and p.source != int(t)]
+        new.sort(key=lambda pt: -_height(pt[0].box))
+        for person, tid in new:
             old = self._followers.pop(tid, None)
             if old is not None:
-                old.model.close()
-            model = BlazePose(tracking=True, min_visibility=self.settings.min_visibility)
+                model = old.model
+                model.reset()
+            elif self._followable(person, rgb.shape):
+                model = self.pool.acquire() or self._take_slot(_height(person.box))
+                if model is None:
+                    continue
+            else:
+                continue
+            self._lost_followed.discard(tid)
             others = [p for p in people if p is not person]
+            self.looks += 1
             model.estimate(rgb, person.region, paint=others)  # seed its tracking state
+            height = _height(person.box)
             if person.region is None:
-                self._followers[tid] = _Follower(model, None, np.zeros(2))
+                self._followers[tid] = _Follower(model, None, np.zeros(2), height)
             else:
                 centre = (person.box[:2] + person.box[2:]) / 2.0
                 region_centre = (person.region[:2] + person.region[2:]) / 2.0
                 self._followers[tid] = _Follower(model, float(person.region[2] - person.region[0]),
-                                                 region_centre - centre)
+                                                 region_centre - centre, height)
+
+    def _take_slot(self, height: float) -> BlazePose | None:
+        """The graph of the shortest followed person, when ``height`` outranks them."""
+        if not self._followers:
+            return None
+        victim = min(self._followers, key=lambda t: self._followers[t].height)
+        if height <= self.settings.replace_ratio * self._followers[victim].height:
+            return None
+        model = self._followers.pop(victim).model
+        model.reset()
+        return model
+
+    def _followable(self, person: PoseEstimate, shape) -> bool:
+        """Tall enough and mostly inside the frame (``min_height``, ``min_inside``)."""
+        height, width = shape[:2]
+        points = person.landmarks_2d[:, :2]
+        inside = ((points[:, 0] >= 0) & (points[:, 0] < width) & (points[:, 1] >= 0)
+                  & (points[:, 1] < height)).mean()
+        return _height(person.box) >= self.settings.min_height * height and inside >= self.settings.min_inside
+
+    def _wanted(self, person: PoseEstimate, people, shape) -> bool:
+        """A new person the search should keep: followable, and a slot for them (a free one not
+        claimed by another new person this frame, or one they would take)."""
+        if not self._followable(person, shape):
+            return False
+        claimed = sum(1 for p in people if p.source < 0 and not p.held)
+        return self.pool.available - claimed > 0 or self._outranks(_height(person.box))
+
+    def _outranks(self, height: float) -> bool:
+        if not self._followers:
+            return False
+        return height > self.settings.replace_ratio * min(f.height for f in self._followers.values())
 
     def _follow(self, rgb: np.ndarray, track_boxes: dict) -> list[PoseEstimate]:
-        """Step 1: each live track's own BlazePose through its window, nearest first."""
+        """Step 1: each followed track's BlazePose through its window, nearest first."""
         order = sorted(track_boxes, key=lambda t: -float(track_boxes[t][3] - track_boxes[t][1]))
         found: list[PoseEstimate] = []
         for tid in order:
-            follower = self._followers.get(tid)
+            follower = self._followers[tid]
             box = np.asarray(track_boxes[tid], np.float32)
             if not _is_usable_box(box, rgb.shape):
                 continue
-            estimate = None if follower is None else \
-                follower.model.estimate(rgb, follower.window(box), paint=found)
+            self.looks += 1
+            estimate = follower.model.estimate(rgb, follower.window(box), paint=found)
             if estimate is not None and estimate.score >= self.settings.min_score:
                 estimate.source = tid
+                follower.height = _height(estimate.box)
             else:
                 estimate = self._look_again(rgb, box, found)  # source stays −1: re-adopted
                 if estimate is None:
                     continue
+                estimate.held = True  # its track keeps its graph
             if _overlaps(estimate.box, found, self.settings.duplicate_iou,
                          self.settings.contained_fraction):
                 continue  # it landed on someone already found
@@ -380,13 +513,13 @@ class FrameDetector:
         return found
 
     def _look_for_lost(self, rgb: np.ndarray, lost_boxes: dict, people: list) -> None:
-        """Local search: one still-mode look around each lost track's predicted box (largest
-        first), keeping only people not found yet."""
+        """Local search: one still-mode look around each lost followed track's predicted box
+        (largest first), keeping only people not found yet."""
         order = sorted(lost_boxes, key=lambda t: -float(lost_boxes[t][3] - lost_boxes[t][1]))
         for tid in order:
             box = np.asarray(lost_boxes[tid], np.float32)
             if _is_usable_box(box, rgb.shape):
-                self._add_new(people, self._look_again(rgb, box, people))
+                self._add_new(people, self._look_again(rgb, box, people), rgb.shape)
 
     def _look_again(self, rgb: np.ndarray, box: np.ndarray, found) -> PoseEstimate | None:
         """A follower lost its person: one still-mode look through a wide window around the
@@ -395,6 +528,7 @@ class FrameDetector:
         if not self.settings.look_again:
             return None
         region = square_region(box, self.settings.look_again_margin)
+        self.looks += 1
         estimate = self._still.estimate(rgb, region, paint=found)
         if estimate is None or estimate.score < self.settings.min_score:
             return None
@@ -402,29 +536,53 @@ class FrameDetector:
 
     def _search(self, rgb: np.ndarray, people: list[PoseEstimate]) -> None:
         """Step 2: whole frame (repeated with the found people painted out), tiles and proposal
-        boxes, in still mode; only new people are kept."""
-        for _ in range(self.settings.max_people if self.settings.whole_frame_search else 0):
-            if not self._add_new(people, self._still.estimate(rgb, None, paint=people)):
+        boxes, in still mode; only new people who may be followed are kept, and the looks are
+        bounded by the free slots."""
+        free = self.pool.available
+        for _ in range(free + 1 if self.settings.whole_frame_search else 0):
+            if not self._add_new(people, self._look(rgb, None, people), rgb.shape):
                 break
-        if self.settings.tile_search:
+        if self.settings.tile_search and self.pool.available > 0:
             for tile in frame_tiles(rgb.shape, self.settings.tile_overlap):
-                self._add_new(people, self._still.estimate(rgb, tile, paint=people))
-        if self.proposer is not None:
-            boxes, _ = self.proposer.detect(rgb)
-            for box in np.asarray(boxes, np.float32).reshape(-1, 4):
-                if _is_usable_box(box, rgb.shape) and not _overlaps(box, people,
-                                                                    self.settings.covered_iou):
-                    region = square_region(box, self.settings.crop_margin)
-                    self._add_new(people, self._still.estimate(rgb, region, paint=people))
+                self._add_new(people, self._look(rgb, tile, people), rgb.shape)
+        if self.proposer is None:
+            return
+        boxes, _ = self.proposer.detect(rgb)
+        boxes = np.asarray(boxes, np.float32).reshape(-1, 4)
+        self.proposals = boxes
+        candidates = [b for b in boxes[np.argsort(-(boxes[:, 3] - boxes[:, 1]), kind="stable")]
+                      if _is_usable_box(b, rgb.shape) and _height(b) >= self.settings.min_height * rgb.shape[0]
+                      and not _overlaps(b, people, self.settings.covered_iou)]
+        budget = free + 1
+        for box in candidates:
+            if budget <= 0:
+                break
+            if self.pool.available <= 0 and not self._outranks(_height(box)):
+                continue  # cannot take a slot: not worth a look
+            if _overlaps(box, people, self.settings.covered_iou):
+                continue
+            budget -= 1
+            region = square_region(box, self.settings.crop_margin)
+            self._add_new(people, self._look(rgb, region, people), rgb.shape)
 
-    def _add_new(self, people: list[PoseEstimate], found: PoseEstimate | None) -> bool:
-        """Keep ``found`` if it is a confident pose of someone not in ``people``."""
-        if found is None or found.score < self.settings.min_score or len(people) >= \
-                self.settings.max_people or _overlaps(found.box, people, self.settings.duplicate_iou,
-                                                      self.settings.contained_fraction):
+    def _look(self, rgb, region, people) -> PoseEstimate | None:
+        self.looks += 1
+        return self._still.estimate(rgb, region, paint=people)
+
+    def _add_new(self, people: list[PoseEstimate], found: PoseEstimate | None, shape) -> bool:
+        """Keep ``found`` if it is a confident pose of someone not in ``people`` who may be
+        followed (:meth:`_wanted`)."""
+        if found is None or found.score < self.settings.min_score or _overlaps(
+                found.box, people, self.settings.duplicate_iou, self.settings.contained_fraction):
+            return False
+        if not self._wanted(found, people, shape):
             return False
         people.append(found)
         return True
+
+
+def _height(box) -> float:
+    return float(box[3] - box[1])
 
 
 def square_region(box: np.ndarray, margin: float) -> np.ndarray:

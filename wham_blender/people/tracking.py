@@ -35,7 +35,7 @@ from ..io.npzfile import read_npz
 from ..io.video import VideoInfo, file_sha256, iter_frames, probe_video
 
 TRACKS_FORMAT = "wham-capture-tracks/1"
-CACHE_VERSION = 2  # 2: tracks files keep their metadata in one JSON entry
+CACHE_VERSION = 3  # 2: tracks files keep their metadata in one JSON entry; 3: bounded following, seen people
 
 
 @dataclass(frozen=True)
@@ -163,6 +163,9 @@ class Tracks:
     origins: dict = field(default_factory=dict, repr=False, compare=False)
     # in memory only: what later stages' work found during the tracking pass, e.g. {"hands": LiveHands}
     live: dict = field(default_factory=dict, repr=False, compare=False)
+    # everyone seen, followed or not, at box level: (K, 6) float32 rows (seen id, frame, x0, y0, x1, y1)
+    # on the search frames (``SeenPeople``); ``settings["people"]`` has the counts and the bounds
+    seen: np.ndarray = field(default_factory=lambda: np.zeros((0, 6), np.float32), repr=False, compare=False)
 
     @property
     def fps(self) -> float:
@@ -194,7 +197,7 @@ class Tracks:
         if missing:
             raise InputError(f"no track with id {missing}; tracks are {sorted(self.tracks)}")
         return Tracks(self.video, {i: self.tracks[i] for i in ids}, dict(self.settings),
-                      {i: self.origins[i] for i in ids if i in self.origins}, dict(self.live))
+                      {i: self.origins[i] for i in ids if i in self.origins}, dict(self.live), self.seen)
 
     def save(self, path) -> None:
         """Write an ``.npz`` (no pickles): metadata as one JSON entry, arrays per ``track_<id>/``."""
@@ -202,6 +205,8 @@ class Tracks:
         arrays = {"meta": np.array(json.dumps(meta)),
                   "video_timestamps": np.asarray(self.video.timestamps, np.float64),
                   "track_ids": np.array(sorted(self.tracks), np.int64)}
+        if len(self.seen):
+            arrays["seen"] = np.asarray(self.seen, np.float32)
         for tid, track in self.tracks.items():
             for name in ("frame_ids", "keypoints", "bbox", "landmarks_world", "landmarks_2d"):
                 value = getattr(track, name)
@@ -224,9 +229,10 @@ class Tracks:
         try:
             video = VideoInfo(**meta["video"], timestamps=data["video_timestamps"])
             tracks = {int(t): _load_track(data, int(t)) for t in data["track_ids"]}
+            seen = np.asarray(data["seen"], np.float32).reshape(-1, 6) if "seen" in data else np.zeros((0, 6), np.float32)
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"cannot read tracks file {path}: {exc}") from exc
-        return cls(video, tracks, meta.get("settings", {}))
+        return cls(video, tracks, meta.get("settings", {}), seen=seen)
 
 
 def track_people(video_path, settings: TrackingSettings | None = None, progress=None,
@@ -243,9 +249,10 @@ def track_people(video_path, settings: TrackingSettings | None = None, progress=
             ``detect(rgb) -> (boxes (N, 4) xyxy, scores (N,))`` and a ``cache_key`` str, e.g.
             ``onnx_detector.OnnxPersonDetector``).
         video_info: the clip's VideoInfo when the caller has probed it already.
-        on_frame: ``on_frame(index, rgb, people, ids)`` after each decoded frame is tracked: the
-            frame's ``PoseEstimate`` list and the tracker's id of each (−1: none); not called when
-            the tracks come from the cache.
+        on_frame: ``on_frame(index, rgb, people, ids, others)`` after each decoded frame is
+            tracked: the frame's ``PoseEstimate`` list, the tracker's id of each (−1: none), and
+            the last boxes (N, 4) xyxy of the people seen but not followed; not called when the
+            tracks come from the cache.
     Returns:
         ``Tracks`` with ids 0, 1, … in order of first appearance.
     Raises:
@@ -264,7 +271,7 @@ def track_people(video_path, settings: TrackingSettings | None = None, progress=
     cached = read_cache(cache_file, Tracks.load)  # a damaged entry is rebuilt, with a note
     if cached is not None:
         sink.update("track people", 1, 1, "loaded from cache")
-        return Tracks(info, cached.tracks, cached.settings)
+        return Tracks(info, cached.tracks, cached.settings, seen=cached.seen)
     result = _run_tracking(info, settings, sink, detector, on_frame)
     if cache_file is not None:
         result.save(cache_file)
@@ -522,6 +529,7 @@ class _Collected:
 def _run_tracking(info: VideoInfo, settings: TrackingSettings, sink, detector, on_frame=None) -> Tracks:
     fps = info.fps / settings.stride
     tracker = ByteTracker(settings, fps)
+    seen = SeenPeople(settings)
     collected: dict[int, _Collected] = {}
     stop = info.n_frames if settings.stop is None else min(settings.stop, info.n_frames)
     total = max(1, len(range(settings.start, stop, settings.stride)))
@@ -535,19 +543,71 @@ def _run_tracking(info: VideoInfo, settings: TrackingSettings, sink, detector, o
             ids = tracker.update(np.array([p.box for p in people]).reshape(-1, 4),
                                  np.array([p.score for p in people], np.float32))
             finder.adopt(rgb, people, ids)
+            seen.update(index, finder.proposals, people)
             if on_frame is not None:  # e.g. the camera stage and the hands, fed from this one decode
-                on_frame(index, rgb, people, ids)
+                on_frame(index, rgb, people, ids, seen.others())
             for person, tid in zip(people, ids):
                 if tid >= 0 and is_valid_detection(person.keypoints):
                     _collect(collected.setdefault(int(tid), _Collected()), index, person, rgb, int(tid))
             sink.update("track people", done + 1, total)
+        graphs, looks = finder.pool.created, finder.looks
     relinked = _relink(collected, settings, fps)
     kept = [c for c in relinked if len(c.frames) >= settings.min_track_frames]
     kept.sort(key=lambda c: int(c.frames[0]))
     tracks = [_make_track(new_id, np.array(c.frames, np.int64), np.stack(c.keypoints), fps,
                           np.stack(c.world), np.stack(c.image)) for new_id, c in enumerate(kept)]
     origins = {new_id: np.array(c.origin, np.int64) for new_id, c in enumerate(kept)}
-    return Tracks(info, {t.track_id: t for t in tracks}, settings.to_dict(), origins)
+    d = settings.detection
+    notes = {"people": {"seen": seen.count, "most_seen_in_a_frame": seen.most, "tracks": len(tracks),
+                        "max_followed": int(d.max_people), "min_height": float(d.min_height),
+                        "min_inside": float(d.min_inside), "pose_graphs": int(graphs),
+                        "pose_looks": int(looks)}}
+    return Tracks(info, {t.track_id: t for t in tracks}, {**settings.to_dict(), **notes}, origins,
+                  seen=seen.rows())
+
+
+class SeenPeople:
+    """Everyone in view at box level: the proposal detector's boxes and the followed people's
+    boxes of each search frame, associated over the searches by a ByteTracker of their own (one
+    step per search, so a person seen in a few searches keeps one id). No landmarks: this costs
+    nothing per frame, whatever the crowd.
+
+    ``count``: distinct people seen in two searches or more; ``most``: most boxes in one search."""
+
+    def __init__(self, settings: TrackingSettings):
+        steps = dataclasses.replace(settings, lost_seconds=3.0, match_distance=1.0, new_track_grace=1)
+        self._tracker = ByteTracker(steps, fps=1.0)  # one "frame" per search
+        self._rows: list[tuple] = []
+        self._confirmed: set[int] = set()
+        self._last = np.zeros((0, 4), np.float32)
+        self.most = 0
+
+    def update(self, index: int, proposals, people) -> None:
+        """One frame; ``proposals`` (N, 4) xyxy of a search this frame, or None (no search)."""
+        if proposals is None:
+            return
+        mine = np.array([p.box for p in people], np.float32).reshape(-1, 4)
+        boxes = np.asarray(proposals, np.float32).reshape(-1, 4)
+        if len(mine) and len(boxes):
+            boxes = boxes[box_iou(boxes, mine).max(axis=1) < 0.3]  # the followed person's own box wins
+        boxes = np.concatenate([mine, boxes])
+        self.most = max(self.most, len(boxes))
+        self._tracker.predict()
+        ids = self._tracker.update(boxes, np.ones(len(boxes), np.float32))
+        self._confirmed |= {t.track_id for t in self._tracker.tracklets if t.confirmed}
+        self._rows += [(float(i), float(index), *map(float, b)) for i, b in zip(ids, boxes) if i >= 0]
+        self._last = boxes[len(mine):]
+
+    def others(self) -> np.ndarray:
+        """The last search's boxes of people not followed (N, 4) xyxy, e.g. for masking."""
+        return self._last
+
+    @property
+    def count(self) -> int:
+        return len(self._confirmed)
+
+    def rows(self) -> np.ndarray:
+        return np.array(self._rows, np.float32).reshape(-1, 6)
 
 
 def _collect(store: _Collected, index: int, person, rgb: np.ndarray, origin: int = -1) -> None:
