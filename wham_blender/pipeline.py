@@ -341,8 +341,15 @@ def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSet
                    persons=persons, video_path=str(Path(video_path).resolve()),
                    start_frame=int(settings.frame_start), software=software_versions(),
                    info={"solver": solver, "settings": to_jsonable(settings.to_dict()),
+                         "people": to_jsonable(_people_info(tracks, ids)),
                          "camera": to_jsonable(getattr(camera, "info", {}), 64),
                          "world": to_jsonable(world.info, 64)})
+
+
+def _people_info(tracks, ids) -> dict:
+    """What tracking saw and followed, and the bounds it worked within (results ``meta.info.people``)."""
+    seen = dict(tracks.settings.get("people", {}))
+    return {**seen, "solved": [int(i) for i in ids]}
 
 
 def _world_cam_position(camera) -> np.ndarray | None:

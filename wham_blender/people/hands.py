@@ -156,8 +156,14 @@ def crop_square(rgb: np.ndarray, cx: float, cy: float, side: float, out_px: int)
     return cv2.warpAffine(rgb, M, (out_px, out_px), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
 
 
-class _HandRunner:
-    """One MediaPipe Hands tracker for one person's one hand."""
+class HandsPool:
+    """MediaPipe Hands graphs shared by every person of one pass, made on first need and reused.
+
+    A person's tracker takes a tracking-mode graph when a hand is first looked for and gives it
+    back (:meth:`release`) when the person is closed; the next taker gets it ``reset`` (the graph's
+    run restarts, nothing is rebuilt). One still-mode graph serves every box search (it keeps no
+    state between images). ``created`` counts the graphs ever made: it depends on how many people
+    have hands found at once, never on how many come and go. Used from one thread at a time."""
 
     def __init__(self, settings: HandSettings):
         try:
@@ -165,26 +171,64 @@ class _HandRunner:
         except ImportError as exc:
             raise MissingAssetError("MediaPipe is not installed: run `.venv/bin/pip install --no-deps "
                                     "mediapipe==0.10.21` (see scripts/requirements.txt)") from exc
-        self._module = mp_hands
-        self.settings = settings
-        self._hands = None
+        self._module, self.settings = mp_hands, settings
+        self._free: list = []
+        self._all: list = []
+        self._still = None
 
-    def _ensure(self):
-        if self._hands is None:
+    @property
+    def created(self) -> int:
+        return len(self._all) + (self._still is not None)
+
+    def acquire(self):
+        if self._free:
+            from .detection import release_freed_memory
+
+            graph = self._free.pop()
+            graph.reset()
+            release_freed_memory()
+            return graph
+        s = self.settings
+        graph = self._module.Hands(static_image_mode=False, max_num_hands=1, model_complexity=s.model_complexity,
+                                   min_detection_confidence=s.min_detection, min_tracking_confidence=s.min_tracking)
+        self._all.append(graph)
+        return graph
+
+    def release(self, graph) -> None:
+        self._free.append(graph)
+
+    def still(self):
+        """The shared still-mode graph of the box search (two hands)."""
+        if self._still is None:
             s = self.settings
-            self._hands = self._module.Hands(static_image_mode=False, max_num_hands=1,
-                                             model_complexity=s.model_complexity,
-                                             min_detection_confidence=s.min_detection,
-                                             min_tracking_confidence=s.min_tracking)
-        return self._hands
+            self._still = self._module.Hands(static_image_mode=True, max_num_hands=2, model_complexity=s.model_complexity,
+                                             min_detection_confidence=s.min_detection)
+        return self._still
+
+    def close(self) -> None:
+        for graph in self._all + ([self._still] if self._still is not None else []):
+            graph.close()
+        self._all.clear()
+        self._free.clear()
+        self._still = None
+
+
+class _HandRunner:
+    """One person's one hand: a tracking-mode graph of the pool while the person is followed."""
+
+    def __init__(self, pool: HandsPool):
+        self.pool = pool
+        self._hands = None
 
     def reset(self) -> None:
         if self._hands is not None:
-            self._hands.close()
+            self.pool.release(self._hands)
             self._hands = None
 
     def run(self, crop: np.ndarray):
-        result = self._ensure().process(crop)
+        if self._hands is None:
+            self._hands = self.pool.acquire()
+        result = self._hands.process(crop)
         if not result.multi_hand_landmarks:
             return None
         norm = np.array([(p.x, p.y, p.z) for p in result.multi_hand_landmarks[0].landmark], np.float64)
@@ -205,20 +249,20 @@ def _tracks_key(tracks) -> str:
 
 
 class _PersonHands:
-    """One person's two hand trackers and the state carried from frame to frame."""
+    """One person's two hand trackers (graphs of a :class:`HandsPool`) and the state carried from
+    frame to frame."""
 
-    def __init__(self, settings: HandSettings):
-        self.runners = [_HandRunner(settings), _HandRunner(settings)]
+    def __init__(self, pool: HandsPool):
+        self.pool = pool
+        self.runners = [_HandRunner(pool), _HandRunner(pool)]
         self.prev = [None, None]          # last frame's 21 hand points per side (pixels)
         self.hit = [False, False]         # found in the current frame (the other side's search uses it)
         self.searched = [-10 ** 9, -10 ** 9]
-        self.search = None                # a still-mode Hands for the box search, made on first use
 
     def close(self) -> None:
+        """Give the person's graphs back to the pool."""
         for r in self.runners:
             r.reset()
-        if self.search is not None:
-            self.search.close()
 
     def frame(self, rgb, i: int, landmarks, bbox, boxes, settings: HandSettings) -> list:
         """Both hands in one frame (row ``i`` of the person): ``[(px, world, score) | None] * 2``.
@@ -242,8 +286,9 @@ class LiveHands:
     to the later pass, which finds the hands of the people actually solved (by default one), since
     hands for everyone would overload the core the camera shares (measured on the bench's crowd clip:
     the whole command 57 s instead of 56 s even with only the tallest person's hands). The trackers of a
-    tracklet not fed for ``idle_frames`` are closed, so memory stays bounded however many people
-    come and go (each MediaPipe Hands graph holds about 50 MB). What is missed here is found
+    tracklet not fed for ``idle_frames`` give their graphs back to the pass's :class:`HandsPool`, so
+    the graphs made depend on the people handled at once, not on how many come and go (each
+    MediaPipe Hands graph holds about 50 MB). What is missed here is found
     afterwards by :func:`detect_hands`, which takes every row found here and processes only the
     rest. Results are keyed by (tracklet id, frame), and ``Tracks.origins`` maps the final tracks'
     rows back to them."""
@@ -251,6 +296,7 @@ class LiveHands:
     def __init__(self, settings: HandSettings = HandSettings(), max_people: int = 2, idle_frames: int = 30):
         self.settings, self.max_people, self.idle_frames = settings, int(max_people), int(idle_frames)
         self.people: dict[int, _PersonHands] = {}
+        self.pool: HandsPool | None = None
         self.rows: dict[int, int] = {}
         self.last: dict[int, int] = {}   # the last frame each open tracklet's hands were looked for
         self.found: dict[tuple[int, int], list] = {}
@@ -265,7 +311,9 @@ class LiveHands:
         for tid, landmarks, box in people:
             state = self.people.get(tid)
             if state is None:
-                state = self.people[tid] = _PersonHands(self.settings)
+                if self.pool is None:
+                    self.pool = HandsPool(self.settings)
+                state = self.people[tid] = _PersonHands(self.pool)
             i = self.rows.get(tid, 0)
             self.rows[tid] = i + 1
             landmarks = np.asarray(landmarks, np.float64)
@@ -285,6 +333,8 @@ class LiveHands:
         for state in self.people.values():
             state.close()
         self.people.clear()
+        if self.pool is not None:
+            self.pool.close()
 
 
 def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), progress=None,
@@ -326,14 +376,14 @@ def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), pr
                 if hand is not None:
                     _store(p, i, s, *hand)
     seconds, cpu, person_frames = (live.seconds, live.cpu_seconds, live.person_frames) if live else (0.0, 0.0, 0)
+    pool = HandsPool(settings) if todo else None
     try:
         if todo:
-            more = _run_frames(video_path, tracks, per, todo, settings, sink)
+            more = _run_frames(video_path, tracks, per, todo, settings, sink, pool)
             seconds, cpu, person_frames = seconds + more[0], cpu + more[1], person_frames + more[2]
     finally:
-        for p in per.values():
-            if p["state"] is not None:
-                p["state"].close()
+        if pool is not None:
+            pool.close()
     if settings.stride > 1:
         for p in per.values():
             _interpolate_skipped(p, settings.stride)
@@ -347,7 +397,7 @@ def detect_hands(video_path, tracks, settings: HandSettings = HandSettings(), pr
     return result
 
 
-def _run_frames(video_path, tracks, per, todo: dict, settings: HandSettings, sink):
+def _run_frames(video_path, tracks, per, todo: dict, settings: HandSettings, sink, pool: HandsPool):
     """One pass over the frames in ``todo`` ({frame: [track ids]}); returns (wall s, CPU s, person-frames)."""
     from ..io.video import iter_frames
 
@@ -364,13 +414,16 @@ def _run_frames(video_path, tracks, per, todo: dict, settings: HandSettings, sin
             p = per[tid]
             i = p["row"][index]
             if p["state"] is None:
-                p["state"] = _PersonHands(settings)
+                p["state"] = _PersonHands(pool)
             t = p["track"]
             landmarks = None if t.landmarks_2d is None else t.landmarks_2d[i]
             person_frames += 1
             for s, hand in enumerate(p["state"].frame(rgb, i, landmarks, t.bbox[i], p["boxes"][i], settings)):
                 if hand is not None:
                     _store(p, i, s, *hand)
+            if index >= int(t.frame_ids[-1]):  # the person's last frame: their graphs go back to the pool
+                p["state"].close()
+                p["state"] = None
         seconds += time.perf_counter() - start
         cpu += time.process_time() - start_cpu
         done += 1
@@ -470,12 +523,7 @@ def _search(rgb: np.ndarray, state: _PersonHands, i: int, s: int, landmarks, bbo
     if not side > 0:
         return None
     crop = crop_square(rgb, cx, cy, side, settings.search_px)
-    if state.search is None:
-        from mediapipe.python.solutions import hands as mp_hands
-        state.search = mp_hands.Hands(static_image_mode=True, max_num_hands=2,
-                                      model_complexity=settings.model_complexity,
-                                      min_detection_confidence=settings.min_detection)
-    result = state.search.process(crop)
+    result = state.pool.still().process(crop)
     want = _MP_LABEL[SIDES[s]]
     other = state.prev[1 - s] if state.hit[1 - s] else None
     for lm, wl, hd in zip(result.multi_hand_landmarks or [], result.multi_hand_world_landmarks or [],

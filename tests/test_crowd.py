@@ -1,0 +1,184 @@
+"""Crowds cost what the followed people cost, never what is in view (issue 26).
+
+A synthetic crowd made from the rendered walker of the crossing clip: 5 or 40 pasted walkers of
+0.2–1.0 of the frame height, half of them entering or leaving at the edges, the taller (nearer)
+ones pasted over the shorter. Each clip is tracked by the real CLI in a child process of its own;
+its peak RSS and CPU time come from ``os.wait4`` (CPU time, not wall-clock, so a busy machine
+does not fail the test), the pose graph count and the people seen from the tracks file.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from test_frontend_clips import CROSSING_CLIP, rendered_walker, textured_background
+
+REPO = Path(__file__).resolve().parents[1]
+WIDTH, HEIGHT, FPS, FRAMES = 640, 360, 15, 60
+
+
+def walker_cutouts(n: int = 30):
+    """The crossing render's near walker as (patch, mask) pairs: the render's camera is still, so
+    the silhouette is where a frame differs from the clip's per-pixel median (closed, largest blob,
+    holes filled)."""
+    import cv2
+
+    from wham_blender.io.video import iter_frames
+
+    patches, _ = rendered_walker(n)
+    frames = np.stack([f for _, f in iter_frames(CROSSING_CLIP)])
+    background = np.median(frames, axis=0).astype(np.uint8)
+    person = json.loads(CROSSING_CLIP.with_suffix(".json").read_text())["persons"]["0"]
+    out = []
+    for index, patch in enumerate(patches):
+        x0, y0, x1, y1 = person["boxes"][index]
+        left, top = int((x0 + x1) / 2) - patch.shape[1] // 2, int((y0 + y1) / 2) - patch.shape[0] // 2
+        behind = background[top:top + patch.shape[0], left:left + patch.shape[1]]
+        mask = (np.abs(patch.astype(np.int16) - behind).max(axis=2) > 10).astype(np.uint8)
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((9, 9), np.uint8))
+        _, labels, stats, _ = cv2.connectedComponentsWithStats(mask)
+        mask = (labels == 1 + int(np.argmax(stats[1:, 4]))).astype(np.uint8)
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        out.append((patch, cv2.drawContours(np.zeros_like(mask), contours, -1, 1, -1)))
+    return out
+
+
+def paste(frame: np.ndarray, patch: np.ndarray, mask: np.ndarray, x: int, y: int) -> None:
+    """Paste the masked ``patch`` with its top-left at (x, y), clipped at the frame border."""
+    ph, pw = patch.shape[:2]
+    x0, y0, x1, y1 = max(0, x), max(0, y), min(frame.shape[1], x + pw), min(frame.shape[0], y + ph)
+    if x1 > x0 and y1 > y0:
+        m = mask[y0 - y:y1 - y, x0 - x:x1 - x, None].astype(bool)
+        frame[y0:y1, x0:x1] = np.where(m, patch[y0 - y:y1 - y, x0 - x:x1 - x], frame[y0:y1, x0:x1])
+
+
+def crowd_frames(walkers: int, seed: int):
+    """Frames (RGB) of ``walkers`` pasted walkers; walker 0 (0.9 of the frame tall, in front of
+    everyone) walks through the whole clip from x = 0.25 of the width at 2 px per frame."""
+    import cv2
+
+    cutouts = walker_cutouts(30)
+    rng = np.random.default_rng(seed)
+    heights = np.sort(rng.uniform(0.2, 1.0, walkers))[::-1]
+    heights[0] = 0.9
+    looks, paths = [], []
+    for i, h in enumerate(heights):
+        size = (max(8, int(110 * h * HEIGHT / 170)), max(12, int(h * HEIGHT)))
+        seq = [(cv2.resize(p, size, interpolation=cv2.INTER_AREA), cv2.resize(m, size, interpolation=cv2.INTER_NEAREST))
+               for p, m in cutouts]
+        speed = rng.uniform(2.0, 6.0) * rng.choice([-1, 1])
+        if i == 0:
+            x0, speed = WIDTH * 0.25, 2.0
+        elif i % 2:  # enters or leaves at an edge during the clip
+            x0 = -size[0] + 10 if speed > 0 else WIDTH - 10
+        else:
+            x0 = rng.uniform(0, WIDTH - size[0])
+        y = int(rng.uniform(0, HEIGHT - size[1])) if i else HEIGHT - size[1] - 4
+        looks.append(seq if speed > 0 else [(p[:, ::-1].copy(), m[:, ::-1].copy()) for p, m in seq])
+        paths.append((x0, speed, y))
+    background = textured_background(WIDTH, HEIGHT, seed=seed)
+    # shortest (farthest) first, so the nearer ones occlude them; walker 0 in front of everyone
+    order = [i for i in np.argsort(heights) if i != 0] + [0]
+    for t in range(FRAMES):
+        frame = background.copy()
+        for i in order:
+            x0, speed, y = paths[i]
+            paste(frame, *looks[i][(t + 5 * i) % len(looks[i])], int(x0 + speed * t), y)
+        yield frame
+
+
+def write_clip(path: Path, frames) -> Path:
+    import av
+
+    with av.open(str(path), "w") as out:
+        stream = out.add_stream("libx264", rate=FPS)
+        stream.width, stream.height, stream.pix_fmt = WIDTH, HEIGHT, "yuv420p"
+        stream.options = {"crf": "18", "preset": "veryfast"}
+        for rgb in frames:
+            for packet in stream.encode(av.VideoFrame.from_ndarray(rgb, format="rgb24")):
+                out.mux(packet)
+        for packet in stream.encode():
+            out.mux(packet)
+    return path
+
+
+def run_child(argv, env=None) -> dict:
+    """Run ``python -m wham_blender ARGV`` as a child, reaped with ``os.wait4`` so its own rusage
+    is read: exit code, peak RSS (MiB), CPU seconds (user + system), stderr."""
+    process = subprocess.Popen([sys.executable, "-m", "wham_blender", *argv], cwd=REPO, env=env,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    err = process.stderr.read()
+    process.stderr.close()
+    _, status, usage = os.wait4(process.pid, 0)
+    process.returncode = os.waitstatus_to_exitcode(status)
+    return {"rc": process.returncode, "peak_mib": usage.ru_maxrss / 1024.0,
+            "cpu_s": usage.ru_utime + usage.ru_stime, "stderr": err.decode()}
+
+
+def people_meta(path: Path) -> dict:
+    with np.load(path) as data:
+        return json.loads(str(data["meta"]))["settings"]["people"]
+
+
+@pytest.fixture(scope="module")
+def crowds(tmp_path_factory):
+    """{walkers: (run, people meta, tracks file)} for 5 and 40 walkers."""
+    folder = tmp_path_factory.mktemp("crowd")
+    out = {}
+    for walkers in (5, 40):
+        clip = write_clip(folder / f"crowd{walkers}.mp4", crowd_frames(walkers, seed=walkers))
+        tracks = folder / f"crowd{walkers}.npz"
+        run = run_child(["track", str(clip), "-o", str(tracks)])
+        assert run["rc"] == 0, run["stderr"][-2000:]
+        out[walkers] = (run, people_meta(tracks), tracks)
+        print(f"{walkers} walkers: peak {run['peak_mib']:.0f} MiB, CPU {run['cpu_s']:.1f} s "
+              f"({FRAMES / run['cpu_s']:.1f} frames per CPU-second), people {out[walkers][1]}")
+    return out
+
+
+def test_pose_graphs_are_a_fixed_pool_however_many_people_are_in_view(crowds):
+    for walkers, (_, people, _) in crowds.items():
+        assert people["max_followed"] == 3
+        assert people["pose_graphs"] <= people["max_followed"]
+    assert crowds[40][1]["most_seen_in_a_frame"] > crowds[40][1]["max_followed"]  # the crowd was seen
+
+
+def test_memory_does_not_depend_on_the_people_in_view(crowds):
+    few, many = crowds[5][0]["peak_mib"], crowds[40][0]["peak_mib"]
+    assert many <= 1.10 * few, (few, many)
+    assert many < 900  # measured 655-671 MiB (977 MiB before freed memory was trimmed after each reset)
+
+
+def test_time_does_not_depend_on_the_people_in_view(crowds):
+    few, many = crowds[5][0]["cpu_s"], crowds[40][0]["cpu_s"]
+    # measured: 40 walkers cost about what 5 do (both follow 3 people); before the bound, 40 walkers
+    # meant a follower each and a still-mode look at every HOG box
+    assert many <= 1.5 * few + 2.0, (few, many)
+    assert FRAMES / many > 6.0, many  # frames per CPU-second; measured 10-13
+
+
+def test_the_walker_in_front_is_followed_through_the_crowd(crowds):
+    from wham_blender.people.tracking import Tracks
+
+    for walkers in crowds:
+        tracks = Tracks.load(crowds[walkers][2])
+        width = 110 * 0.9 * HEIGHT / 170
+        def path_error(track):  # mean distance of the box centre from walker 0's, in px
+            truth = WIDTH * 0.25 + 2.0 * track.frame_ids + width / 2
+            return float(np.abs(track.bbox[:, 0] - truth).mean())
+        front = min(tracks.tracks.values(), key=path_error)
+        assert path_error(front) < 20
+        assert len(front) >= 0.9 * FRAMES, (walkers, len(front))
+        assert tracks.subject_id() == front.track_id
+
+
+def test_no_third_party_lines_reach_the_terminal(crowds):
+    for run, _, _ in crowds.values():
+        lines = [l for l in run["stderr"].splitlines() if l.strip()]
+        assert not lines, lines[:5]
