@@ -41,6 +41,7 @@ from wham_blender import pipeline  # noqa: E402
 from wham_blender.settings import CaptureSettings  # noqa: E402
 
 SAMPLE = REPO / "samples" / "sample.mp4"
+STREET = REPO.parent / "shared" / "data" / "real" / "street.avi"
 TRUTH = REPO / "samples" / "sample_truth.npz"
 
 
@@ -76,6 +77,10 @@ def make_clip(name: str, folder: Path) -> Path:
     """The benchmark clip ``name`` (see the module docstring), written under ``folder``."""
     if name == "sample":
         return SAMPLE
+    if name == "street":
+        if not STREET.is_file():
+            raise SystemExit(f"the street clip is not at {STREET} (it lives in ../shared/data/real/)")
+        return STREET
     if name == "crowd":
         return _write(folder / "crowd.mp4", crowd_frames(), (768, 576), 10)
 
@@ -169,18 +174,21 @@ def bench_clip(clip: Path, settings: CaptureSettings, sequential: bool) -> tuple
     return rows, done["results"], total / (n / float(video.fps))
 
 
-def whole_command(clip: Path, folder: Path) -> tuple[float, float]:
-    """(wall s, CPU s) of ``python -m wham_blender capture CLIP -o RESULT.npz`` as a user runs it
-    (start-up, preflight, every stage and the results file; README defaults)."""
+def whole_command(clip: Path, folder: Path) -> tuple[float, float, float]:
+    """(wall s, CPU s, peak RSS MiB) of ``python -m wham_blender capture CLIP -o RESULT.npz`` as a user
+    runs it (start-up, preflight, every stage and the results file; README defaults). The child is
+    reaped with ``os.wait4``, so its own peak memory is read."""
     import subprocess
 
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "wham_blender", "capture", str(clip), "-o", str(folder / "result.npz")],
-                   cwd=REPO, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    child = subprocess.Popen([sys.executable, "-m", "wham_blender", "capture", str(clip), "-o", str(folder / "result.npz")],
+                             cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _, status, usage = os.wait4(child.pid, 0)
+    child.returncode = os.waitstatus_to_exitcode(status)
     wall = time.perf_counter() - start
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    if child.returncode:
+        raise SystemExit(f"capture of {clip} failed (exit {child.returncode})")
+    return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0
 
 
 def accuracy(results) -> dict:
@@ -197,7 +205,7 @@ def accuracy(results) -> dict:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--clips", nargs="+", default=["sample", "720p", "1080p"], choices=("sample", "720p", "1080p", "crowd"))
+    parser.add_argument("--clips", nargs="+", default=["sample", "720p", "1080p"], choices=("sample", "720p", "1080p", "crowd", "street"))
     parser.add_argument("--sequential", action="store_true", help="track, then camera (two decodes)")
     parser.add_argument("--no-command", action="store_true", help="skip timing the whole CLI command")
     args = parser.parse_args(argv)
@@ -220,11 +228,17 @@ def main(argv=None) -> int:
             print(f"| **whole capture** | {sum(r[1] for r in stages):.1f} | {sum(r[2] for r in stages):.1f} | "
                   f"{results.n_frames / sum(r[1] for r in stages):.1f} | {max(r[4] for r in stages):.0f} |")
             print(f"\n{realtime:.2f}× real time (stages only; no start-up)")
+            people = results.info.get("people", {})
+            if people:
+                print(f"people: {people.get('seen')} seen (most in one search {people.get('most_seen_in_a_frame')}), "
+                      f"{people.get('tracks')} tracks, at most {people.get('max_followed')} followed in full, "
+                      f"{people.get('pose_graphs')} pose graphs made, {people.get('pose_looks')} BlazePose looks "
+                      f"({people.get('pose_looks', 0) / max(1, results.n_frames):.1f} per frame), solved {people.get('solved')}")
             if not args.no_command:
-                wall, cpu = whole_command(clip, Path(tmp))
+                wall, cpu, peak = whole_command(clip, Path(tmp))
                 duration = results.n_frames / float(results.fps)
-                print(f"whole command `python -m wham_blender capture`: {wall:.1f} s wall, {cpu:.1f} s CPU "
-                      f"= {wall / duration:.2f}× real time ({duration:.0f} s clip)")
+                print(f"whole command `python -m wham_blender capture`: {wall:.1f} s wall, {cpu:.1f} s CPU, "
+                      f"peak {peak:.0f} MiB = {wall / duration:.2f}× real time ({duration:.1f} s clip)")
             if name == "sample" and TRUTH.is_file():
                 acc = accuracy(results)
                 print("accuracy vs truth (default focal guess): "

@@ -159,7 +159,9 @@ def step_keys(props, prefs, clip_path: str | None = None) -> dict[str, str]:
         clip_id = f"{clip}|missing"
     parts = {
         "clip": (clip_id,),
-        "track": (props.frame_start, props.frame_stop, props.stride),
+        # tracking follows 8 people for 'All', 3 otherwise (CaptureSettings.followed_cap): ticking
+        # people after tracking must not re-track (their ids would change)
+        "track": (props.frame_start, props.frame_stop, props.stride, props.person_mode == 'ALL'),
         "camera": (props.camera_mode, props.gyro_path, props.gyro_auto_offset, round(props.gyro_offset, 4),
                    props.gyro_orientation, round(props.focal_mm, 3), round(props.sensor_mm, 3)),
         "solve": (props.model, engine.checkpoint if props.model == 'CHECKPOINT' else engine.open_model, engine.smpl_dir,

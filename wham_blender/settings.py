@@ -117,17 +117,13 @@ class CaptureSettings:
         return self
 
     def followed_cap(self) -> int:
-        """How many people are followed in full at once (``max_people``, or for the selection:
-        the subject → 3, so the subject is still followed while two others pass close by; the
-        given ids → one more than their number; all → 8)."""
+        """How many people are followed in full at once: ``max_people``, or 8 for ``person='all'``
+        and 3 otherwise (the subject and two others passing close by). Track ids name the tracks
+        of a run with the subject's cap, so ``--person 1,4`` tracks with that same cap: the ids it
+        names stay the ones the user saw (and the cached tracks are reused)."""
         if self.max_people:
             return int(self.max_people)
-        choice = parse_person(self.person)
-        if choice == "subject":
-            return 3
-        if choice == "all":
-            return 8
-        return max(3, len(choice) + 1)
+        return 8 if parse_person(self.person) == "all" else 3
 
     def official_models(self):
         """The user's official front-end files (see wham_blender/people/official.py)."""
@@ -222,7 +218,7 @@ FLAGS: tuple[Flag, ...] = (
     Flag("--no-hog", "hog_proposals", frozenset({TRACK}), "do not use OpenCV's HOG people detector for proposals", kind="false"),
     Flag("--min-track-frames", "min_track_frames", frozenset({TRACK}), "drop tracks shorter than this (WHAM: 30)", int),
     Flag("--max-people", "max_people", frozenset({TRACK}), "follow at most N people in full at once (default 0: "
-         "3 for the subject, 8 for --person all); everyone else is tracked by their boxes only", int),
+         "8 for --person all, 3 otherwise); everyone else is tracked by their boxes only", int),
     Flag("--min-person-height", "min_person_height", frozenset({TRACK}),
          "do not follow people shorter than this fraction of the frame height (default 0.1)", float),
     Flag("--camera", "camera", frozenset({CAMERA}), "camera motion source (auto: gyro if --gyro is given, else footage)",
