@@ -52,3 +52,47 @@ def test_cpu_time_is_bounded(street):
 def test_no_third_party_lines_reach_the_terminal(street):
     lines = [l for l in street[0]["stderr"].splitlines() if l.strip()]
     assert not lines, lines[:5]
+
+
+@pytest.fixture(scope="module")
+def street_tracks(tmp_path_factory):
+    clip = shared_path("data", "real", "street.avi")
+    out = tmp_path_factory.mktemp("street_tracks") / "tracks.npz"
+    run = run_child(["track", str(clip), "-o", str(out)])
+    assert run["rc"] == 0, run["stderr"][-2000:]
+    return clip, out
+
+
+def test_a_person_seen_at_box_level_can_be_followed_in_full_afterwards(street_tracks, tmp_path):
+    from collections import Counter
+
+    from wham_blender.people.detection import box_iou
+    from wham_blender.people.tracking import Tracks
+
+    clip, path = street_tracks
+    tracks = Tracks.load(path)
+    counts = Counter(int(i) for i in tracks.seen[:, 0])
+    outcomes = {}
+    for seen_id, _ in counts.most_common(6):  # the people seen most often
+        out = tmp_path / f"follow{seen_id}.npz"
+        run = run_child(["follow", str(clip), "--tracks", str(path), "--seen", str(seen_id), "-o", str(out)])
+        lines = [l for l in run["stderr"].splitlines() if l.strip()]
+        outcomes[seen_id] = (run["rc"], lines, out)
+        if run["rc"]:
+            assert len(lines) == 1 and lines[0].startswith("error: ") and not out.exists(), lines
+    already = [i for i, (rc, lines, _) in outcomes.items() if rc and "already" in lines[0]]
+    followed = [i for i, (rc, _, _) in outcomes.items() if rc == 0]
+    assert already, outcomes  # the followed people are among the seen ones, and are refused
+    assert followed, outcomes
+    for seen_id in followed:
+        updated = Tracks.load(outcomes[seen_id][2])
+        new_id = max(updated.tracks)
+        assert new_id == max(tracks.tracks) + 1 and set(updated.tracks) == set(tracks.tracks) | {new_id}
+        new = updated.tracks[new_id]
+        assert len(new) >= 30
+        for tid, old in tracks.tracks.items():  # a different person from every track there was
+            shared, a, b = np.intersect1d(old.frame_ids, new.frame_ids, return_indices=True)
+            if len(shared):
+                box = lambda t, r: np.concatenate([t.landmarks_2d[r, :, :2].min(1), t.landmarks_2d[r, :, :2].max(1)], 1)
+                assert (np.diag(box_iou(box(old, a), box(new, b))) > 0.5).mean() < 0.5, (seen_id, tid)
+        assert updated.settings["people"]["followed_later"] == [seen_id]

@@ -41,7 +41,10 @@ def _advice(info: dict) -> str:
 
 def _summary(name: str, result, output: str) -> str:
     if name == "tracks":
-        return f"{len(result.tracks)} track(s) → {output}"
+        people = result.settings.get("people", {})
+        seen = f", {people['seen']} people seen at box level (`follow --seen ID` follows one in full)" \
+            if people.get("seen") else ""
+        return f"{len(result.tracks)} track(s){seen} → {output}"
     if name == "camera":
         return f"camera ({result.source}) → {output}" + _advice(result.info)
     solver = result.info.get("solver", "?")
@@ -74,6 +77,19 @@ def cmd_capture(args) -> str:
 
     results = capture(args.clip, args.output, settings_mod.settings_from_args(args), _sink(args))
     return _summary("results", results, args.output)
+
+
+def cmd_follow(args) -> str:
+    """A person seen at box level followed in full over their frames, added to the tracks file."""
+    from .people.tracking import Tracks, follow_seen
+
+    from dataclasses import replace
+
+    tracks = Tracks.load(args.tracks)
+    tracks.video = replace(tracks.video, path=str(args.clip))  # the clip as given (the file may have moved)
+    updated, new_id = follow_seen(args.clip, tracks, args.seen, progress=_sink(args))
+    updated.save(args.output)
+    return f"seen person {args.seen} is track {new_id} ({len(updated.tracks[new_id])} frames) → {args.output}"
 
 
 def cmd_check(args) -> str:
@@ -158,6 +174,15 @@ def build_parser() -> argparse.ArgumentParser:
         settings_mod.add_flags(p, [stage.name])
         _progress_flag(p)
         p.set_defaults(func=cmd_stage)
+
+    p = sub.add_parser("follow", help="follow in full a person tracking saw only at box level, add them to TRACKS.npz")
+    p.add_argument("clip")
+    p.add_argument("--tracks", required=True, help="tracks file from `track` (its `seen` rows)")
+    p.add_argument("--seen", type=int, required=True, help="the seen person's id (rows of `seen`; "
+                                                            "`python -m wham_blender track` counts them)")
+    p.add_argument("-o", "--output", required=True, help="tracks file to write (.npz), with the new track")
+    _progress_flag(p)
+    p.set_defaults(func=cmd_follow)
 
     p = sub.add_parser("capture", help="all stages: clip → RESULT.npz")
     p.add_argument("clip")

@@ -89,7 +89,7 @@ def check(args) -> None:
         check_results_file(args.results, getattr(args, "clip", ""), getattr(args, "smpl", ""))
     if command == "camera" and getattr(args, "tracks", ""):
         check_tracks_file(args.tracks)
-    if command == "solve":
+    if command in ("solve", "follow"):
         check_tracks_file(args.tracks)
 
 

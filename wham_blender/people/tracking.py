@@ -758,3 +758,151 @@ def _cache_file(cache_dir, info: VideoInfo, settings: TrackingSettings, detector
     """``cache_dir/tracks-<digest>.npz`` keyed by clip content, settings and detector, or None."""
     return cache_file(cache_dir, "tracks", clip=file_sha256(info.path), settings=settings.to_dict(),
                       detector=getattr(detector, "cache_key", type(detector).__name__), version=CACHE_VERSION)
+
+def follow_seen(video_path, tracks: Tracks, seen_id: int, settings: TrackingSettings | None = None,
+                progress=None) -> tuple[Tracks, int]:
+    """Follow in full a person tracking saw only at box level (``tracks.seen``): a second pass
+    over just their frames, from a little before their first sighting to a little after their
+    last (issue 26: a person chosen after tracking gets the full path).
+
+    Between the search frames their box is interpolated; BlazePose (one still-mode and one
+    tracking-mode graph) looks for them around it, with everyone already tracked painted out
+    of the image, then follows them as the first pass follows its people. Their valid frames
+    become a new track (id = the largest id + 1) under WHAM's rules.
+
+    Returns:
+        (the tracks with the new one added, its id).
+    Raises:
+        InputError: no seen person ``seen_id``, or they were never found in full (fewer than
+            ``min_track_frames`` valid frames).
+        CancelledError: the progress sink was cancelled.
+    """
+    from .detection import BlazePose, PoseEstimate, square_region
+
+    settings = settings or TrackingSettings.from_dict(tracks.settings)
+    sink = progress_mod.ensure(progress)
+    rows = np.asarray(tracks.seen, np.float64).reshape(-1, 6)
+    rows = rows[rows[:, 0] == int(seen_id)]
+    if not len(rows):
+        known = sorted({int(i) for i in np.asarray(tracks.seen)[:, 0]}) if len(tracks.seen) else []
+        raise InputError(f"no person {seen_id} was seen in these tracks (seen ids: "
+                         f"{', '.join(map(str, known)) or 'none'})")
+    rows = rows[np.argsort(rows[:, 1], kind="stable")]
+    already = _followed_as(tracks, rows)
+    if already is not None:
+        raise InputError(f"seen person {seen_id} is track {already} already (followed in full)")
+    fps = tracks.fps
+    pad = int(round(settings.lost_seconds * fps))
+    start = max(int(settings.start), int(rows[0, 1]) - pad)
+    stop = min(int(tracks.video.n_frames), int(rows[-1, 1]) + pad + 1)
+    others = _landmarks_by_frame(tracks)
+    d = settings.detection
+    still, follower = BlazePose(False, d.min_visibility), BlazePose(True, d.min_visibility)
+    kalman, window, last = None, None, -10 ** 9
+    store = _Collected()
+    total = max(1, len(range(start, stop, settings.stride)))
+    try:
+        for done, (index, rgb) in enumerate(iter_frames(str(video_path), start, stop, settings.stride)):
+            paint = [PoseEstimate(np.zeros((17, 3), np.float32), lm, np.zeros(4, np.float32), np.zeros(4, np.float32),
+                                  1.0) for lm in others.get(index, [])]
+            if kalman is not None and index - last <= pad:
+                guess = kalman.predict(freeze_size=index - last > 1)
+            else:
+                guess = _interpolated_box(rows, index)
+            found = None
+            if window is not None and index - last == settings.stride:
+                centre = (guess[:2] + guess[2:]) / 2.0 + window[1]
+                region = np.concatenate([centre - window[0] / 2, centre + window[0] / 2]).astype(np.float32)
+                found = follower.estimate(rgb, region, paint=paint)
+            if found is None or found.score < d.min_score:
+                region = square_region(guess, d.look_again_margin)
+                found = still.estimate(rgb, region, paint=paint)
+                if found is not None and found.score >= d.min_score:
+                    follower.reset()
+                    follower.estimate(rgb, region, paint=paint)  # seed the tracking state
+                    centre = (found.box[:2] + found.box[2:]) / 2.0
+                    window = (float(region[2] - region[0]), (region[:2] + region[2:]) / 2.0 - centre)
+            if found is not None and found.score >= d.min_score and _near(found.box, guess, d.look_again_margin) \
+                    and is_valid_detection(found.keypoints):
+                _collect(store, index, found, rgb)
+                if kalman is None:
+                    kalman = _KalmanBox(found.box)
+                else:
+                    kalman.update(found.box)
+                last = index
+            sink.update("follow person", done + 1, total)
+    finally:
+        still.close()
+        follower.close()
+    if len(store.frames) < settings.min_track_frames:
+        raise InputError(f"seen person {seen_id} was found in full in {len(store.frames)} frames, fewer than "
+                         f"the {settings.min_track_frames} a track needs (too small, hidden or mostly outside the frame)")
+    new_id = max(tracks.tracks, default=-1) + 1
+    track = _make_track(new_id, np.array(store.frames, np.int64), np.stack(store.keypoints), fps,
+                        np.stack(store.world), np.stack(store.image))
+    same = _same_person(tracks, track)
+    if same is not None:
+        raise InputError(f"seen person {seen_id} is track {same} already (followed in full)")
+    people = dict(tracks.settings.get("people", {}))
+    people["followed_later"] = sorted(set(people.get("followed_later", [])) | {int(seen_id)})
+    return Tracks(tracks.video, {**tracks.tracks, new_id: track}, {**tracks.settings, "people": people},
+                  seen=tracks.seen), new_id
+
+
+def _followed_as(tracks: Tracks, rows: np.ndarray) -> int | None:
+    """The track whose landmark box matches most of a seen person's sightings (IoU > 0.5), if any."""
+    from .detection import box_iou
+
+    for tid, track in tracks.tracks.items():
+        if track.landmarks_2d is None:
+            continue
+        where = {int(f): i for i, f in enumerate(track.frame_ids)}
+        hits = [float(box_iou(r[2:], np.concatenate([track.landmarks_2d[where[int(r[1])], :, :2].min(axis=0),
+                                                     track.landmarks_2d[where[int(r[1])], :, :2].max(axis=0)]))[0, 0]) > 0.5
+                for r in rows if int(r[1]) in where]
+        if hits and sum(hits) >= 0.5 * len(rows):
+            return int(tid)
+    return None
+
+
+def _same_person(tracks: Tracks, new: Track) -> int | None:
+    """The existing track that ``new`` duplicates: their landmark boxes overlap (IoU > 0.5) on at
+    least half of the frames they share."""
+    from .detection import box_iou
+
+    def boxes(track, rows):
+        lm = track.landmarks_2d[rows, :, :2]
+        return np.concatenate([lm.min(axis=1), lm.max(axis=1)], axis=1)
+
+    for tid, track in tracks.tracks.items():
+        if track.landmarks_2d is None:
+            continue
+        shared, a, b = np.intersect1d(track.frame_ids, new.frame_ids, return_indices=True)
+        if len(shared) == 0:
+            continue
+        iou = np.diag(box_iou(boxes(track, a), boxes(new, b)))
+        if (iou > 0.5).mean() >= 0.5:
+            return int(tid)
+    return None
+
+
+def _landmarks_by_frame(tracks: Tracks) -> dict:
+    """{frame: [(33, 3) landmarks of each tracked person]} (to paint them out)."""
+    out: dict[int, list] = {}
+    for track in tracks.tracks.values():
+        if track.landmarks_2d is None:
+            continue
+        for frame, lm in zip(track.frame_ids, track.landmarks_2d):
+            out.setdefault(int(frame), []).append(lm)
+    return out
+
+
+def _interpolated_box(rows: np.ndarray, index: int) -> np.ndarray:
+    """A seen person's box at ``index``: linear between their search sightings, held at the ends."""
+    return np.array([np.interp(index, rows[:, 1], rows[:, 2 + c]) for c in range(4)], np.float32)
+
+
+def _near(box: np.ndarray, guess: np.ndarray, margin: float) -> bool:
+    """``box``'s centre lies within the look window (``margin`` × the guess's longer side)."""
+    half = margin * max(float(guess[2] - guess[0]), float(guess[3] - guess[1])) / 2.0
+    return bool(np.all(np.abs((box[:2] + box[2:]) / 2.0 - (guess[:2] + guess[2:]) / 2.0) <= half))
