@@ -10,7 +10,7 @@ Clips (made from the bundled sample, so no other asset is needed):
   (``tests/test_frontend_clips.rendered_walker``), scaled 0.8–1.3× and walking across a textured
   background both ways at different speeds, re-entering on the other side.
 
-Usage: ``.venv/bin/python -m bench.capture [--clips sample 720p 1080p] [--sequential]``.
+Usage: ``.venv/bin/python -m bench.capture [--clips sample 720p 1080p crowd street] [--person all] [--sequential]``.
 Prints a Markdown table per clip: one row per stage (tracking and the footage camera share one
 decode by default, so they are one row "track + camera"; ``--sequential`` runs them one after
 the other as a capture with a frame range does), then the whole capture against the clip's
@@ -174,21 +174,51 @@ def bench_clip(clip: Path, settings: CaptureSettings, sequential: bool) -> tuple
     return rows, done["results"], total / (n / float(video.fps))
 
 
-def whole_command(clip: Path, folder: Path) -> tuple[float, float, float]:
-    """(wall s, CPU s, peak RSS MiB) of ``python -m wham_blender capture CLIP -o RESULT.npz`` as a user
-    runs it (start-up, preflight, every stage and the results file; README defaults). The child is
-    reaped with ``os.wait4``, so its own peak memory is read."""
+def run_cli(argv, env=None, cwd=REPO) -> dict:
+    """Run ``python -m wham_blender ARGV`` as a child; returns ``rc``, ``wall_s``, ``cpu_s`` (user +
+    system, from ``os.wait4``), ``peak_mib`` and ``stderr``.
+
+    The peak is the child's own ``VmHWM`` (/proc/PID/status), read every 20 ms while it runs (the
+    high-water mark only grows, so the last reading is the peak but for its last 20 ms). The
+    ``ru_maxrss`` that ``wait4`` reports is no use here: Linux carries the parent's high-water mark
+    over the child's exec, so a child of a 7 GB pytest process reports 7 GB."""
     import subprocess
 
     start = time.perf_counter()
-    child = subprocess.Popen([sys.executable, "-m", "wham_blender", "capture", str(clip), "-o", str(folder / "result.npz")],
-                             cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    child = subprocess.Popen([sys.executable, "-m", "wham_blender", *map(str, argv)], cwd=cwd, env=env,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    peak = [0.0]
+    status_file = f"/proc/{child.pid}/status"
+
+    def watch():
+        while child.returncode is None:
+            try:
+                with open(status_file) as status:
+                    for line in status:
+                        if line.startswith("VmHWM:"):
+                            peak[0] = max(peak[0], int(line.split()[1]) / 1024.0)
+            except (OSError, ValueError):
+                return
+            time.sleep(0.02)
+
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
+    err = child.stderr.read()
+    child.stderr.close()
     _, status, usage = os.wait4(child.pid, 0)
     child.returncode = os.waitstatus_to_exitcode(status)
-    wall = time.perf_counter() - start
-    if child.returncode:
-        raise SystemExit(f"capture of {clip} failed (exit {child.returncode})")
-    return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0
+    watcher.join()
+    return {"rc": child.returncode, "wall_s": time.perf_counter() - start, "cpu_s": usage.ru_utime + usage.ru_stime,
+            "peak_mib": peak[0], "stderr": err.decode(errors="replace")}
+
+
+def whole_command(clip: Path, folder: Path, person: str = "subject") -> tuple[float, float, float]:
+    """(wall s, CPU s, peak RSS MiB) of ``python -m wham_blender capture CLIP -o RESULT.npz`` as a user
+    runs it (start-up, preflight, every stage and the results file; README defaults)."""
+    run = run_cli(["capture", clip, "-o", folder / "result.npz", "--person", person])
+    if run["rc"]:
+        raise SystemExit(f"capture of {clip} failed (exit {run['rc']}): {run['stderr'][-500:]}")
+    return run["wall_s"], run["cpu_s"], run["peak_mib"]
 
 
 def accuracy(results) -> dict:
@@ -208,13 +238,14 @@ def main(argv=None) -> int:
     parser.add_argument("--clips", nargs="+", default=["sample", "720p", "1080p"], choices=("sample", "720p", "1080p", "crowd", "street"))
     parser.add_argument("--sequential", action="store_true", help="track, then camera (two decodes)")
     parser.add_argument("--no-command", action="store_true", help="skip timing the whole CLI command")
+    parser.add_argument("--person", default="subject", help="who is solved: subject (default), all, or ids")
     args = parser.parse_args(argv)
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; "
           f"{'sequential stages' if args.sequential else 'one decode for tracking and camera'}\n")
     with tempfile.TemporaryDirectory(prefix="wham_bench_capture_") as tmp:
         for name in args.clips:
             clip = make_clip(name, Path(tmp))
-            settings = CaptureSettings()
+            settings = CaptureSettings(person=args.person)
             rows, results, realtime = bench_clip(clip, settings, args.sequential)
             print(f"### {name} ({results.width}×{results.height}, {results.n_frames} frames)\n")
             print("| stage | wall s | CPU s | frames/s (wall) | peak MiB |")
@@ -235,7 +266,7 @@ def main(argv=None) -> int:
                       f"{people.get('pose_graphs')} pose graphs made, {people.get('pose_looks')} BlazePose looks "
                       f"({people.get('pose_looks', 0) / max(1, results.n_frames):.1f} per frame), solved {people.get('solved')}")
             if not args.no_command:
-                wall, cpu, peak = whole_command(clip, Path(tmp))
+                wall, cpu, peak = whole_command(clip, Path(tmp), args.person)
                 duration = results.n_frames / float(results.fps)
                 print(f"whole command `python -m wham_blender capture`: {wall:.1f} s wall, {cpu:.1f} s CPU, "
                       f"peak {peak:.0f} MiB = {wall / duration:.2f}× real time ({duration:.1f} s clip)")

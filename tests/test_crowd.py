@@ -3,14 +3,13 @@
 A synthetic crowd made from the rendered walker of the crossing clip: 5 or 40 pasted walkers of
 0.2–1.0 of the frame height, half of them entering or leaving at the edges, the taller (nearer)
 ones pasted over the shorter. Each clip is tracked by the real CLI in a child process of its own;
-its peak RSS and CPU time come from ``os.wait4`` (CPU time, not wall-clock, so a busy machine
-does not fail the test), the pose graph count and the people seen from the tracks file.
+its peak RSS (the child's own high-water mark) and CPU time come from ``bench.capture.run_cli``
+(CPU time, not wall-clock, so a busy machine does not fail the test), the pose graph count and
+the people seen from the tracks file.
 """
 from __future__ import annotations
 
 import json
-import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -20,6 +19,11 @@ import pytest
 from test_frontend_clips import CROSSING_CLIP, rendered_walker, textured_background
 
 REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from bench.capture import run_cli as run_child  # noqa: E402  (the bench's measured child run)
+
 WIDTH, HEIGHT, FPS, FRAMES = 640, 360, 15, 60
 
 
@@ -106,19 +110,6 @@ def write_clip(path: Path, frames) -> Path:
         for packet in stream.encode():
             out.mux(packet)
     return path
-
-
-def run_child(argv, env=None) -> dict:
-    """Run ``python -m wham_blender ARGV`` as a child, reaped with ``os.wait4`` so its own rusage
-    is read: exit code, peak RSS (MiB), CPU seconds (user + system), stderr."""
-    process = subprocess.Popen([sys.executable, "-m", "wham_blender", *argv], cwd=REPO, env=env,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    err = process.stderr.read()
-    process.stderr.close()
-    _, status, usage = os.wait4(process.pid, 0)
-    process.returncode = os.waitstatus_to_exitcode(status)
-    return {"rc": process.returncode, "peak_mib": usage.ru_maxrss / 1024.0,
-            "cpu_s": usage.ru_utime + usage.ru_stime, "stderr": err.decode()}
 
 
 def people_meta(path: Path) -> dict:

@@ -67,7 +67,10 @@ def test_train_writes_weights_config_checkpoint_and_prints_the_table(trained):
     assert all(v == v for v in rows["trained (studio.pt)"].values())  # no NaN
     events = [json.loads(line) for line in proc.stderr.splitlines() if line.startswith("{")]
     train_events = [e for e in events if e.get("stage") == "train"]
-    assert [e["done"] for e in train_events] == [1, 2, 3, 4] and train_events[-1]["total"] == 4
+    # the sink writes at most one update per 0.1 s within a stage, and always the first and the last: steps
+    # faster than that are not each reported (this test's 4 steps take 0.05-0.2 s each on the 2-core machine)
+    done = [e["done"] for e in train_events]
+    assert done[0] == 1 and done[-1] == 4 == train_events[-1]["total"] and done == sorted(set(done))
     assert f"--model {out}" in proc.stdout
 
 
