@@ -240,6 +240,13 @@ def main(argv=None) -> int:
     parser.add_argument("--no-command", action="store_true", help="skip timing the whole CLI command")
     parser.add_argument("--person", default="subject", help="who is solved: subject (default), all, or ids")
     args = parser.parse_args(argv)
+    from wham_blender.io.chatter import QuietNative
+
+    with QuietNative():  # MediaPipe's native log lines would bury the tables
+        return _run(args)
+
+
+def _run(args) -> int:
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; "
           f"{'sequential stages' if args.sequential else 'one decode for tracking and camera'}\n")
     with tempfile.TemporaryDirectory(prefix="wham_bench_capture_") as tmp:
