@@ -59,6 +59,15 @@ class WHAMCaptureTrack(PropertyGroup):
                               description="Crop of the person at the middle of the track")
 
 
+class WHAMCaptureSeen(PropertyGroup):
+    """One person tracking saw only at box level (not followed in full), who can be followed afterwards."""
+
+    seen_id: IntProperty(name="Seen", description="Id of the person among those seen at box level")
+    frame_first: IntProperty(name="First Frame", description="First search frame the person was seen in")
+    frame_last: IntProperty(name="Last Frame", description="Last search frame the person was seen in")
+    sightings: IntProperty(name="Sightings", description="Searches that saw the person")
+
+
 class WHAMSetupCheck(PropertyGroup):
     """One line of "Check setup"."""
 
@@ -85,6 +94,11 @@ class WHAMCaptureSettings(PropertyGroup):
     tracks: CollectionProperty(type=WHAMCaptureTrack)
     tracks_index: IntProperty(name="Active Track")
     person_mode: EnumProperty(name="People", items=PERSON_ITEMS, default='SUBJECT', update=_inputs_changed)
+    max_people: IntProperty(name="Follow at Most", min=0, max=32, default=0, update=_inputs_changed,
+                            description="People followed in full at once while tracking (0 = 3, or 8 when People is "
+                            "All); everyone else is tracked by their box only, so crowds stay fast")
+    seen: CollectionProperty(type=WHAMCaptureSeen)
+    seen_index: IntProperty(name="Active Seen Person")
     # Camera
     camera_mode: EnumProperty(name="Camera", items=CAMERA_ITEMS, default='AUTO', update=_inputs_changed)
     gyro_path: StringProperty(name="Gyro Log", subtype='FILE_PATH', update=_inputs_changed)
@@ -153,7 +167,7 @@ class WHAMCaptureSettings(PropertyGroup):
     setup_checks: CollectionProperty(type=WHAMSetupCheck)
 
 
-CLASSES = (WHAMCaptureTrack, WHAMSetupCheck, WHAMCaptureSettings)
+CLASSES = (WHAMCaptureTrack, WHAMCaptureSeen, WHAMSetupCheck, WHAMCaptureSettings)
 
 
 @bpy.app.handlers.persistent

@@ -455,6 +455,28 @@ def track_job(clip: str, settings, output: str, python: str | None, thumbs_dir: 
     return stage_job("track", clip, {}, settings, output, python, thumbs_dir)
 
 
+def follow_job(clip: str, tracks_file: str, seen_id: int, output: str, python: str | None, thumbs_dir: str = "") -> Job:
+    """A person seen at box level followed in full (``python -m wham_blender follow``) → ``output``, a
+    tracks file with the new track; result is a TrackOutcome (thumbnails for the new list)."""
+    tracking = _engine("people.tracking")
+
+    def finish(tracks):
+        return TrackOutcome(tracks, _thumbnails(clip, tracks, thumbs_dir))
+
+    if python:
+        argv = [python, "-m", "wham_blender", "follow", clip, "--tracks", tracks_file, "--seen", str(int(seen_id)),
+                "-o", output, "--progress", "json"]
+        return SubprocessJob("Follow", argv, lambda: finish(tracking.Tracks.load(output)), output)
+
+    def work(progress):
+        tracks, _ = tracking.follow_seen(clip, tracking.Tracks.load(tracks_file), int(seen_id), progress=progress)
+        progress.check_cancelled()
+        outcome = finish(tracks)
+        tracks.save(output)
+        return outcome
+    return ThreadJob("Follow", work)
+
+
 def camera_job(clip: str, tracks_file: str, settings, output: str, python: str | None) -> Job:
     """Camera motion → ``output`` (CameraMotion file); result is the CameraMotion."""
     return stage_job("camera", clip, {"tracks": tracks_file}, settings, output, python)

@@ -97,7 +97,7 @@ def settings_from_props(props, prefs) -> StepSettings:
         frame_start=int(props.frame_start), frame_stop=int(props.frame_stop) or None,
         stride=int(props.stride), cache_dir=engine.cache_dir, hmr2_checkpoint=official.get("hmr2", ""),
         vitpose_checkpoint=official.get("vitpose", ""), yolo_weights=official.get("yolo", ""),
-        hands=bool(props.with_hands))
+        hands=bool(props.with_hands), max_people=int(getattr(props, "max_people", 0)))
     bake = BakeSettings(root_mode=props.root_mode, with_mesh=props.with_mesh,
                         with_contacts=props.with_contacts, with_camera=props.with_camera,
                         with_trajectory=props.with_trajectory, interpolate_gaps=props.interpolate_gaps,
@@ -161,7 +161,7 @@ def step_keys(props, prefs, clip_path: str | None = None) -> dict[str, str]:
         "clip": (clip_id,),
         # tracking follows 8 people for 'All', 3 otherwise (CaptureSettings.followed_cap): ticking
         # people after tracking must not re-track (their ids would change)
-        "track": (props.frame_start, props.frame_stop, props.stride, props.person_mode == 'ALL'),
+        "track": (props.frame_start, props.frame_stop, props.stride, props.person_mode == 'ALL', props.max_people),
         "camera": (props.camera_mode, props.gyro_path, props.gyro_auto_offset, round(props.gyro_offset, 4),
                    props.gyro_orientation, round(props.focal_mm, 3), round(props.sensor_mm, 3)),
         "solve": (props.model, engine.checkpoint if props.model == 'CHECKPOINT' else engine.open_model, engine.smpl_dir,

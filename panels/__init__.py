@@ -11,12 +11,12 @@ from .camera import VIEW3D_PT_wham_camera
 from .clip import VIEW3D_PT_wham_clip
 from .export import VIEW3D_PT_wham_export
 from .main import VIEW3D_PT_wham_capture
-from .people import VIEW3D_PT_wham_people, WHAM_UL_tracks
+from .people import VIEW3D_PT_wham_people, WHAM_UL_seen, WHAM_UL_tracks
 from .retarget import VIEW3D_PT_wham_retarget
 from .solve import VIEW3D_PT_wham_solve
 
 CLASSES = (
-    WHAM_UL_tracks, VIEW3D_PT_wham_capture, VIEW3D_PT_wham_clip, VIEW3D_PT_wham_people,
+    WHAM_UL_tracks, WHAM_UL_seen, VIEW3D_PT_wham_capture, VIEW3D_PT_wham_clip, VIEW3D_PT_wham_people,
     VIEW3D_PT_wham_camera, VIEW3D_PT_wham_solve, VIEW3D_PT_wham_bake, VIEW3D_PT_wham_export,
     VIEW3D_PT_wham_retarget,
 )

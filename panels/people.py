@@ -1,4 +1,4 @@
-"""VIEW3D_PT_wham_people and WHAM_UL_tracks: run tracking, list people, choose whom to solve."""
+"""VIEW3D_PT_wham_people, WHAM_UL_tracks and WHAM_UL_seen: run tracking, list people, choose whom to solve, follow people seen only by their box."""
 import os
 
 from bpy.types import Panel, UIList
@@ -21,10 +21,20 @@ class WHAM_UL_tracks(UIList):
         row.label(text=f"{item.frame_first}–{item.frame_last} ({item.n_frames})")
 
 
+class WHAM_UL_seen(UIList):
+    """People seen only by their box (tracking followed others in full): id, search frames."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):
+        row = layout.row(align=True)
+        row.label(text=f"Seen {item.seen_id}", icon='HIDE_OFF')
+        row.label(text=f"{item.frame_first}–{item.frame_last} ({item.sightings}×)")
+
+
 def draw_people(layout, props) -> None:
     layout.operator("wham.track", icon='VIEWZOOM')
     draw_step_state(layout, props, "track")
     layout.prop(props, "person_mode", expand=True)
+    layout.prop(props, "max_people")
     layout.template_list("WHAM_UL_tracks", "", props, "tracks", props, "tracks_index", rows=3)
     row = layout.row(align=True)
     for action, text in (("ALL", "All"), ("SUBJECT", "Subject"), ("NONE", "None")):
@@ -34,6 +44,10 @@ def draw_people(layout, props) -> None:
         icon_id = thumbnail_icon(item.thumbnail) if item.thumbnail and os.path.isfile(item.thumbnail) else 0
         if icon_id:
             layout.template_icon(icon_value=icon_id, scale=5.0)
+    if len(props.seen):
+        layout.label(text="Seen, not followed:")
+        layout.template_list("WHAM_UL_seen", "", props, "seen", props, "seen_index", rows=2)
+        layout.operator("wham.follow_seen", icon='ADD')
 
 
 class VIEW3D_PT_wham_people(WHAMCapturePanel, Panel):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 
 from . import preflight
 from . import progress as progress_mod
@@ -27,7 +28,18 @@ OPTIONAL_INPUTS = {("camera", "tracks")}  # camera: the tracks only mask people 
 
 
 def _sink(args):
-    return progress_mod.JsonLinesProgress(sys.stderr) if args.progress == "json" else None
+    """The command's progress sink, made once: JSON lines when asked (scripts and the add-on), a
+    progress bar per stage when stderr is a terminal (not with ``--quiet``), else a silent sink
+    that still times the stages for the summary line."""
+    if getattr(args, "_sink_made", None) is None:
+        if args.progress == "json":
+            sink = progress_mod.JsonLinesProgress(sys.stderr)
+        elif not getattr(args, "quiet", False) and getattr(args, "_terminal", sys.stderr.isatty()):
+            sink = progress_mod.TerminalProgress(sys.stderr)
+        else:
+            sink = progress_mod.NullProgress()
+        args._sink_made = sink
+    return args._sink_made
 
 
 def _advice(info: dict) -> str:
@@ -48,7 +60,9 @@ def _summary(name: str, result, output: str) -> str:
     if name == "camera":
         return f"camera ({result.source}) → {output}" + _advice(result.info)
     solver = result.info.get("solver", "?")
-    return (f"{len(result.persons)} person(s), camera {result.camera_source}, solver {solver} → {output}"
+    people = result.info.get("people", {})
+    seen = f" of {people['seen']} seen" if people.get("seen") else ""
+    return (f"{len(result.persons)} person(s){seen}, camera {result.camera_source}, solver {solver} → {output}"
             + _advice(result.info.get("camera", {})))
 
 
@@ -63,7 +77,7 @@ def cmd_stage(args) -> str:
         done[name] = pipeline.STAGE_BY_NAME[_producer(name)].load(path) if path else None
     result = pipeline.run_stages(args.clip, settings_mod.settings_from_args(args), _sink(args), (stage,), done)
     result[stage.result].save(args.output)
-    return _summary(stage.result, result[stage.result], args.output)
+    return _summary(stage.result, result[stage.result], args.output) + _timing(args)
 
 
 def _producer(result_name: str) -> str:
@@ -76,7 +90,15 @@ def cmd_capture(args) -> str:
     from .pipeline import capture
 
     results = capture(args.clip, args.output, settings_mod.settings_from_args(args), _sink(args))
-    return _summary("results", results, args.output)
+    return _summary("results", results, args.output) + _timing(args)
+
+
+def _timing(args) -> str:
+    """`` in 13.2 s (track people 8.7 s, …)`` for the summary line."""
+    sink = _sink(args)
+    times = progress_mod.stage_times(sink)
+    total = time.monotonic() - sink.started
+    return f" in {total:.1f} s" + (f" ({times})" if times else "")
 
 
 def cmd_follow(args) -> str:
@@ -146,6 +168,7 @@ def _progress_flag(p: argparse.ArgumentParser) -> None:
     p.add_argument("--progress", choices=("none", "json"), default="none", help="progress output on stderr")
     p.add_argument("--verbose", action="store_true",
                    help="let MediaPipe, TFLite and absl print their own log lines (hidden by default)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary line (errors still print)")
 
 
 def cmd_batch(args) -> str:
@@ -256,6 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args._terminal = sys.stderr.isatty()  # asked before the chatter filter puts a pipe there
     if getattr(args, "verbose", False):
         return _run(args)
     from .io.chatter import QuietNative
@@ -268,7 +292,12 @@ def _run(args) -> int:
     preflight.install_warnings()
     try:
         preflight.check(args)  # options, paths, outputs, file contents: before any work
-        message = args.func(args)
+        try:
+            message = args.func(args)
+        finally:
+            sink = getattr(args, "_sink_made", None)
+            if hasattr(sink, "close"):
+                sink.close()  # a bar that is still open ends its line before anything else prints
     except CancelledError:
         print("error: cancelled", file=sys.stderr)
         return 130
@@ -283,5 +312,6 @@ def _run(args) -> int:
         if getattr(args, "progress", "none") == "json":
             print(json.dumps({"event": "error", "message": reason}), file=sys.stderr)
         return 1
-    print(message)
+    if not getattr(args, "quiet", False):
+        print(message)
     return 0

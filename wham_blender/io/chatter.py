@@ -94,16 +94,30 @@ class QuietNative:
                 *lines, pending = pending.split(b"\n")
                 out = []
                 for line in lines:
-                    if is_chatter(line):
-                        self.dropped += 1
-                    else:
-                        out.append(line + b"\n")
+                    kept = self._strip(line)
+                    if kept is not None:
+                        out.append(kept + b"\n")
                 if out:
                     self._write(target, b"".join(out))
-            if pending and not is_chatter(pending):
-                self._write(target, pending)
+            if pending and self._strip(pending) is not None:
+                self._write(target, self._strip(pending))
         finally:
             os.close(read_end)
+
+    def _strip(self, line: bytes) -> bytes | None:
+        """``line`` without its chatter; None when nothing else is left. A progress bar redraws
+        itself with ``\\r`` and no newline, so a native line written meanwhile ends up after a
+        ``\\r`` segment of the bar's: each ``\\r`` segment is judged on its own."""
+        parts = line.split(b"\r")
+        kept = []
+        for part in parts:
+            if is_chatter(part):
+                self.dropped += 1
+            else:
+                kept.append(part)
+        if len(kept) == len(parts):
+            return line
+        return b"\r".join(kept) if any(kept) else None
 
     @staticmethod
     def _write(fd: int, data: bytes) -> None:

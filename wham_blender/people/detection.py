@@ -591,10 +591,14 @@ class FrameDetector:
                 self._add_new(people, self._look(rgb, region, people + found), rgb.shape, found)
         picked = self._pick(found)
         people += picked
-        # everyone this search saw at box level: the proposals and the people not picked
-        others = [p.box for p in found if not any(p is q for q in picked)]
-        self.proposals = np.concatenate([self.proposals if self.proposals is not None else np.zeros((0, 4), np.float32),
-                                         np.asarray(others, np.float32).reshape(-1, 4)])
+        # everyone this search saw at box level: the people found but not picked, and the proposals
+        # that are nobody found (a proposal on a person found is that person's pose box)
+        others = np.asarray([p.box for p in found if not any(p is q for q in picked)], np.float32).reshape(-1, 4)
+        boxes = self.proposals if self.proposals is not None else np.zeros((0, 4), np.float32)
+        poses = np.concatenate([others, np.asarray([p.box for p in people], np.float32).reshape(-1, 4)])
+        if len(boxes) and len(poses):
+            boxes = boxes[[not _overlaps(b, [_Box(q) for q in poses], self.settings.covered_iou, 0.6) for b in boxes]]
+        self.proposals = np.concatenate([others, boxes])
 
     def _pick(self, found: list[PoseEstimate]) -> list[PoseEstimate]:
         """The new people to keep, tallest first: one per free slot, then those taller than a
@@ -628,6 +632,13 @@ class FrameDetector:
             return False
         into.append(found)
         return True
+
+
+@dataclass
+class _Box:
+    """A bare box where ``_overlaps`` expects a person."""
+
+    box: np.ndarray
 
 
 def _height(box) -> float:

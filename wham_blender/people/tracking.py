@@ -587,9 +587,7 @@ class SeenPeople:
         if proposals is None:
             return
         mine = np.array([p.box for p in people], np.float32).reshape(-1, 4)
-        boxes = np.asarray(proposals, np.float32).reshape(-1, 4)
-        if len(mine) and len(boxes):
-            boxes = boxes[box_iou(boxes, mine).max(axis=1) < 0.3]  # the followed person's own box wins
+        boxes = np.asarray(proposals, np.float32).reshape(-1, 4)  # nobody of ``people`` (FrameDetector's rule)
         boxes = np.concatenate([mine, boxes])
         self.most = max(self.most, len(boxes))
         self._tracker.predict()
@@ -847,6 +845,19 @@ def follow_seen(video_path, tracks: Tracks, seen_id: int, settings: TrackingSett
     people["followed_later"] = sorted(set(people.get("followed_later", [])) | {int(seen_id)})
     return Tracks(tracks.video, {**tracks.tracks, new_id: track}, {**tracks.settings, "people": people},
                   seen=tracks.seen), new_id
+
+
+def unfollowed_seen(tracks: Tracks, min_sightings: int = 1) -> list[tuple[int, int, int, int]]:
+    """People seen at box level who are no track: ``[(seen id, first frame, last frame, sightings)]``,
+    most often seen first (the candidates for :func:`follow_seen`)."""
+    rows = np.asarray(tracks.seen, np.float64).reshape(-1, 6)
+    out = []
+    for seen_id in sorted({int(i) for i in rows[:, 0]}):
+        mine = rows[rows[:, 0] == seen_id]
+        if len(mine) < min_sightings or _followed_as(tracks, mine) is not None:
+            continue
+        out.append((seen_id, int(mine[:, 1].min()), int(mine[:, 1].max()), len(mine)))
+    return sorted(out, key=lambda r: (-r[3], r[0]))
 
 
 def _followed_as(tracks: Tracks, rows: np.ndarray) -> int | None:
