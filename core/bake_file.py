@@ -39,6 +39,8 @@ class BakeSettings:
     clip_path: str = ""              # override of results.video_path for the background
     frame_start: int = 1             # scene frame of video frame 0
     with_hands: bool = True          # 30 finger bones keyed from pose_hands (core/fingers.py)
+    results_name: str = ""           # results file the capture's record names ("" = the one baked; batch
+                                     # bakes a temporary file that it then moves to its final name)
 
 
 @dataclass
@@ -99,6 +101,7 @@ def bake_results(results_or_path, settings: BakeSettings = BakeSettings(), conte
         capture.collection_name = coll.name
         coll["wham_fps"] = float(results.fps)
         coll["wham_ground_height"] = ground
+        scene_mod.write_record(coll, capture_record(capture, results, results_or_path, persons, settings, clip))
         scene.frame_set(frame_range[0])
     progress.update("bake", len(persons) + 1, len(persons) + 1, "done")
     return capture
@@ -205,6 +208,32 @@ def select_persons(results, settings: BakeSettings) -> dict:
     if missing:
         raise InputError(f"person id(s) {missing} not in the results (it has {sorted(results.persons)})")
     return {i: results.persons[i] for i in ids if results.persons[i].n_frames > 0}
+
+
+def capture_record(capture: BakedCapture, results, source, persons: dict, settings: BakeSettings, clip) -> dict:
+    """What a baked capture is, stored on its collection (``scene.write_record``): found again in any
+    .blend, whether the sidebar, the CLI, batch or ``blender -b`` baked it."""
+    import time
+    from dataclasses import asdict
+
+    from ..wham_blender.io.results import software_versions
+
+    results_file = settings.results_name or (str(source) if isinstance(source, (str, Path)) else "")
+    results_file = str(Path(results_file).resolve()) if results_file else ""
+    return {"version": 1, "results_file": results_file, "clip": str(clip or results.video_path or ""),
+            "persons": [int(t) for t in persons], "frame_range": [int(f) for f in capture.frame_range],
+            "fps": float(results.fps), "n_frames": int(results.n_frames), "camera_source": results.camera_source,
+            "armatures": list(capture.armature_names), "meshes": list(capture.mesh_names),
+            "camera": capture.camera_name, "ground_height": float(capture.ground_height),
+            "settings": {k: v for k, v in asdict(settings).items() if isinstance(v, (str, int, float, bool, type(None)))},
+            "baked_at": time.time(), "software": software_versions().get("wham_capture", "")}
+
+
+def capture_from_record(coll, record: dict) -> BakedCapture:
+    """The BakedCapture a record describes (object names as in the open file)."""
+    return BakedCapture(collection_name=coll.name, armature_names=list(record["armatures"]),
+                        camera_name=record.get("camera"), frame_range=tuple(record["frame_range"]),
+                        mesh_names=list(record.get("meshes", [])), ground_height=float(record.get("ground_height", 0.0)))
 
 
 def capture_name(results, source) -> str:

@@ -18,6 +18,7 @@ import bpy
 
 CAPTURE_TAG = "wham_capture"     # collection custom property marking a capture collection
 MARKERS_KEY = "wham_markers"     # collection custom property: JSON list of its [name, frame] markers
+RECORD_KEY = "wham_record"       # collection custom property: JSON record of the capture (capture_record)
 _DATA_BY_TYPE = {"MESH": "meshes", "ARMATURE": "armatures", "CAMERA": "cameras", "CURVE": "curves"}
 _DATA_KINDS = ("objects", "collections", "meshes", "armatures", "actions", "cameras", "materials",
                "images", "movieclips", "curves", "node_groups", "texts", "worlds", "lights")
@@ -42,6 +43,32 @@ def find_capture(name: str):
     """The capture collection called ``name``, or None."""
     coll = bpy.data.collections.get(name)
     return coll if coll is not None and coll.get(CAPTURE_TAG) else None
+
+
+def write_record(coll, record: dict) -> None:
+    """Store a capture's record (results file, clip, people, frames, objects, settings) on its
+    collection, so it travels with the objects in the .blend whoever baked it."""
+    coll[RECORD_KEY] = json.dumps(record)
+
+
+def captures_in_file() -> list[tuple[object, dict]]:
+    """Every capture collection of the open file with its record, the most recently baked first;
+    the record's object names are checked against the file (missing ones are dropped)."""
+    found = []
+    for coll in bpy.data.collections:
+        if not coll.get(CAPTURE_TAG) or RECORD_KEY not in coll:
+            continue
+        try:
+            record = json.loads(coll[RECORD_KEY])
+        except (TypeError, ValueError):
+            continue
+        record["armatures"] = [n for n in record.get("armatures", []) if n in bpy.data.objects]
+        record["meshes"] = [n for n in record.get("meshes", []) if n in bpy.data.objects]
+        if record.get("camera") not in bpy.data.objects:
+            record["camera"] = None
+        if record["armatures"]:
+            found.append((coll, record))
+    return sorted(found, key=lambda cr: -float(cr[1].get("baked_at", 0.0)))
 
 
 def new_capture_collection(scene, name: str):

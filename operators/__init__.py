@@ -6,7 +6,7 @@ share.
 """
 import bpy
 
-from .bake import WHAM_OT_bake
+from .bake import WHAM_OT_bake, adopt_captures_on_load
 from .camera import WHAM_OT_estimate_camera, WHAM_OT_import_gyro
 from .cancel import WHAM_OT_cancel
 from .capture import WHAM_OT_capture
@@ -32,9 +32,13 @@ def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     register_settings()
+    if adopt_captures_on_load not in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.append(adopt_captures_on_load)  # files baked elsewhere are known
 
 
 def unregister():
+    if adopt_captures_on_load in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.remove(adopt_captures_on_load)
     unregister_settings()
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

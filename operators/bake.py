@@ -4,6 +4,7 @@ from __future__ import annotations
 import os
 
 import bpy
+from bpy.app.handlers import persistent
 from bpy.types import Operator
 
 from ..core.settings import mark_done
@@ -21,19 +22,59 @@ def store_baked(props, baked) -> None:
 
 
 def baked_from_props(props):
-    """The BakedCapture of the last bake, checked to still be in the file."""
+    """The BakedCapture of the last bake, checked to still be in the file. When the scene's fields
+    name none (a file baked by the CLI, batch or ``blender -b``, or opened after a re-bake), the
+    capture records in the file stand in: the one holding the active object, else the newest;
+    the fields are filled from it (``adopt_capture``)."""
     from ..core.bake_file import BakedCapture
 
     names = tuple(n for n in props.baked_armatures.split(",") if n)
-    if not names:
-        raise InputError("nothing baked yet: run Bake in the Bake panel first")
-    missing = [n for n in names if n not in bpy.data.objects]
-    if missing:
-        raise InputError(f"the baked armature '{missing[0]}' is no longer in the scene: bake again")
+    if not names or any(n not in bpy.data.objects for n in names):
+        if adopt_capture(props):
+            names = tuple(n for n in props.baked_armatures.split(",") if n)
+        elif not names:
+            raise InputError("nothing baked yet: run Bake in the Bake panel first")
+        else:
+            missing = [n for n in names if n not in bpy.data.objects]
+            raise InputError(f"the baked armature '{missing[0]}' is no longer in the scene: bake again")
     camera = props.baked_camera if props.baked_camera in bpy.data.objects else None
     meshes = [n for n in props.baked_meshes.split(",") if n in bpy.data.objects]
     return BakedCapture(collection_name=props.baked_collection, armature_names=list(names), camera_name=camera,
                         frame_range=(props.baked_frame_start, props.baked_frame_end), mesh_names=meshes)
+
+
+def adopt_capture(props, context=None) -> bool:
+    """Fill the scene's capture fields from a capture record in the open file (see
+    ``core.scene.captures_in_file``); False when the file holds none."""
+    from ..core.bake_file import capture_from_record
+    from ..core.scene import captures_in_file
+
+    found = captures_in_file()
+    if not found:
+        return False
+    active = getattr(context or bpy.context, "object", None)
+    chosen = next(((c, r) for c, r in found if active is not None and active.name in r["armatures"] + r["meshes"]),
+                  found[0])
+    coll, record = chosen
+    store_baked(props, capture_from_record(coll, record))
+    results_file = record.get("results_file", "")
+    if results_file and os.path.isfile(results_file) and not os.path.isfile(bpy.path.abspath(props.results_file)):
+        props.results_file = results_file
+    if record.get("clip") and not props.clip_path and os.path.isfile(record["clip"]):
+        props["clip_path"] = record["clip"]  # set without the update callback: nothing is stale
+    return True
+
+
+@persistent
+def adopt_captures_on_load(_dummy=None) -> None:
+    """After a .blend is opened, every scene whose fields name no baked capture learns the file's."""
+    for scene in bpy.data.scenes:
+        props = getattr(scene, "wham_capture", None)
+        if props is None:
+            continue
+        names = [n for n in props.baked_armatures.split(",") if n]
+        if not names or any(n not in bpy.data.objects for n in names):
+            adopt_capture(props)
 
 
 class WHAM_OT_bake(InlineStepMixin, Operator):

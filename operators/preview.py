@@ -9,6 +9,7 @@ from bpy.types import Operator
 
 from ..core import job as jobs
 from ..core.preview import PreviewRender, PreviewSettings
+from .bake import baked_from_props
 from ..wham_blender.errors import CancelledError, InputError, WhamError
 from .base import capture_props, report_cancelled, report_done, report_error, tag_redraw, write_status
 
@@ -42,8 +43,7 @@ class WHAM_OT_render_preview(Operator):
         settings = PreviewSettings(output_dir=self.directory or default_preview_dir(props),
                                    resolution_percent=self.resolution_percent, frame_step=self.frame_step,
                                    max_frames=self.max_frames, write_png=self.write_png, write_mp4=self.write_mp4)
-        if not props.baked_armatures:
-            raise InputError("nothing baked yet: run Bake first")
+        baked_from_props(props)  # the last bake, or the capture recorded in the file; one line if none
         self._job = jobs.begin(jobs.InlineJob("Preview"))
         try:
             self._render = PreviewRender(context.scene, props.baked_camera,

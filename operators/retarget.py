@@ -61,6 +61,10 @@ class WHAM_OT_retarget(Operator):
             if rprops.target is None:
                 raise InputError("pick an armature to retarget onto")
             if not os.path.isfile(bpy.path.abspath(props.results_file)):
+                from .bake import adopt_capture
+
+                adopt_capture(props, context)  # a file baked elsewhere names its results file
+            if not os.path.isfile(bpy.path.abspath(props.results_file)):
                 raise InputError("no solved motion yet: run Solve Motion in the Solve panel first")
             spec = bpy.path.abspath(rprops.map_file) if rprops.bone_map == 'FILE' else rprops.bone_map
             results = bake_file.load_any(bpy.path.abspath(props.results_file), bake_file.BakeSettings())

@@ -388,7 +388,8 @@ def run_clip(task: ClipTask, report=None, cancel: _Cancel | None = None) -> Clip
         engine = [python, "-m", "wham_blender"]
         baker = blender_engine(task.blender) if task.blender else engine
         phases = [("capture", engine + ["capture", task.clip, "-o", str(tmp["npz"]), *task.capture_argv]),
-                  ("bake", baker + ["bake", str(tmp["npz"]), *task.bake_argv,
+                  ("bake", baker + ["bake", str(tmp["npz"]), "--record-results", str(task.outputs()["npz"]),
+                                     *task.bake_argv,
                                      *(a for ext in task.formats for a in (f"--{ext}", str(tmp[ext])))])]
         for phase, argv in phases:
             if cancelled():

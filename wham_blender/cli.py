@@ -130,7 +130,7 @@ def cmd_bake(args) -> str:
 
     capture = headless.bake(args.results, blend=args.blend, fbx=args.fbx, glb=args.glb, preset=args.preset,
                             root_mode=args.root_mode, with_mesh=not args.no_mesh, smpl_dir=args.smpl,
-                            with_hands=not args.no_hands,
+                            with_hands=not args.no_hands, record_results=args.record_results,
                             clip=args.clip, progress=_sink(args))
     outputs = ", ".join(p for p in (args.blend, args.fbx, args.glb) if p)
     return (f"baked {len(capture.armature_names)} armature(s), frames {capture.frame_range[0]}–"
@@ -226,6 +226,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-hands", action="store_true", help="bake without the finger bones")
     p.add_argument("--smpl", default="", help="SMPL model folder for the SMPL rest pose and mesh")
     p.add_argument("--clip", default="", help="clip for the camera background (default: the one in the results)")
+    p.add_argument("--record-results", default="", help="results file the .blend's capture record names "
+                                                        "(default: RESULTS; batch names the file's final place)")
     _progress_flag(p)
     p.set_defaults(func=cmd_bake)
 

@@ -71,13 +71,14 @@ def _bpy():
 
 def bake(results, blend: str = "", fbx: str = "", glb: str = "", preset: str = "generic",
          root_mode: str = "pelvis", with_mesh: bool = True, smpl_dir: str = "", clip: str = "",
-         progress=None, empty_scene: bool = True, with_hands: bool = True):
+         progress=None, empty_scene: bool = True, with_hands: bool = True, record_results: str = ""):
     """Bake a results file (or a WHAM ``.pkl`` / GVHMR ``.pt``) into a scene and write the files asked.
 
     Starts from an empty file (not Blender's default cube scene) unless ``empty_scene`` is False.
     When ``blend`` names an existing .blend, the capture is added to *that* file's scene instead
     (an earlier capture of the same clip is replaced, everything else stays) and the previous
     version is kept as ``<name>.blend1``, as Blender does on save.
+    ``record_results``: the results file the capture's record names (default: ``results``).
     Returns the extension's ``BakedCapture``.
     """
     if not (blend or fbx or glb):
@@ -98,7 +99,7 @@ def bake(results, blend: str = "", fbx: str = "", glb: str = "", preset: str = "
     elif empty_scene:
         bpy.ops.wm.read_factory_settings(use_empty=True)
     settings = bake_file.BakeSettings(root_mode=root_mode, with_mesh=with_mesh, smpl_dir=smpl_dir, with_hands=with_hands,
-                                      clip_path=clip or "")
+                                      clip_path=clip or "", results_name=record_results or "")
     return bake_file.bake_file(results, blend=blend or None, fbx=fbx or None, glb=glb or None, preset=preset,
                                settings=settings, progress=progress, keep_backup=existing)
 
