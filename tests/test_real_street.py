@@ -18,12 +18,18 @@ from test_crowd import run_child
 pytestmark = pytest.mark.slow
 
 
+def on_street(command: str, folder) -> tuple[object, object, dict]:
+    """``python -m wham_blender COMMAND street.avi -o FOLDER/out.npz``: (clip, output, the measured run)."""
+    clip = shared_path("data", "real", "street.avi")
+    out = folder / "out.npz"
+    run = run_child([command, str(clip), "-o", str(out)])
+    assert run["rc"] == 0, run["stderr"][-2000:]
+    return clip, out, run
+
+
 @pytest.fixture(scope="module")
 def street(tmp_path_factory):
-    clip = shared_path("data", "real", "street.avi")
-    out = tmp_path_factory.mktemp("street") / "street.npz"
-    run = run_child(["capture", str(clip), "-o", str(out)])
-    assert run["rc"] == 0, run["stderr"][-2000:]
+    _, out, run = on_street("capture", tmp_path_factory.mktemp("street"))
     with np.load(out) as data:
         meta = json.loads(str(data["meta"]))
     print(f"street: peak {run['peak_mib']:.0f} MiB, CPU {run['cpu_s']:.1f} s, people {meta['info']['people']}")
@@ -56,10 +62,7 @@ def test_no_third_party_lines_reach_the_terminal(street):
 
 @pytest.fixture(scope="module")
 def street_tracks(tmp_path_factory):
-    clip = shared_path("data", "real", "street.avi")
-    out = tmp_path_factory.mktemp("street_tracks") / "tracks.npz"
-    run = run_child(["track", str(clip), "-o", str(out)])
-    assert run["rc"] == 0, run["stderr"][-2000:]
+    clip, out, _ = on_street("track", tmp_path_factory.mktemp("street_tracks"))
     return clip, out
 
 
