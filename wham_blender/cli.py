@@ -114,6 +114,16 @@ def cmd_follow(args) -> str:
     return f"seen person {args.seen} is track {new_id} ({len(updated.tracks[new_id])} frames) → {args.output}"
 
 
+def cmd_export_camera(args) -> str:
+    """The solved camera of a results file as a Nuke-style .chan file."""
+    from .camera.chan import export_results_camera
+    from .io.results import load
+
+    results = load(args.results)
+    export_results_camera(results, args.chan, args.world)
+    return f"camera ({results.camera_source}, {results.n_frames} frames, {args.world} world) → {args.chan}"
+
+
 def cmd_check(args) -> str:
     from .pipeline import check_setup
 
@@ -230,6 +240,16 @@ def build_parser() -> argparse.ArgumentParser:
                                                         "(default: RESULTS; batch names the file's final place)")
     _progress_flag(p)
     p.set_defaults(func=cmd_bake)
+
+    p = sub.add_parser("export-camera", help="the solved camera of RESULT.npz as a Nuke-style .chan file")
+    p.add_argument("results")
+    p.add_argument("--chan", required=True, help=".chan file to write (frame tx ty tz rx ry rz vfov; y-up metres, "
+                                                 "degrees, ZXY)")
+    p.add_argument("--world", default="results", choices=("results", "camera"),
+                   help="results: the results' world (floor at y = 0); camera: the world of the camera it was "
+                        "captured with (an imported camera's own)")
+    _progress_flag(p)
+    p.set_defaults(func=cmd_export_camera)
 
     p = sub.add_parser("retarget", help="bake RESULT.npz onto your own rig (.blend/.fbx/.glb) and export it (runs through bpy)")
     p.add_argument("results")

@@ -47,10 +47,10 @@ def install_warnings() -> None:
 
 _INPUT_FILES = {  # args attribute -> what it is (for messages); folders are checked separately
     "clip": "clip", "tracks": "tracks file", "camera_file": "camera file", "results": "results file",
-    "gyro": "gyro log", "checkpoint": "WHAM checkpoint", "onnx_detector": "ONNX detector",
+    "gyro": "gyro log", "camera_path": "camera file", "checkpoint": "WHAM checkpoint", "onnx_detector": "ONNX detector",
     "vitpose": "ViTPose checkpoint", "yolo": "YOLO weights", "hmr2": "HMR2 checkpoint",
 }
-_OUTPUTS = {"output": "-o/--output", "blend": "--blend", "fbx": "--fbx", "glb": "--glb"}
+_OUTPUTS = {"output": "-o/--output", "blend": "--blend", "fbx": "--fbx", "glb": "--glb", "chan": "--chan"}
 
 
 def check(args) -> None:

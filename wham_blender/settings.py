@@ -17,7 +17,7 @@ from pathlib import Path
 
 from .errors import InputError, MissingAssetError
 
-CAMERA_MODES = ("auto", "static", "footage", "gyro", "colmap")
+CAMERA_MODES = ("auto", "static", "footage", "gyro", "colmap", "import")
 OPEN_SOLVERS = ("", "baseline", "open_wham")
 HAND_MODELS = ("lite", "full")  # "" = pipeline.default_solver()
 MODELS_DIR = Path(__file__).resolve().parent / "models"
@@ -30,7 +30,9 @@ MODEL_FILE_NAMES = {"hmr2": ("hmr2a.ckpt",), "vitpose": ("vitpose-h-multi-coco.p
 class CaptureSettings:
     """Every choice a capture makes, with the defaults a user gets."""
 
-    camera: str = "auto"            # auto: gyro if a log is given, else from footage (static detected)
+    camera: str = "auto"            # auto: gyro if a log is given, else from footage (static detected);
+                                    # import: a camera solved elsewhere (camera_path, a .chan file)
+    camera_path: str = ""           # the solved camera of --camera import (camera/chan.py)
     gyro_path: str = ""
     gyro_offset: float | None = None  # seconds added to the gyro clock; None = automatic sync
     gyro_orientation: str = ""      # Gyroflow IMU orientation string, e.g. "YxZ"; "" = from the log; "auto" = search
@@ -72,6 +74,12 @@ class CaptureSettings:
             raise InputError(f"camera mode '{self.camera}' is not one of {', '.join(CAMERA_MODES)}")
         if self.gyro_units not in ("", "rad/s", "deg/s"):
             raise InputError(f"gyro units must be 'rad/s' or 'deg/s', got '{self.gyro_units}'")
+        if self.camera == "import" and not self.camera_path:
+            raise InputError("camera mode 'import' needs the solved camera (--camera-path FILE.chan)")
+        if self.camera_path and not Path(self.camera_path).is_file():
+            raise MissingAssetError(f"camera file not found: {self.camera_path}")
+        if self.camera_path and self.camera != "import":
+            raise InputError("--camera-path is the solved camera of --camera import; give both")
         if self.camera == "gyro" and not self.gyro_path:
             raise InputError("camera mode 'gyro' needs a gyro log (--gyro FILE)")
         if self.gyro_path and not Path(self.gyro_path).is_file():
@@ -223,6 +231,8 @@ FLAGS: tuple[Flag, ...] = (
          "do not follow people shorter than this fraction of the frame height (default 0.1)", float),
     Flag("--camera", "camera", frozenset({CAMERA}), "camera motion source (auto: gyro if --gyro is given, else footage)",
          choices=CAMERA_MODES),
+    Flag("--camera-path", "camera_path", frozenset({CAMERA}), "the solved camera for --camera import: a Nuke-style "
+         ".chan file (frame tx ty tz rx ry rz [vfov]; y-up metres, degrees, ZXY; docs/stage-camera.md)"),
     Flag("--gyro", "gyro_path", frozenset({CAMERA}), "gyro log (.gcsv, Sensor Logger CSV, plain CSV, or camera file)"),
     Flag("--gyro-offset", "gyro_offset", frozenset({CAMERA}), "gyro time offset in seconds (default: automatic sync)", float),
     Flag("--gyro-orientation", "gyro_orientation", frozenset({CAMERA}),

@@ -5,6 +5,8 @@ Conventions (shared with gyro.py, footage.py, colmap.py and the results contract
 - ``cam_R[t]`` (T, 3, 3) is the **world-to-camera** rotation of video frame t. The world is the
   camera frame of the first processed frame (OpenCV axes: x right, y down, z forward), so
   ``cam_R[0] = I``. A bearing ``b`` seen in frame 0 is seen as ``cam_R[t] @ b`` in frame t.
+  An imported camera (source ``"imported"``, chan.py) keeps its own world instead (its y-up world
+  in these y-down axes), with centres in metres.
 - ``cam_angvel`` (T, 6) is WHAM's encoding (spec wham-network.md §3.5): the relative rotation
   ``cam_R[t] @ cam_R[t+1]ᵀ`` as its first two rows, minus the identity's [1, 0, 0, 0, 1, 0],
   times fps; the last row repeats row 0 (the official code's quirk).
@@ -25,7 +27,7 @@ from ..io.npzfile import read_npz
 from ..io.results import to_jsonable
 
 METHODS = ("auto", "static", "footage", "colmap")
-SOURCES = ("static", "footage", "gyro", "colmap")
+SOURCES = ("static", "footage", "gyro", "colmap", "imported")  # imported: a solved camera (chan.py)
 _IDENTITY_6D = np.array([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
 _FORMAT = "wham_capture.camera_motion"
 

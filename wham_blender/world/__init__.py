@@ -87,6 +87,9 @@ def run_world(persons: dict, cam_R: np.ndarray, cam_position, tracks, camera, se
     persons = {tid: floor_mod.apply_floor(p, final) for tid, p in persons.items()}
     cam_R, centres = floor_mod.apply_floor_camera(cam_R, centres, final)
     info["floor"]["final_shift_m"] = round(-shift, 4)
+    # p_results = R p_source + t, p_source in the camera source's y-up world (chan.py exports back through it)
+    info["from_camera_world"] = {"R": np.asarray(floor.R, np.float64).tolist(),
+                                 "t": (np.asarray(floor.t, np.float64) + final.t).tolist()}
     info["floor"]["camera_height_m"] = round(float(np.median(centres[:, 1])), 4)
     sink.update("world", 3, 3, "done")
     return WorldOutput(persons, cam_R, centres, info)
