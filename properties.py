@@ -24,6 +24,9 @@ CAMERA_ITEMS = (
     ("FOOTAGE", "From Footage", "Estimate the camera rotation from the background of the clip"),
     ("GYRO", "Gyro File", "Camera rotation from a gyroscope log (Gyroflow .gcsv, CSV, camera file)"),
     ("COLMAP", "COLMAP", "Structure from motion with pycolmap (slow; for clips with parallax)"),
+    ("SCENE", "From Scene Camera", "The scene's active camera as it is animated over the clip (e.g. solved with "
+     "Blender's motion tracker): its rotation, path and lens"),
+    ("FILE", "Camera File", "A camera solved elsewhere, as a Nuke-style .chan file (frame tx ty tz rx ry rz [vfov])"),
 )
 PERSON_ITEMS = (
     ("SUBJECT", "Subject", "The main person: the longest, largest track"),
@@ -102,6 +105,8 @@ class WHAMCaptureSettings(PropertyGroup):
     # Camera
     camera_mode: EnumProperty(name="Camera", items=CAMERA_ITEMS, default='AUTO', update=_inputs_changed)
     gyro_path: StringProperty(name="Gyro Log", subtype='FILE_PATH', update=_inputs_changed)
+    camera_file: StringProperty(name="Camera File", subtype='FILE_PATH', update=_inputs_changed,
+                                description="Solved camera (.chan: y-up metres, degrees, ZXY, optional vertical FOV)")
     gyro_auto_offset: BoolProperty(name="Automatic Sync", default=True,
                                    description="Find the gyro time offset by matching the footage's rotation", update=_inputs_changed)
     gyro_offset: FloatProperty(name="Offset", unit='TIME_ABSOLUTE', precision=3,

@@ -119,3 +119,68 @@ def attach_clip(scene, cam_data, clip_path: Path, clip_frame_start: int) -> None
     bg.clip = clip
     bg.alpha = 1.0
     scene.active_clip = clip
+
+
+def scene_camera_rows(scene, camera_obj, n_frames: int, frame_start: int, width: int, height: int):
+    """A Blender camera's animation over a clip as the engine's imported camera (.chan rows, y-up).
+
+    Video frame i is scene frame ``frame_start + i``. Blender's world is z-up; the results world is
+    y-up (``coords.YUP_TO_ZUP``); Blender's camera axes are the .chan file's (x right, y up, looking
+    down −z). The focal length in pixels follows the camera's sensor fit over the clip's width or height.
+
+    Returns:
+        (cam_R (T, 3, 3) world-to-camera OpenCV axes, centres (T, 3) m, K (3, 3)), y-up world.
+    """
+    from ..wham_blender.errors import InputError
+
+    if camera_obj is None or camera_obj.type != 'CAMERA':
+        raise InputError("the scene has no active camera: set one (e.g. the one Blender's motion tracker solved)")
+    zup_to_yup = coords.YUP_TO_ZUP.T
+    now = scene.frame_current
+    rotations, centres = [], []
+    try:
+        for i in range(n_frames):
+            scene.frame_set(frame_start + i)
+            m = np.array(camera_obj.matrix_world, np.float64)
+            r = m[:3, :3] / np.linalg.norm(m[:3, :3], axis=0)   # no scale
+            to_world = zup_to_yup @ r                              # the camera's axes in the y-up world
+            rotations.append((to_world @ coords.OPENCV_TO_BLENDER_CAMERA).T)
+            centres.append(zup_to_yup @ m[:3, 3])
+    finally:
+        scene.frame_set(now)
+    data = camera_obj.data
+    sensor = data.sensor_height if data.sensor_fit == 'VERTICAL' else data.sensor_width
+    across = height if data.sensor_fit == 'VERTICAL' or (data.sensor_fit == 'AUTO' and height > width) else width
+    focal = data.lens / sensor * across
+    K = np.array([[focal, 0.0, width / 2.0], [0.0, focal, height / 2.0], [0.0, 0.0, 1.0]])
+    return np.stack(rotations), np.stack(centres), K
+
+
+def scene_camera_key(camera_obj) -> str:
+    """A cheap fingerprint of a camera's animation and lens (the step keys are made on every redraw)."""
+    import hashlib
+
+    if camera_obj is None:
+        return "none"
+    h = hashlib.sha1(camera_obj.name.encode())
+    h.update(np.array(camera_obj.matrix_world, np.float64).tobytes())
+    for fc in _object_fcurves(camera_obj):
+        pts = np.zeros(2 * len(fc.keyframe_points), np.float32)
+        fc.keyframe_points.foreach_get("co", pts)
+        h.update(fc.data_path.encode() + bytes([fc.array_index]) + pts.tobytes())
+    if camera_obj.type == 'CAMERA':
+        h.update(np.array([camera_obj.data.lens, camera_obj.data.sensor_width, camera_obj.data.sensor_height]).tobytes())
+    return h.hexdigest()[:12]
+
+
+def _object_fcurves(obj) -> list:
+    """The F-curves of an object's action (Blender 5.0's slotted actions, or 4.x's legacy list)."""
+    ad = obj.animation_data
+    if ad is None or ad.action is None:
+        return []
+    if hasattr(ad.action, "fcurves"):
+        return list(ad.action.fcurves)
+    from bpy_extras import anim_utils
+
+    bag = anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot) if ad.action_slot else None
+    return list(bag.fcurves) if bag is not None else []

@@ -86,8 +86,9 @@ def settings_from_props(props, prefs) -> StepSettings:
                          "Preferences → Add-ons → WHAM Capture → WHAM Checkpoint")
     person, person_ids = _person_choice(props)
     official = models_in_folder(engine.detector_dir) if props.model == 'CHECKPOINT' else {}
+    camera_mode, camera_path = _camera_choice(props, engine, clip)
     capture = CaptureSettings(
-        camera=props.camera_mode.lower(), gyro_path=_abspath(props.gyro_path),
+        camera=camera_mode, camera_path=camera_path, gyro_path=_abspath(props.gyro_path),
         gyro_offset=None if props.gyro_auto_offset else float(props.gyro_offset),
         gyro_orientation=props.gyro_orientation.strip(), person=person,
         smpl_dir=engine.smpl_dir, checkpoint=engine.checkpoint if props.model == 'CHECKPOINT' else "",
@@ -105,6 +106,32 @@ def settings_from_props(props, prefs) -> StepSettings:
                         frame_start=int(props.scene_frame_start), with_hands=bool(props.with_hands))
     return StepSettings(clip_path=clip, capture=capture, bake=bake, engine=engine,
                         export_preset=props.export_preset, export_path=_abspath(props.export_path))
+
+
+def _camera_choice(props, engine, clip: str) -> tuple[str, str]:
+    """The engine's camera mode and camera file: the scene's active camera is written as a .chan file
+    next to the clip's step files (named by its animation's fingerprint, so it is written once)."""
+    mode = props.camera_mode
+    if mode == 'FILE':
+        if not props.camera_file:
+            raise InputError("Camera is 'Camera File' but no .chan file is chosen (Camera panel)")
+        return "import", _abspath(props.camera_file)
+    if mode != 'SCENE':
+        return mode.lower(), ""
+    from . import camera as camera_mod
+    from ..wham_blender.camera.chan import write_chan
+
+    scene = props.id_data
+    cam = scene.camera
+    if not props.clip_frames or not props.clip_width:
+        raise InputError("import the clip first (Clip panel): the scene camera is read over its frames")
+    folder = Path(engine.cache_dir) / "scene-cameras"
+    path = folder / f"{camera_mod.scene_camera_key(cam)}-{props.clip_frames}-{props.scene_frame_start}.chan"
+    if not path.is_file():
+        cam_R, centres, K = camera_mod.scene_camera_rows(scene, cam, int(props.clip_frames), int(props.scene_frame_start),
+                                                         int(props.clip_width), int(props.clip_height))
+        write_chan(path, cam_R, centres, K, int(props.clip_height), first_frame=int(props.scene_frame_start))
+    return "import", str(path)
 
 
 def _person_choice(props) -> tuple[str, tuple[int, ...] | None]:
@@ -163,6 +190,7 @@ def step_keys(props, prefs, clip_path: str | None = None) -> dict[str, str]:
         # people after tracking must not re-track (their ids would change)
         "track": (props.frame_start, props.frame_stop, props.stride, props.person_mode == 'ALL', props.max_people),
         "camera": (props.camera_mode, props.gyro_path, props.gyro_auto_offset, round(props.gyro_offset, 4),
+                   props.camera_file if props.camera_mode == 'FILE' else "", _scene_camera_key(props),
                    props.gyro_orientation, round(props.focal_mm, 3), round(props.sensor_mm, 3)),
         "solve": (props.model, engine.checkpoint if props.model == 'CHECKPOINT' else engine.open_model, engine.smpl_dir,
                   props.flip_test, engine.device, props.person_mode,
@@ -176,6 +204,14 @@ def step_keys(props, prefs, clip_path: str | None = None) -> dict[str, str]:
         chain = hashlib.sha1(repr((chain, parts[step])).encode()).hexdigest()[:12]
         keys[step] = chain
     return keys
+
+
+def _scene_camera_key(props) -> str:
+    if props.camera_mode != 'SCENE':
+        return ""
+    from .camera import scene_camera_key
+
+    return scene_camera_key(props.id_data.camera)
 
 
 def step_state(props, keys: dict[str, str], step: str) -> str:

@@ -11,7 +11,7 @@ from .camera import WHAM_OT_estimate_camera, WHAM_OT_import_gyro
 from .cancel import WHAM_OT_cancel
 from .capture import WHAM_OT_capture
 from .clip import WHAM_OT_import_clip
-from .export import WHAM_OT_export_fbx, WHAM_OT_export_glb
+from .export import WHAM_OT_export_camera, WHAM_OT_export_fbx, WHAM_OT_export_glb
 from .preview import WHAM_OT_render_preview
 from .retarget import WHAM_OT_retarget, WHAMRetargetSettings, register_settings, unregister_settings
 from .setup_check import WHAM_OT_check_setup
@@ -21,7 +21,7 @@ from .train import WHAM_OT_train_library
 
 CLASSES = (
     WHAM_OT_import_clip, WHAM_OT_track, WHAM_OT_select_tracks, WHAM_OT_follow_seen, WHAM_OT_estimate_camera,
-    WHAM_OT_import_gyro, WHAM_OT_solve, WHAM_OT_bake, WHAM_OT_export_fbx, WHAM_OT_export_glb,
+    WHAM_OT_import_gyro, WHAM_OT_solve, WHAM_OT_bake, WHAM_OT_export_fbx, WHAM_OT_export_glb, WHAM_OT_export_camera,
     WHAM_OT_capture, WHAM_OT_render_preview, WHAM_OT_cancel, WHAM_OT_check_setup,
     WHAMRetargetSettings, WHAM_OT_retarget,
     WHAM_OT_train_library,

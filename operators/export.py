@@ -78,3 +78,48 @@ class WHAM_OT_export_glb(_ExportBase, Operator):
 
         preset = capture_props(bpy.context).export_preset if self.preset == 'SCENE' else self.preset
         export_glb(path, capture, preset)
+
+
+class WHAM_OT_export_camera(Operator):
+    """Export the solved camera as a Nuke-style .chan file (frame tx ty tz rx ry rz vfov; y-up metres, degrees,
+    ZXY), for Nuke, Houdini or Blender's Nuke (.chan) importer"""
+
+    bl_idname = "wham.export_camera"
+    bl_label = "Export Camera (.chan)"
+
+    filepath: StringProperty(name="File Path", subtype='FILE_PATH')
+    filter_glob: StringProperty(default="*.chan", options={'HIDDEN'})
+    world: EnumProperty(name="World", items=(
+        ("results", "Capture", "The capture's world: gravity down, the floor at height 0 (as baked)"),
+        ("camera", "Camera's Own", "The world of the camera the capture used (an imported or scene camera's own)")),
+        default='results')
+
+    def invoke(self, context, event):
+        if not self.filepath:
+            self.filepath = default_export_path(capture_props(context), ".chan")
+        if bpy.app.background:
+            return self.execute(context)
+        context.window_manager.fileselect_add(self)
+        return {'RUNNING_MODAL'}
+
+    def execute(self, context):
+        from ..wham_blender.camera.chan import export_results_camera
+        from ..wham_blender.errors import InputError
+        from ..wham_blender.io.results import load
+
+        props = capture_props(context)
+        path = os.path.abspath(bpy.path.abspath(self.filepath or default_export_path(props, ".chan")))
+        try:
+            results_file = bpy.path.abspath(props.results_file)
+            if not os.path.isfile(results_file):
+                from .bake import adopt_capture
+
+                adopt_capture(props, context)  # a file baked elsewhere names its results file
+                results_file = bpy.path.abspath(props.results_file)
+            if not os.path.isfile(results_file):
+                raise InputError("no solved motion yet: run Solve Motion in the Solve panel first")
+            results = load(results_file)
+            export_results_camera(results, path, self.world)
+        except Exception as exc:  # one report line
+            return report_error(self, context, exc)
+        return report_done(self, context, f"Exported the {results.camera_source} camera ({results.n_frames} frames) to {path}")

@@ -17,6 +17,12 @@ def draw_camera(layout, props) -> None:
             sub.enabled = not props.gyro_auto_offset
             sub.prop(props, "gyro_offset")
             col.prop(props, "gyro_orientation")
+    if props.camera_mode == 'FILE':
+        layout.prop(props, "camera_file", text="File")
+    if props.camera_mode == 'SCENE':
+        cam = props.id_data.camera
+        layout.label(text=f"Scene camera: {cam.name}" if cam else "The scene has no active camera",
+                     icon='CAMERA_DATA' if cam else 'ERROR')
     col = layout.column(align=True)
     col.prop(props, "focal_mm")
     sub = col.row()

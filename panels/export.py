@@ -11,6 +11,9 @@ def draw_export(layout, props) -> None:
     row.enabled = bool(props.baked_armatures)
     row.operator("wham.export_fbx", icon='EXPORT')
     row.operator("wham.export_glb", icon='EXPORT')
+    row = layout.row()
+    row.enabled = bool(props.results_file)
+    row.operator("wham.export_camera", icon='CAMERA_DATA')
 
 
 class VIEW3D_PT_wham_export(WHAMCapturePanel, Panel):
