@@ -98,7 +98,7 @@ def settings_from_props(props, prefs) -> StepSettings:
         frame_start=int(props.frame_start), frame_stop=int(props.frame_stop) or None,
         stride=int(props.stride), cache_dir=engine.cache_dir, hmr2_checkpoint=official.get("hmr2", ""),
         vitpose_checkpoint=official.get("vitpose", ""), yolo_weights=official.get("yolo", ""),
-        hands=bool(props.with_hands), max_people=int(getattr(props, "max_people", 0)))
+        hands=bool(props.with_hands), max_people=int(getattr(props, "max_people", 0)), height=height_text(props))
     bake = BakeSettings(root_mode=props.root_mode, with_mesh=props.with_mesh,
                         with_contacts=props.with_contacts, with_camera=props.with_camera,
                         with_trajectory=props.with_trajectory, interpolate_gaps=props.interpolate_gaps,
@@ -132,6 +132,14 @@ def _camera_choice(props, engine, clip: str) -> tuple[str, str]:
                                                          int(props.clip_width), int(props.clip_height))
         write_chan(path, cam_R, centres, K, int(props.clip_height), first_frame=int(props.scene_frame_start))
     return "import", str(path)
+
+
+def height_text(props) -> str:
+    """The engine's ``height`` ("1.62" or "0:1.62,3:1.85") from the Solve panel and the People list."""
+    parts = [f"{t.track_id}:{t.height:.3f}" for t in props.tracks if t.height > 0]
+    if props.actor_height > 0:
+        parts.insert(0, f"{props.actor_height:.3f}")
+    return ",".join(parts)
 
 
 def _person_choice(props) -> tuple[str, tuple[int, ...] | None]:
@@ -195,7 +203,7 @@ def step_keys(props, prefs, clip_path: str | None = None) -> dict[str, str]:
         "solve": (props.model, engine.checkpoint if props.model == 'CHECKPOINT' else engine.open_model, engine.smpl_dir,
                   props.flip_test, engine.device, props.person_mode,
                   tuple(t.track_id for t in props.tracks if t.use) if props.person_mode == 'SELECTED' else (),
-                  props.with_hands),
+                  props.with_hands, height_text(props)),
         "bake": (props.root_mode, props.with_mesh, props.with_contacts, props.with_camera,
                  props.with_trajectory, props.interpolate_gaps, props.scene_frame_start),
     }

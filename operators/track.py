@@ -20,6 +20,7 @@ def thumbnail_dir(settings, keys) -> str:
 def fill_track_list(props, tracks, thumbnails: dict[int, str] | None = None) -> None:
     """Replace the People list with ``tracks`` (frame spans, the subject ticked)."""
     keep = {t.track_id: t.use for t in props.tracks}
+    heights = {t.track_id: t.height for t in props.tracks}
     subject = tracks.subject_id() if tracks.tracks else None
     props.tracks.clear()
     for tid in sorted(tracks.tracks):
@@ -30,6 +31,7 @@ def fill_track_list(props, tracks, thumbnails: dict[int, str] | None = None) -> 
         item.frame_first, item.frame_last, item.n_frames = int(frames[0]), int(frames[-1]), len(frames)
         item.is_subject = tid == subject
         item.use = keep.get(tid, tid == subject)
+        item.height = heights.get(tid, 0.0)
         item.thumbnail = (thumbnails or {}).get(tid, "")
     props.tracks_index = 0
     fill_seen_list(props, tracks)

@@ -13,6 +13,10 @@ def draw_solve(layout, props, prefs) -> None:
         else:
             layout.label(text="Set the checkpoint in the Preferences", icon='ERROR')
         layout.prop(props, "flip_test")
+    layout.prop(props, "actor_height")
+    if 0 <= props.tracks_index < len(props.tracks):
+        item = props.tracks[props.tracks_index]
+        layout.prop(item, "height", text=f"Height of Person {item.track_id}")
     if prefs is not None:
         layout.prop(prefs, "device")
     layout.operator("wham.solve", icon='ARMATURE_DATA')

@@ -381,9 +381,13 @@ def _solve_one(solver: str, track, camera, cam_R, fps: float, info,
                                 cam_angvel=camera.cam_angvel, width=info.width, height=info.height,
                                 weights=settings.open_model or None,
                                 settings=OpenSolverSettings(device=settings.device))
-    from .solvers.baseline import solve_baseline
+    from .solvers.baseline import BaselineSettings, solve_baseline
 
-    return solve_baseline(track, cam_R, camera.intrinsics, fps, cam_position=_world_cam_position(camera))
+    height = settings.height_of(track.track_id)
+    baseline = BaselineSettings() if height is None else BaselineSettings(height=height)
+    person = solve_baseline(track, cam_R, camera.intrinsics, fps, baseline, cam_position=_world_cam_position(camera))
+    person.info["height_source"] = "default" if height is None else "given"
+    return person
 
 
 def _solve_wham(track, camera, cam_R, info, settings: CaptureSettings, wham, feats=None) -> PersonResult:

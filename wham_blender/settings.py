@@ -41,6 +41,8 @@ class CaptureSettings:
     refine: bool = True             # world stage: whole-clip refinement (world/refine.py); floor and gravity always
     segment_people: bool = False    # also mask people out of the background with MediaPipe segmentation
     person: str = "subject"         # "subject" (longest/largest track), "all", or ids "3" / "1,4"
+    height: str = ""                # the actors' standing heights in metres: "1.62" for everyone solved, or
+                                    # per track "0:1.62,3:1.85"; "" = unknown (the default skeleton's 1.70 m)
     smpl_dir: str = ""              # folder with the SMPL neutral model and WHAM's regressors
     checkpoint: str = ""            # official WHAM checkpoint; "" = the open default model
     solver: str = ""                # without a checkpoint: "" = the default, "baseline" or "open_wham"
@@ -122,7 +124,13 @@ class CaptureSettings:
         if self.hand_model not in HAND_MODELS:
             raise InputError(f"hand model '{self.hand_model}' is not one of {', '.join(HAND_MODELS)}")
         parse_person(self.person)
+        parse_height(self.height)
         return self
+
+    def height_of(self, track_id: int) -> float | None:
+        """The given standing height of track ``track_id`` in metres, or None when not given."""
+        heights = parse_height(self.height)
+        return heights.get(int(track_id), heights.get(-1))
 
     def followed_cap(self) -> int:
         """How many people are followed in full at once: ``max_people``, or 8 for ``person='all'``
@@ -170,6 +178,24 @@ def models_in_folder(folder) -> dict[str, str]:
                     found[role] = str(Path(folder) / name)
                     break
     return found
+
+
+def parse_height(height: str) -> dict[int, float]:
+    """'1.62' → {-1: 1.62} (everyone); '0:1.62,3:1.85' → {0: 1.62, 3: 1.85}; '' → {}. Heights 0.5–2.5 m."""
+    text = str(height or "").strip()
+    if not text:
+        return {}
+    out = {}
+    for part in text.split(","):
+        key, _, value = part.rpartition(":")
+        try:
+            tid, metres = (int(key) if key.strip() else -1), float(value)
+        except ValueError:
+            raise InputError(f"height must be metres like 1.62, or per track like 0:1.62,3:1.85; got '{height}'") from None
+        if not 0.5 <= metres <= 2.5:
+            raise InputError(f"height {metres:g} m is not a person's standing height (0.5–2.5 m)")
+        out[tid] = metres
+    return out
 
 
 def parse_person(person: str) -> str | tuple[int, ...]:
@@ -249,6 +275,9 @@ FLAGS: tuple[Flag, ...] = (
     Flag("--fov", "fov_deg", frozenset({CAMERA}), "horizontal field of view in degrees", float),
     Flag("--person", "person", frozenset({TRACK, SOLVE}), "'subject' (default), 'all', or track ids like 1,4 "
          "(also sets how many people tracking follows in full, see --max-people)"),
+    Flag("--height", "height", frozenset({SOLVE}), "the actors' standing heights in metres: 1.62 for everyone, or per "
+         "track 0:1.62,3:1.85 (default: unknown, the 1.70 m default skeleton); fixes the scale, hence the depth and "
+         "the world path"),
     Flag("--smpl", "smpl_dir", frozenset({SOLVE}), "SMPL model folder (SMPL_NEUTRAL.pkl + WHAM regressors)"),
     Flag("--checkpoint", "checkpoint", frozenset({SOLVE}), "official WHAM checkpoint (.pth.tar); default: open model"),
     Flag("--solver", "solver", frozenset({SOLVE}), "open solver without a checkpoint (default: the benchmark's winner)",

@@ -15,7 +15,7 @@ Importing this package is cheap: torch is imported only when refinement runs.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -70,8 +70,11 @@ def run_world(persons: dict, cam_R: np.ndarray, cam_position, tracks, camera, se
         for n, (tid, person) in enumerate(persons.items()):
             sink.update("world", 1, 3, f"refining person {tid} ({n + 1} of {len(persons)})")
             track = tracks.tracks.get(tid) if hasattr(tracks, "tracks") else None
+            # a given height (--height) fixes the person's bone lengths; otherwise one scale is refined
+            own = replace(refine_settings, fix_scale=True) if person.info.get("height_source") == "given" \
+                else refine_settings
             out[tid] = refine_mod.refine_person(person, track, cam_R, centres, np.asarray(camera.intrinsics), fps,
-                                                refine_settings, sink)
+                                                own, sink)
             rinfo[str(tid)] = out[tid].info.get("refine", {})
         persons = out
         info["refine"] = rinfo

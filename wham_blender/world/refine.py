@@ -57,6 +57,7 @@ class RefineSettings:
     root_prior_factor: float = 1.0    # × pose_prior_weight for the root orientation
     trans_prior_weight: float = 2.0   # on the root correction (m²)
     scale_prior_weight: float = 2.0   # on log scale
+    fix_scale: bool = False           # the actor's height is given (--height): the bone lengths stay as solved
     keypoint_threshold: float = 0.3
     contact_on_speed: float = 0.015   # m per 30 fps frame: a site slower than this ...
     contact_on_height: float = 0.05   # ... and lower than this is planted
@@ -233,8 +234,9 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
         size = (box * 200.0)[:, None, None]
         d_rot = torch.zeros(F, 24, 3, dtype=dt, requires_grad=True)
         d_x = torch.zeros(F, 3, dtype=dt, requires_grad=True)
-        log_s = torch.zeros(1, dtype=dt, requires_grad=True)
-        opt = _Adam([d_rot, d_x, log_s], lr=s.lr)
+        log_s = torch.zeros(1, dtype=dt, requires_grad=not s.fix_scale)
+        params = [d_rot, d_x] + ([] if s.fix_scale else [log_s])
+        opt = _Adam(params, lr=s.lr)
         parents = skeleton.PARENTS
 
         site_parents = [skeleton.SITE_PARENTS[n] for n in skeleton.CONTACT_NAMES]
@@ -353,7 +355,7 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
             return loss
 
         if s.optimizer == "lbfgs":
-            opt = torch.optim.LBFGS([d_rot, d_x, log_s], lr=1.0, max_iter=s.iterations, max_eval=s.iterations,
+            opt = torch.optim.LBFGS(params, lr=1.0, max_iter=s.iterations, max_eval=s.iterations,
                                     history_size=20, line_search_fn="strong_wolfe", tolerance_grad=1e-9,
                                     tolerance_change=1e-12)
             opt.step(closure)
