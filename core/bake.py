@@ -180,3 +180,16 @@ def keyframe_property(writer: ChannelWriter, data_path: str, frames: np.ndarray,
                       interp: np.ndarray, index: int = 0, group: str = "") -> None:
     """Key one scalar channel (a custom property or an RNA property) through ``writer``."""
     write_keys(writer.fcurve(data_path, index, group), frames, values, interp)
+
+
+def object_fcurves(obj) -> list:
+    """The F-curves of an object's action (Blender 5.0's slotted actions, or 4.x's legacy list)."""
+    ad = obj.animation_data
+    if ad is None or ad.action is None:
+        return []
+    if hasattr(ad.action, "fcurves"):
+        return list(ad.action.fcurves)
+    from bpy_extras import anim_utils
+
+    bag = anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot) if ad.action_slot else None
+    return list(bag.fcurves) if bag is not None else []

@@ -126,6 +126,7 @@ def _bake_person(scene, coll, name, results, person, rest, geometry, ground, smp
     constant = bake.key_interpolation(np.arange(0, 2 * results.n_frames, 2), False)
     arm["tracked"] = 1.0
     bake.keyframe_property(writer, '["tracked"]', all_frames, shown.astype(np.float64), constant, group="Capture")
+    unsure = _key_confidence(arm, writer, results, person, all_frames)
     if settings.with_contacts:
         for k, prop in enumerate(CONTACT_PROPS):
             arm[prop] = 0.0
@@ -147,6 +148,7 @@ def _bake_person(scene, coll, name, results, person, rest, geometry, ground, smp
         intervals = markers.contact_intervals(person.contact, person.frame_ids)
         names = markers.add_markers(scene, label, settings.frame_start, person.frame_ids,
                                     results.n_frames, intervals)
+        names += markers.add_unsure_markers(scene, label, settings.frame_start, person.frame_ids, unsure)
         scene_mod.remember_markers(coll, names)
         sites_bl = markers.sites_to_blender(sites, ground)
         joints_bl = markers.sites_to_blender(joints, ground)
@@ -155,6 +157,26 @@ def _bake_person(scene, coll, name, results, person, rest, geometry, ground, smp
         arm["wham_footprints"] = f"{arm.name} footprints"
     if settings.with_trajectory:
         markers.add_trajectory(coll, f"{arm.name} trajectory", person.frame_ids, pelvis)
+
+
+CONFIDENCE_PROPS = {"wham_confidence": "confidence", "wham_keypoint_score": "keypoint_score",
+                    "wham_visible_joints": "visible", "wham_reprojection": "reprojection"}
+
+
+def _key_confidence(arm, writer, results, person, all_frames) -> list[tuple[int, int]]:
+    """Key the per-frame confidence (``world/confidence.py``) as custom properties on the armature
+    (F-curves an animator sees in the Graph Editor and the sidebar reads); returns the unsure stretches
+    (video frame indices)."""
+    from ..wham_blender.world.confidence import LOW, low_stretches, person_confidence
+
+    values = person_confidence(results, person)
+    linear = bake.key_interpolation(np.arange(len(all_frames)), True)
+    for prop, key in CONFIDENCE_PROPS.items():
+        curve = np.nan_to_num(values[key], nan=-1.0).astype(np.float64)   # reprojection: −1 where untracked
+        arm[prop] = float(curve[0]) if len(curve) else 0.0
+        bake.keyframe_property(writer, f'["{prop}"]', all_frames, curve, linear, group="Confidence")
+    arm["wham_confidence_low"] = LOW
+    return low_stretches(values["confidence"])
 
 
 def _body_mesh(coll, arm, rest, person, smpl):

@@ -164,23 +164,10 @@ def scene_camera_key(camera_obj) -> str:
         return "none"
     h = hashlib.sha1(camera_obj.name.encode())
     h.update(np.array(camera_obj.matrix_world, np.float64).tobytes())
-    for fc in _object_fcurves(camera_obj):
+    for fc in bake.object_fcurves(camera_obj):
         pts = np.zeros(2 * len(fc.keyframe_points), np.float32)
         fc.keyframe_points.foreach_get("co", pts)
         h.update(fc.data_path.encode() + bytes([fc.array_index]) + pts.tobytes())
     if camera_obj.type == 'CAMERA':
         h.update(np.array([camera_obj.data.lens, camera_obj.data.sensor_width, camera_obj.data.sensor_height]).tobytes())
     return h.hexdigest()[:12]
-
-
-def _object_fcurves(obj) -> list:
-    """The F-curves of an object's action (Blender 5.0's slotted actions, or 4.x's legacy list)."""
-    ad = obj.animation_data
-    if ad is None or ad.action is None:
-        return []
-    if hasattr(ad.action, "fcurves"):
-        return list(ad.action.fcurves)
-    from bpy_extras import anim_utils
-
-    bag = anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot) if ad.action_slot else None
-    return list(bag.fcurves) if bag is not None else []

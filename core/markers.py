@@ -120,6 +120,21 @@ def add_markers(scene, label: str, frame_start: int, frame_ids: np.ndarray, n_fr
     return added
 
 
+def add_unsure_markers(scene, label: str, frame_start: int, frame_ids: np.ndarray,
+                       stretches: list[tuple[int, int]]) -> list[tuple[str, int]]:
+    """``P<id> unsure`` / ``P<id> sure`` around the low-confidence stretches (video frame indices) that
+    hold tracked frames (untracked ones have their lost/found markers already)."""
+    tracked = set(int(f) for f in frame_ids)
+    added = []
+    for first, last in stretches:
+        if not any(f in tracked for f in range(first, last + 1)):
+            continue
+        for name, frame in ((f"{label} unsure", frame_start + first), (f"{label} sure", frame_start + last + 1)):
+            scene.timeline_markers.new(name, frame=int(frame))
+            added.append((name, int(frame)))
+    return added
+
+
 def add_footprints(collection, label: str, parent_name: str, frame_start: int, frame_ids: np.ndarray,
                    intervals: list[ContactInterval], sites_bl: np.ndarray, joints_bl: np.ndarray) -> list:
     """Footprint empties (with ankle-target children) in a child collection; returns the footprints.

@@ -13,12 +13,13 @@ from .export import VIEW3D_PT_wham_export
 from .main import VIEW3D_PT_wham_capture
 from .people import VIEW3D_PT_wham_people, WHAM_UL_seen, WHAM_UL_tracks
 from .retarget import VIEW3D_PT_wham_retarget
+from .review import VIEW3D_PT_wham_review
 from .solve import VIEW3D_PT_wham_solve
 
 CLASSES = (
     WHAM_UL_tracks, WHAM_UL_seen, VIEW3D_PT_wham_capture, VIEW3D_PT_wham_clip, VIEW3D_PT_wham_people,
-    VIEW3D_PT_wham_camera, VIEW3D_PT_wham_solve, VIEW3D_PT_wham_bake, VIEW3D_PT_wham_export,
-    VIEW3D_PT_wham_retarget,
+    VIEW3D_PT_wham_camera, VIEW3D_PT_wham_solve, VIEW3D_PT_wham_bake, VIEW3D_PT_wham_review,
+    VIEW3D_PT_wham_export, VIEW3D_PT_wham_retarget,
 )
 
 

@@ -88,7 +88,7 @@ def test_panels_form_the_workflow_in_order_under_one_tab():
     from wham_capture import panels
 
     labels = [cls.bl_label for cls in panels.CLASSES if cls.__name__.startswith("VIEW3D_PT_")]
-    assert labels == ["Capture from Video", "Clip", "People", "Camera", "Solve", "Bake", "Export", "Retarget"]
+    assert labels == ["Capture from Video", "Clip", "People", "Camera", "Solve", "Bake", "Review", "Export", "Retarget"]
     subs = [cls for cls in panels.CLASSES if getattr(cls, "bl_parent_id", "")]
     assert {cls.bl_parent_id for cls in subs} == {"VIEW3D_PT_wham_capture"}
 

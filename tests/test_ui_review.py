@@ -1,0 +1,75 @@
+"""Confidence you can see (issue 30, deliverable 1): the bake keys each person's per-frame confidence,
+it falls where the rendered truth says the far walker is hidden behind the near one, the timeline
+gets unsure/sure markers, the Review panel draws a strip per person, and Jump to Unsure moves the
+playhead there. Real capture of the rendered crossing clip (both people), baked in bpy."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import conftest
+import test_ui_support as support
+from test_ui_panels import LayoutStub
+
+bpy = pytest.importorskip("bpy")
+CROSSING = conftest.REPO / "tests" / "data" / "two_people_cross.mp4"
+
+
+@pytest.fixture(scope="module")
+def crossing_results(tmp_path_factory):
+    out = tmp_path_factory.mktemp("review") / "cross.npz"
+    proc = subprocess.run([sys.executable, "-m", "wham_blender", "capture", str(CROSSING), "-o", str(out),
+                           "--person", "all"], cwd=conftest.REPO, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return out
+
+
+@pytest.fixture
+def baked(crossing_results, tmp_path):
+    support.fresh_scene(tmp_path / "cache")
+    props = bpy.context.scene.wham_capture
+    props.results_file = str(crossing_results)
+    props.with_contacts = True
+    assert bpy.ops.wham.bake() == {'FINISHED'}
+    return props
+
+
+def test_confidence_is_keyed_for_every_person_and_frame_and_falls_behind_the_occluder(baked):
+    from wham_capture.core.review import confidence_series
+
+    occluded = np.array(json.loads(CROSSING.with_suffix(".json").read_text())["occluded_frames"])
+    arms = {bpy.data.objects[n]["wham_person"]: bpy.data.objects[n] for n in baked.baked_armatures.split(",")}
+    assert sorted(arms) == [0, 1]
+    for arm in arms.values():
+        frames, values = confidence_series(arm)
+        assert list(frames) == list(range(1, 91)) and np.all((values >= 0) & (values <= 1))
+        for prop in ("wham_keypoint_score", "wham_visible_joints", "wham_reprojection"):
+            assert prop in arm
+    _, far = confidence_series(arms[1])          # person 1 walks behind person 0 in frames 39-52
+    hidden, seen = far[occluded], np.delete(far, occluded)
+    print("far walker: hidden", hidden.mean(), "seen", seen[seen > 0].mean())
+    assert hidden.mean() < 0.1 and np.median(seen[seen > 0]) > 0.5
+    _, near = confidence_series(arms[0])
+    assert np.median(near[occluded]) > 0.5      # the near walker is never hidden
+    names = [m.name for m in bpy.context.scene.timeline_markers]
+    assert "P1 unsure" in names and "P1 sure" in names
+
+
+def test_jump_to_unsure_and_the_review_strip(baked):
+    scene = bpy.context.scene
+    scene.frame_set(1)
+    assert bpy.ops.wham.jump_unsure(direction='NEXT') == {'FINISHED'}
+    assert 1 + 30 <= scene.frame_current <= 1 + 39, scene.frame_current   # where the far walker starts to vanish
+    first = scene.frame_current
+    assert bpy.ops.wham.jump_unsure(direction='NEXT') == {'FINISHED'} and scene.frame_current > first
+    assert bpy.ops.wham.jump_unsure(direction='PREVIOUS') == {'FINISHED'} and scene.frame_current == first
+    from wham_capture.panels.review import draw_review
+    stub = LayoutStub()
+    draw_review(stub, bpy.context, baked)
+    icons = [entry[2] for entry in stub.log if entry[0] == "label"]
+    assert icons.count('COLLECTION_COLOR_01') >= 1 and icons.count('COLLECTION_COLOR_04') >= 1
+    assert stub.names("operator") == ["wham.jump_unsure", "wham.jump_unsure"]
