@@ -132,6 +132,9 @@ class WHAMCaptureSettings(PropertyGroup):
                                 description="Timeline markers where a foot touches the ground", update=_inputs_changed)
     with_camera: BoolProperty(name="Camera", default=True, description="Animated camera with the clip as background", update=_inputs_changed)
     with_trajectory: BoolProperty(name="Trajectory", default=True, description="The pelvis path as a curve", update=_inputs_changed)
+    with_overlay: BoolProperty(name="2D Keypoints", default=True, update=_inputs_changed,
+                               description="Each person's 2D keypoints as small spheres riding with the camera: "
+                               "through the camera they sit on the footage, so a body that strays is seen by scrubbing")
     with_hands: BoolProperty(name="Hands and Fingers", default=True,
                              description="Find the hands, solve the finger rotations and bake 30 finger bones "
                              "(off: rigid hands, and the solve skips the hands)", update=_inputs_changed)

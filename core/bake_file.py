@@ -39,6 +39,7 @@ class BakeSettings:
     clip_path: str = ""              # override of results.video_path for the background
     frame_start: int = 1             # scene frame of video frame 0
     with_hands: bool = True          # 30 finger bones keyed from pose_hands (core/fingers.py)
+    with_overlay: bool = True        # the 2D keypoints as small empties riding with the camera (camera.py)
     results_name: str = ""           # results file the capture's record names ("" = the one baked; batch
                                      # bakes a temporary file that it then moves to its final name)
 
@@ -90,6 +91,11 @@ def bake_results(results_or_path, settings: BakeSettings = BakeSettings(), conte
         if settings.with_camera:
             cam = camera.create_camera(scene, coll, f"{name} camera", results, ground, settings.frame_start, clip)
             capture.camera_name = cam.name
+            if settings.with_overlay:
+                for tid, person in persons.items():
+                    if person.keypoints_2d is not None:
+                        camera.create_keypoint_overlay(coll, cam, f"{name} P{tid} keypoints", person, results,
+                                                       settings.frame_start)
         if old is not None:
             scene_mod.remove_capture(scene, old, old_markers)
         coll.name = name

@@ -171,3 +171,41 @@ def scene_camera_key(camera_obj) -> str:
     if camera_obj.type == 'CAMERA':
         h.update(np.array([camera_obj.data.lens, camera_obj.data.sensor_width, camera_obj.data.sensor_height]).tobytes())
     return h.hexdigest()[:12]
+
+
+OVERLAY_DEPTH = 1.0   # m in front of the camera: the 2D keypoints drawn where the camera sees them
+OVERLAY_SIZE = 0.006  # empty display size at that depth (≈ a few pixels)
+
+
+def create_keypoint_overlay(collection, camera_obj, name: str, person, results, frame_start: int):
+    """The person's 2D keypoints as 17 small sphere empties riding with the camera, 1 m in front of it,
+    each where its keypoint is in the picture: looking through the baked camera, they sit on the
+    footage's person, so a body that does not is seen by scrubbing (issue 30). A keypoint that is
+    not seen (score ≤ 0.3, or the person untracked) shrinks to nothing. Returns the parent empty."""
+    from ..wham_blender.body.skeleton import COCO_NAMES
+
+    parent = bpy.data.objects.new(name, None)
+    parent.empty_display_size = 0.01
+    collection.objects.link(parent)
+    parent.parent = camera_obj
+    K = np.asarray(results.intrinsics, np.float64)
+    T = int(results.n_frames)
+    frames = np.arange(T, dtype=np.float64) + frame_start
+    kp = np.zeros((T, len(COCO_NAMES), 3))
+    kp[np.asarray(person.frame_ids)] = np.asarray(person.keypoints_2d, np.float64)
+    seen = kp[..., 2] > 0.3
+    local = np.stack([(kp[..., 0] - K[0, 2]) / K[0, 0], -(kp[..., 1] - K[1, 2]) / K[1, 1],
+                      -np.ones(kp.shape[:2])], axis=-1) * OVERLAY_DEPTH
+    linear = bake.key_interpolation(np.arange(T), interpolate_gaps=True)
+    constant = bake.key_interpolation(np.arange(0, 2 * T, 2), False)
+    for j, joint in enumerate(COCO_NAMES):
+        dot = bpy.data.objects.new(f"{name} {joint}", None)
+        dot.empty_display_type = 'SPHERE'
+        collection.objects.link(dot)
+        dot.parent = parent
+        writer = bake.ChannelWriter(dot, f"{dot.name} motion")
+        for i in range(3):
+            bake.keyframe_property(writer, "location", frames, local[:, j, i], linear, i, "Keypoint")
+        bake.keyframe_property(writer, "empty_display_size", frames, np.where(seen[:, j], OVERLAY_SIZE, 0.0),
+                               constant, 0, "Keypoint")
+    return parent

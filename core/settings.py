@@ -101,7 +101,8 @@ def settings_from_props(props, prefs) -> StepSettings:
         hands=bool(props.with_hands), max_people=int(getattr(props, "max_people", 0)), height=height_text(props))
     bake = BakeSettings(root_mode=props.root_mode, with_mesh=props.with_mesh,
                         with_contacts=props.with_contacts, with_camera=props.with_camera,
-                        with_trajectory=props.with_trajectory, interpolate_gaps=props.interpolate_gaps,
+                        with_trajectory=props.with_trajectory, with_overlay=props.with_overlay,
+                        interpolate_gaps=props.interpolate_gaps,
                         person_ids=person_ids, smpl_dir=engine.smpl_dir, clip_path=clip,
                         frame_start=int(props.scene_frame_start), with_hands=bool(props.with_hands))
     return StepSettings(clip_path=clip, capture=capture, bake=bake, engine=engine,
@@ -205,7 +206,7 @@ def step_keys(props, prefs, clip_path: str | None = None) -> dict[str, str]:
                   tuple(t.track_id for t in props.tracks if t.use) if props.person_mode == 'SELECTED' else (),
                   props.with_hands, height_text(props)),
         "bake": (props.root_mode, props.with_mesh, props.with_contacts, props.with_camera,
-                 props.with_trajectory, props.interpolate_gaps, props.scene_frame_start),
+                 props.with_trajectory, props.with_overlay, props.interpolate_gaps, props.scene_frame_start),
     }
     keys, chain = {}, ""
     for step in STEPS:

@@ -11,6 +11,9 @@ def draw_bake(layout, props) -> None:
     col.prop(props, "with_contacts")
     col.prop(props, "with_camera")
     col.prop(props, "with_trajectory")
+    sub = col.row()
+    sub.enabled = props.with_camera
+    sub.prop(props, "with_overlay")
     col.prop(props, "with_hands")
     col.prop(props, "interpolate_gaps")
     layout.prop(props, "scene_frame_start")

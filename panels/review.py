@@ -39,6 +39,8 @@ def draw_review(layout, context, props) -> None:
     row = layout.row(align=True)
     row.operator("wham.jump_unsure", text="Previous Unsure", icon='TRIA_LEFT').direction = 'PREVIOUS'
     row.operator("wham.jump_unsure", text="Next Unsure", icon='TRIA_RIGHT').direction = 'NEXT'
+    if props.baked_camera:   # the body and the 2D keypoints over the footage, as the camera saw it
+        layout.operator("view3d.view_camera", text="Look Through the Capture Camera", icon='VIEW_CAMERA')
 
 
 class VIEW3D_PT_wham_review(WHAMCapturePanel, Panel):

@@ -72,4 +72,32 @@ def test_jump_to_unsure_and_the_review_strip(baked):
     draw_review(stub, bpy.context, baked)
     icons = [entry[2] for entry in stub.log if entry[0] == "label"]
     assert icons.count('COLLECTION_COLOR_01') >= 1 and icons.count('COLLECTION_COLOR_04') >= 1
-    assert stub.names("operator") == ["wham.jump_unsure", "wham.jump_unsure"]
+    assert stub.names("operator") == ["wham.jump_unsure", "wham.jump_unsure", "view3d.view_camera"]
+
+
+def test_the_keypoints_ride_with_the_camera_onto_the_footage(baked, crossing_results):
+    """Looking through the baked camera, each keypoint empty sits on its 2D keypoint (within half a pixel)."""
+    from bpy_extras.object_utils import world_to_camera_view
+
+    from wham_capture.wham_blender.body.skeleton import COCO_NAMES
+    from wham_capture.wham_blender.io.results import load
+
+    results = load(crossing_results)
+    scene = bpy.context.scene
+    cam = bpy.data.objects[baked.baked_camera]
+    W, H = results.width, results.height
+    worst = 0.0
+    for tid, person in results.persons.items():
+        parent = bpy.data.objects[f"{baked.baked_collection} P{tid} keypoints"]
+        assert parent.parent == cam and len(parent.children) == 17
+        for row in (0, len(person.frame_ids) // 2, len(person.frame_ids) - 1):
+            frame = int(person.frame_ids[row])
+            scene.frame_set(baked.baked_frame_start + frame)
+            for j, joint in enumerate(COCO_NAMES):
+                u, v, score = person.keypoints_2d[row, j]
+                dot = bpy.data.objects[f"{parent.name} {joint}"]
+                ndc = world_to_camera_view(scene, cam, dot.matrix_world.translation)
+                px = np.array([ndc.x * W, (1.0 - ndc.y) * H])
+                worst = max(worst, float(np.linalg.norm(px - [u, v])))
+                assert (dot.empty_display_size > 0.001) == (score > 0.3)   # Blender's least size: 0.0001
+    assert worst < 0.5, worst
