@@ -124,6 +124,19 @@ def cmd_export_camera(args) -> str:
     return f"camera ({results.camera_source}, {results.n_frames} frames, {args.world} world) → {args.chan}"
 
 
+def cmd_resolve(args) -> str:
+    """Frames A-B of a results file solved again with the options given, spliced in."""
+    from .io.results import load
+    from .pipeline import resolve
+
+    results = load(args.results)
+    settings = settings_mod.settings_over(results.info.get("settings", {}), args)
+    new, record = resolve(results, args.frames, settings, _sink(args), video_path=args.clip or None)
+    new.save(args.output)
+    people = ", ".join(f"person {tid} ({p['rows_replaced']} rows)" for tid, p in record["persons"].items())
+    return f"frames {record['frames'][0]}–{record['frames'][1]} solved again: {people} → {args.output}"
+
+
 def cmd_check(args) -> str:
     from .pipeline import check_setup
 
@@ -240,6 +253,16 @@ def build_parser() -> argparse.ArgumentParser:
                                                         "(default: RESULTS; batch names the file's final place)")
     _progress_flag(p)
     p.set_defaults(func=cmd_bake)
+
+    p = sub.add_parser("resolve", help="solve frames A-B of RESULT.npz again with other options and splice them in")
+    p.add_argument("results")
+    p.add_argument("--frames", required=True, help="video frames A-B (inclusive), e.g. 60-120")
+    p.add_argument("-o", "--output", required=True, help="results file to write (.npz); frames outside A-B are "
+                                                         "the input's, bit for bit")
+    p.add_argument("--clip", default="", help="the clip (default: the one the results name)")
+    settings_mod.add_flags(p, settings_mod.STAGE_NAMES)
+    _progress_flag(p)
+    p.set_defaults(func=cmd_resolve)
 
     p = sub.add_parser("export-camera", help="the solved camera of RESULT.npz as a Nuke-style .chan file")
     p.add_argument("results")

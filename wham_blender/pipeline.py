@@ -488,6 +488,47 @@ def run_stages(video_path, settings: CaptureSettings = CaptureSettings(), progre
     return out
 
 
+RESOLVE_MARGIN = 15   # frames captured again on each side of a re-solved range (the world fit uses them)
+RESOLVE_BLEND = 12     # frames over which the new pose blends in at each end (its path: 3× that)
+
+
+def parse_frames(text: str, n_frames: int) -> tuple[int, int]:
+    """'A-B' (video frames, inclusive) → (A, B), checked against the clip."""
+    try:
+        a, b = (int(v) for v in str(text).split("-", 1))
+    except ValueError:
+        raise InputError(f"frames must be a range like 60-120 (video frames, inclusive), got '{text}'") from None
+    if not 0 <= a <= b < n_frames:
+        raise InputError(f"frames {a}-{b} are not inside the clip's 0-{n_frames - 1}")
+    if b - a + 1 < 2 * RESOLVE_BLEND + 1:
+        raise InputError(f"a re-solved range needs at least {2 * RESOLVE_BLEND + 1} frames (it blends in over "
+                         f"{RESOLVE_BLEND} at each end); {a}-{b} has {b - a + 1}")
+    return a, b
+
+
+def resolve(results, frames: str, settings: CaptureSettings, progress=None, video_path: str | None = None):
+    """Re-solve the video frames ``frames`` ('A-B') of a results object with ``settings`` and splice them
+    in (``world/splice.py``): rows outside the range are the original's, bit for bit. Returns
+    (new Results, info)."""
+    from dataclasses import replace
+
+    from .world.splice import splice
+
+    clip = video_path or results.video_path
+    if not clip:
+        raise InputError("the results do not name their clip: give it (--clip)")
+    a, b = parse_frames(frames, results.n_frames)
+    start, stop = max(0, a - RESOLVE_MARGIN), min(results.n_frames, b + RESOLVE_MARGIN + 1)
+    window = replace(settings, frame_start=start, frame_stop=stop, person="all",
+                     min_track_frames=min(settings.min_track_frames, max(5, (b - a + 1) // 2)))
+    sub = run_stages(clip, window.validated(), progress)["results"]
+    spliced, info = splice(results, sub, a, b, RESOLVE_MARGIN, RESOLVE_BLEND)
+    record = {"frames": [a, b], "margin": RESOLVE_MARGIN, "blend": RESOLVE_BLEND, "persons": info,
+              "settings": to_jsonable(settings.to_dict())}
+    spliced.info = dict(results.info, resolves=list(results.info.get("resolves", [])) + [record])
+    return spliced, record
+
+
 def capture(video_path, output_path, settings: CaptureSettings = CaptureSettings(), progress=None) -> Results:
     """Run every stage on one clip and write the results file (nothing is written on failure)."""
     results = run_stages(video_path, settings, progress)["results"]

@@ -346,6 +346,21 @@ def settings_from_args(args) -> CaptureSettings:
     return CaptureSettings(**values).validated()
 
 
+def settings_over(base: dict, args) -> CaptureSettings:
+    """``base`` (e.g. the settings a results file records) with the flags the command line set to
+    something other than their default (``resolve``: options not given keep the capture's own)."""
+    given = settings_from_args(args).to_dict()
+    names = {f.name for f in fields(CaptureSettings)}
+    values = {k: v for k, v in dict(base or {}).items() if k in names}
+    for key, value in given.items():
+        if value != getattr(_DEFAULTS, key):
+            values[key] = value
+    try:
+        return CaptureSettings(**values).validated()
+    except TypeError as exc:
+        raise InputError(f"the results file's settings cannot be read back ({exc})") from None
+
+
 def to_argv(settings: CaptureSettings, stages) -> list[str]:
     """Flags that make ``settings_from_args`` rebuild ``settings`` in a command running ``stages``."""
     argv: list[str] = []
