@@ -88,9 +88,14 @@ class WHAM_AddonPreferences(AddonPreferences):
         col.prop(self, "cache_dir")
         col = layout.column(heading="Training")
         col.prop(self, "open_model")
-        col.prop(self, "train_bvh_dir")
-        col.prop(self, "train_output")
-        col.operator("wham.train_library", icon='ARMATURE_DATA')
+        from .core.job import training_available
+
+        if training_available():   # the extension zip leaves the trainer out: no button that cannot work
+            col.prop(self, "train_bvh_dir")
+            col.prop(self, "train_output")
+            col.operator("wham.train_library", icon='ARMATURE_DATA')
+        else:
+            col.label(text="Training ships with the source checkout (python -m wham_blender train)", icon='INFO')
         layout.operator("wham.check_setup", icon='CHECKMARK')
         draw_setup_checks(layout, context.scene.wham_capture if context.scene else None)
 

@@ -37,6 +37,23 @@ from ..wham_blender import progress as progress_mod
 from ..wham_blender.progress import Progress
 
 EXTENSION_ROOT = Path(__file__).resolve().parent.parent
+
+
+def engine_setup_hint(root: Path = EXTENSION_ROOT) -> str:
+    """How to give the engine its packages, true where the extension is: a source checkout has
+    ``scripts/setup.sh`` (it makes ``.venv``); an installed extension's zip has no scripts, so it
+    names the packages' list instead (Preferences → Check Setup shows what is missing)."""
+    if (Path(root) / "scripts" / "setup.sh").is_file():
+        return (f"run {Path(root) / 'scripts' / 'setup.sh'} and set Preferences → WHAM Capture → External Python "
+                f"to {Path(root) / '.venv' / 'bin' / 'python'}")
+    return ("install the engine's packages (torch, opencv-contrib-python-headless, mediapipe 0.10.21, pycolmap, "
+            "scipy; Check Setup lists what is missing) into a Python 3.11 and set Preferences → WHAM Capture → "
+            "External Python to it")
+
+
+def training_available(root: Path = EXTENSION_ROOT) -> bool:
+    """Whether this copy of the add-on ships the open-WHAM trainer (the extension zip leaves it out)."""
+    return (Path(root) / "wham_blender" / "training" / "trainer.py").is_file()
 ENGINE_PACKAGES = ("numpy", "torch", "cv2", "mediapipe", "scipy")
 KILL_AFTER_S = 1.0  # a terminated engine process that has not exited by then is killed
 # A cancelled worker thread that has not stopped by then is abandoned: the step ends at once as
@@ -341,8 +358,7 @@ def resolve_engine(engine) -> str | None:
     python = engine.python_path
     if not python:
         raise MissingAssetError(f"Blender's Python lacks {', '.join(missing) or 'nothing'} and no External Python is set: "
-                                "run scripts/setup.sh and set Preferences → WHAM Capture → External Python "
-                                "to <extension>/.venv/bin/python")
+                                + engine_setup_hint())
     if not os.path.isfile(python):
         raise MissingAssetError(f"External Python not found: {python} (Preferences → WHAM Capture → External Python)")
     return python

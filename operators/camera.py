@@ -44,8 +44,9 @@ def read_gyro_log(path: str):
     try:
         gyro = importlib.import_module(f"{__package__.rpartition('.')[0]}.wham_blender.camera.gyro")
     except ImportError as exc:
-        raise MissingAssetError(f"the gyro reader cannot load here ({exc}); "
-                                "install the engine packages (scripts/setup.sh)") from None
+        from ..core.job import engine_setup_hint
+
+        raise MissingAssetError(f"the gyro reader cannot load here ({exc}): {engine_setup_hint()}") from None
     return gyro.load_gyro_log(path)
 
 

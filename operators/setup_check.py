@@ -60,7 +60,7 @@ def external_checks(python: str, settings: CaptureSettings) -> list[SetupCheck]:
         checks.append(SetupCheck(name.strip(), ok, detail.strip(), fix.strip()))
     if not checks:
         reason = (proc.stderr.strip().splitlines() or ["no output"])[-1]
-        checks.append(SetupCheck("external Python", False, reason, "run scripts/setup.sh to create .venv"))
+        checks.append(SetupCheck("external Python", False, reason, jobs.engine_setup_hint()))
     return checks
 
 

@@ -38,6 +38,11 @@ class WHAM_OT_train_library(EngineStepMixin, Operator):
     bl_label = "Train on my BVH library"
 
     def _start(self, context) -> None:
+        if not jobs.training_available():
+            from ..wham_blender.errors import MissingAssetError
+
+            raise MissingAssetError("this copy of WHAM Capture has no trainer (the extension zip leaves it out): "
+                                    "train from a source checkout with `python -m wham_blender train`")
         prefs = get_preferences(context)
         folder, output = train_paths(prefs)
         engine = engine_options(prefs)

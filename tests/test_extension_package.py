@@ -79,6 +79,13 @@ def test_package_install_files_registers_operators(extension_zip, tmp_path):
         result = bpy.ops.extensions.package_install_files(filepath={str(extension_zip)!r}, repo="user_default",
                                                           enable_on_install=True)
         before = dict(state(), result=sorted(result))
+        from bl_ext.user_default.wham_capture.core import job
+        before["hint"], before["training"] = job.engine_setup_hint(), job.training_available()
+        try:
+            bpy.ops.wham.train_library()
+            before["train"] = "ran"
+        except RuntimeError as exc:
+            before["train"] = str(exc)
         bpy.ops.preferences.addon_disable(module="bl_ext.user_default.wham_capture")
         print(json.dumps(dict(before=before, after=state())))
     """, tmp_path)
@@ -86,6 +93,11 @@ def test_package_install_files_registers_operators(extension_zip, tmp_path):
     assert set(OPERATORS) <= set(state["before"]["ops"]), state["before"]["ops"]
     assert state["before"]["has_prop"]
     assert state["before"]["types"], "no WHAM_* classes were registered"
+    # what the installed extension tells a user is true of the installed extension (issue 29):
+    # no pointer to the scripts/ the zip lacks, and no training it cannot run
+    assert "scripts" not in state["before"]["hint"] and "External Python" in state["before"]["hint"]
+    assert state["before"]["training"] is False
+    assert "no trainer" in state["before"]["train"] and "\n" not in state["before"]["train"].strip()
     # Disabling unregisters everything: no classes and no Scene property stay behind.
     assert state["after"]["types"] == []
     assert not state["after"]["has_prop"]

@@ -536,6 +536,15 @@ def capture(video_path, output_path, settings: CaptureSettings = CaptureSettings
     return results
 
 
+def _setup_fix() -> str:
+    """The fix for a missing package, true for this copy of the engine (a source checkout has scripts/)."""
+    root = Path(__file__).resolve().parents[1]
+    if (root / "scripts" / "setup.sh").is_file():
+        return f"run {root / 'scripts' / 'setup.sh'} (it makes .venv) and run the engine with {root / '.venv' / 'bin' / 'python'}"
+    return "install the engine's packages into this Python (pip install torch opencv-contrib-python-headless scipy pycolmap; " \
+           "mediapipe==0.10.21 with --no-deps)"
+
+
 @dataclass
 class SetupCheck:
     """One line of "Check setup": what was looked for, whether it is there, and the fix."""
@@ -554,7 +563,7 @@ def check_setup(settings: CaptureSettings = CaptureSettings()) -> list[SetupChec
                         ("pycolmap", "camera motion estimation"), ("scipy", "rotations and filters")):
         found = importlib.util.find_spec(module) is not None
         checks.append(SetupCheck(module, found, why if found else f"{module} is not importable here",
-                                 "" if found else "run scripts/setup.sh and point Preferences → Engine Python at .venv/bin/python"))
+                                 "" if found else _setup_fix()))
     if settings.smpl_dir:
         try:
             from .body import smpl as body_model
