@@ -21,7 +21,9 @@ def default_export_path(props, ext: str) -> str:
     return bpy.path.ensure_ext(os.path.splitext(base)[0] if base.lower().endswith((".fbx", ".glb")) else base, ext)
 
 
-class _ExportBase:
+class _PickFile:
+    """A file chosen in the file browser (or given), defaulting to the clip's name with ``ext``."""
+
     filepath: StringProperty(name="File Path", subtype='FILE_PATH')
     ext = ""
 
@@ -33,9 +35,14 @@ class _ExportBase:
         context.window_manager.fileselect_add(self)
         return {'RUNNING_MODAL'}
 
+    def target(self, props) -> str:
+        return os.path.abspath(bpy.path.abspath(self.filepath or default_export_path(props, self.ext)))
+
+
+class _ExportBase(_PickFile):
     def execute(self, context):
         props = capture_props(context)
-        path = os.path.abspath(bpy.path.abspath(self.filepath or default_export_path(props, self.ext)))
+        path = self.target(props)
         try:
             capture = baked_from_props(props)
             self.write(path, capture)  # core.export writes atomically
@@ -80,27 +87,19 @@ class WHAM_OT_export_glb(_ExportBase, Operator):
         export_glb(path, capture, preset)
 
 
-class WHAM_OT_export_camera(Operator):
+class WHAM_OT_export_camera(_PickFile, Operator):
     """Export the solved camera as a Nuke-style .chan file (frame tx ty tz rx ry rz vfov; y-up metres, degrees,
     ZXY), for Nuke, Houdini or Blender's Nuke (.chan) importer"""
 
     bl_idname = "wham.export_camera"
     bl_label = "Export Camera (.chan)"
+    ext = ".chan"
 
-    filepath: StringProperty(name="File Path", subtype='FILE_PATH')
     filter_glob: StringProperty(default="*.chan", options={'HIDDEN'})
     world: EnumProperty(name="World", items=(
         ("results", "Capture", "The capture's world: gravity down, the floor at height 0 (as baked)"),
         ("camera", "Camera's Own", "The world of the camera the capture used (an imported or scene camera's own)")),
         default='results')
-
-    def invoke(self, context, event):
-        if not self.filepath:
-            self.filepath = default_export_path(capture_props(context), ".chan")
-        if bpy.app.background:
-            return self.execute(context)
-        context.window_manager.fileselect_add(self)
-        return {'RUNNING_MODAL'}
 
     def execute(self, context):
         from ..wham_blender.camera.chan import export_results_camera
@@ -108,7 +107,7 @@ class WHAM_OT_export_camera(Operator):
         from ..wham_blender.io.results import load
 
         props = capture_props(context)
-        path = os.path.abspath(bpy.path.abspath(self.filepath or default_export_path(props, ".chan")))
+        path = self.target(props)
         try:
             results_file = bpy.path.abspath(props.results_file)
             if not os.path.isfile(results_file):
