@@ -493,6 +493,38 @@ def follow_job(clip: str, tracks_file: str, seen_id: int, output: str, python: s
     return ThreadJob("Follow", work)
 
 
+def resolve_job(results_file: str, frames: str, settings, output: str, python: str | None, clip: str = "") -> Job:
+    """Frames 'A-B' of a results file solved again with ``settings`` and spliced in → ``output``
+    (``python -m wham_blender resolve``); the result is the new Results."""
+    results_mod = _engine("io.results")
+
+    if python:
+        from ..wham_blender.settings import STAGE_NAMES, to_argv
+
+        argv = [python, "-m", "wham_blender", "resolve", results_file, "--frames", frames, "-o", output]
+        argv += (["--clip", clip] if clip else []) + to_argv(settings, STAGE_NAMES) + ["--progress", "json"]
+        return SubprocessJob("Re-solve", argv, lambda: results_mod.load(output), output)
+
+    def work(progress):
+        pipeline = _engine("pipeline")
+        settings_mod = _engine("settings")
+        old = results_mod.load(results_file)
+        merged = settings_mod.CaptureSettings(**{**{k: v for k, v in old.info.get("settings", {}).items()
+                                                    if k in settings.to_dict()},
+                                                 **_changed(settings, settings_mod)}).validated()
+        new, _ = pipeline.resolve(old, frames, merged, progress, video_path=clip or None)
+        progress.check_cancelled()
+        new.save(output)
+        return new
+    return ThreadJob("Re-solve", work)
+
+
+def _changed(settings, settings_mod) -> dict:
+    """The fields of ``settings`` that differ from the defaults (what the panels set)."""
+    default = settings_mod.CaptureSettings()
+    return {k: v for k, v in settings.to_dict().items() if v != getattr(default, k)}
+
+
 def camera_job(clip: str, tracks_file: str, settings, output: str, python: str | None) -> Job:
     """Camera motion → ``output`` (CameraMotion file); result is the CameraMotion."""
     return stage_job("camera", clip, {"tracks": tracks_file}, settings, output, python)

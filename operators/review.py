@@ -1,12 +1,14 @@
-"""wham.jump_unsure: move the playhead to the next (or previous) stretch where the bake is unsure."""
+"""wham.jump_unsure: move the playhead to the next (or previous) stretch where the bake is unsure;
+wham.resolve_range: solve a stretch again and put it into the bake, keeping every key outside it."""
 from __future__ import annotations
 
 import bpy
 from bpy.props import EnumProperty
 from bpy.types import Operator
 
+from ..core import job as jobs
 from .bake import baked_from_props
-from .base import capture_props, report_done, report_error
+from .base import EngineStepMixin, capture_props, report_done, report_error
 
 
 class WHAM_OT_jump_unsure(Operator):
@@ -36,3 +38,63 @@ class WHAM_OT_jump_unsure(Operator):
                                               f"frame {scene.frame_current}", 'INFO')
         scene.frame_set(target)
         return report_done(self, context, f"Unsure from frame {target}")
+
+
+def chosen_range(scene, props) -> tuple[int, int]:
+    """Video frames (A, B) to re-solve: the scene's preview range, else the span between the two
+    selected timeline markers (scene frames minus the bake's start)."""
+    from ..wham_blender.errors import InputError
+
+    if scene.use_preview_range:
+        first, last = scene.frame_preview_start, scene.frame_preview_end
+    else:
+        chosen = sorted(m.frame for m in scene.timeline_markers if m.select)
+        if len(chosen) != 2:
+            raise InputError("choose the frames to solve again: set a preview range on the timeline (Ctrl P), "
+                             "or select two markers")
+        first, last = chosen
+    offset = int(props.baked_frame_start)
+    return int(first) - offset, int(last) - offset
+
+
+class WHAM_OT_resolve_range(EngineStepMixin, Operator):
+    """Solve the preview range (or the span between two selected markers) again with the panels' current
+    settings and put it into the bake: keys outside the range, your edits included, stay as they are"""
+
+    bl_idname = "wham.resolve_range"
+    bl_label = "Re-solve Range"
+    bl_options = {'REGISTER', 'UNDO'}
+    step = "solve"
+
+    def make_job(self, context, settings, keys):
+        import os
+
+        from ..wham_blender.errors import InputError
+
+        props = capture_props(context)
+        baked_from_props(props)
+        if not os.path.isfile(bpy.path.abspath(props.results_file)):
+            raise InputError("no results file for this bake: run Solve Motion first")
+        a, b = chosen_range(context.scene, props)
+        source = bpy.path.abspath(props.results_file)
+        stem = os.path.splitext(source)[0].split("-resolved-")[0]
+        self._range, self._out = (a, b), f"{stem}-resolved-{a}-{b}.npz"
+        return jobs.resolve_job(source, f"{a}-{b}", settings.capture, self._out,
+                                jobs.resolve_engine(settings.engine), settings.clip_path)
+
+    def apply(self, context, settings, keys, result):
+        from ..core.resplice import splice_person_keys
+
+        props = capture_props(context)
+        capture = baked_from_props(props)
+        coll = bpy.data.collections.get(capture.collection_name)
+        ground = float(coll.get("wham_ground_height", 0.0)) if coll is not None else 0.0
+        a, b = self._range
+        written = 0
+        for name in capture.armature_names:
+            arm = bpy.data.objects[name]
+            person = result.persons.get(int(arm.get("wham_person", -1)))
+            if person is not None:
+                written += splice_person_keys(arm, person, result, ground, capture.frame_range[0], a, b, result.fps)
+        props.results_file = self._out
+        return f"Frames {a}–{b} solved again: {written} keys replaced, every key outside the range kept"
