@@ -35,8 +35,11 @@ def travelling_camera(n=90, seed=0):
 
 
 def angle_deg(A, B):
-    cos = (np.trace(np.swapaxes(A, 1, 2) @ B, axis1=1, axis2=2) - 1) / 2
-    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
+    """Angle between rotations (F, 3, 3), degrees (from the rotation vector: arccos of the trace loses
+    precision near 0)."""
+    from scipy.spatial.transform import Rotation
+
+    return np.degrees(Rotation.from_matrix(np.swapaxes(A, 1, 2) @ B).magnitude())
 
 
 def test_a_travelling_camera_round_trips_through_a_chan_file(tmp_path):
@@ -48,7 +51,7 @@ def test_a_travelling_camera_round_trips_through_a_chan_file(tmp_path):
     motion = read_chan(path, 90, 30.0, 1280, 720)
     assert motion.source == "imported" and motion.info["first_frame_number"] == 1001
     back_R, back_c = motion.cam_R @ FLIP_YZ, motion.cam_position @ FLIP_YZ.T   # native → y-up
-    assert angle_deg(back_R, cam_R).max() < 1e-4   # 9 significant digits in the file
+    assert angle_deg(back_R, cam_R).max() < 1e-5   # 9 significant digits in the file
     assert np.abs(back_c - centres).max() < 1e-6
     assert abs(motion.intrinsics[0, 0] - 900.0) < 1e-4 and abs(motion.intrinsics[1, 1] - 900.0) < 1e-4
     assert np.allclose(motion.info["gravity_cam"], cam_R[0] @ [0, -1, 0])
@@ -130,3 +133,55 @@ def test_the_cli_refuses_an_import_without_its_file_in_one_line(tmp_path):
     proc = cli("capture", SAMPLE, "-o", tmp_path / "r.npz", "--camera", "import", "--camera-path", tmp_path / "no.chan")
     assert proc.returncode == 1 and proc.stderr.strip().startswith("error: camera file not found")
     assert not (tmp_path / "r.npz").exists()
+
+
+def colmap_model(folder, cam_R, centres, K, width, height, first_number=1, scale=1.0):
+    """A COLMAP model (binary) of the given world-to-camera rotations and centres (model units =
+    metres / ``scale``), images named frame_NNNNNN.png from ``first_number``."""
+    import pycolmap
+
+    folder.mkdir(parents=True, exist_ok=True)
+    model = pycolmap.Reconstruction()
+    model.add_camera_with_trivial_rig(pycolmap.Camera(model="PINHOLE", width=width, height=height,
+                                                      params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], camera_id=1))
+    for k, (R, c) in enumerate(zip(cam_R, centres)):
+        pose = pycolmap.Rigid3d(pycolmap.Rotation3d(R), -R @ (c / scale))
+        image = pycolmap.Image(name=f"frame_{first_number + k:06d}.png", camera_id=1, image_id=k + 1)
+        model.add_image_with_trivial_frame(image, pose)
+    model.write(str(folder))   # binary: the text form rounds the poses
+    return folder
+
+
+def test_a_colmap_model_is_read_as_the_camera_with_its_scale(tmp_path):
+    from wham_blender.camera.colmap import read_model
+
+    cam_R, centres = travelling_camera(30)
+    cam_R_native, centres_native = cam_R @ FLIP_YZ, centres @ FLIP_YZ.T   # as the engine holds a world
+    K = np.array([[450.0, 0, 320], [0, 450.0, 180], [0, 0, 1]])
+    folder = colmap_model(tmp_path / "sparse", cam_R_native, centres_native, K, 640, 360, first_number=1, scale=2.0)
+    motion = read_model(folder, 30, 30.0, 640, 360, scale=2.0)
+    assert motion.source == "imported" and motion.info["format"] == "colmap" and motion.info["first_frame_number"] == 1
+    assert angle_deg(motion.cam_R, cam_R_native).max() < 1e-4
+    assert np.abs(motion.cam_position - centres_native).max() < 1e-6
+    assert np.allclose(motion.intrinsics, K)
+    with pytest.raises(MissingAssetError, match="not a COLMAP model folder"):
+        read_model(tmp_path, 30, 30.0, 640, 360)
+
+
+@pytest.mark.slow
+def test_a_capture_through_an_imported_colmap_model_gives_it_back(tmp_path):
+    from wham_blender.io.results import load
+
+    truth = load(TRUTH)
+    R, c = np.asarray(truth.cam_R, np.float64), np.asarray(truth.cam_position, np.float64)
+    folder = colmap_model(tmp_path / "sparse", R @ FLIP_YZ, c @ FLIP_YZ.T, np.asarray(truth.intrinsics, np.float64),
+                          truth.width, truth.height, first_number=0)
+    out, back = tmp_path / "r.npz", tmp_path / "back.chan"
+    proc = cli("capture", SAMPLE, "-o", out, "--camera", "import", "--camera-path", folder)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    proc = cli("export-camera", out, "--chan", back, "--world", "camera")
+    assert proc.returncode == 0, proc.stderr
+    rows = parse_chan(back)
+    assert np.abs(rows[:, 1:4] - c).max() < 1e-3                                        # 1 mm
+    motion = read_chan(back, len(rows), 30, truth.width, truth.height)
+    assert angle_deg(motion.cam_R @ FLIP_YZ, R).max() < 0.01                           # 0.01°

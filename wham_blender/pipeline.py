@@ -92,8 +92,14 @@ def run_camera(video_path, tracks=None, settings: CaptureSettings = CaptureSetti
         explicit = bool(settings.focal_px or settings.focal_mm or settings.fov_deg)
         fallback = intrinsics_matrix(video.width, video.height, focal_px=settings.focal_px, focal_mm=settings.focal_mm,
                                      sensor_width_mm=settings.sensor_mm, fov_deg=settings.fov_deg)
-        motion = read_chan(settings.camera_path, video.n_frames, video.fps, video.width, video.height, fallback,
-                           prefer_given=explicit)
+        if Path(settings.camera_path).is_dir():  # a COLMAP model folder
+            from .camera.colmap import read_model
+
+            motion = read_model(settings.camera_path, video.n_frames, video.fps, video.width, video.height,
+                                settings.camera_scale)
+        else:
+            motion = read_chan(settings.camera_path, video.n_frames, video.fps, video.width, video.height, fallback,
+                               prefer_given=explicit)
         record_focal(motion, motion.info.get("focal_source", "given" if explicit else "default"))
         return motion
     mode, K, footage_settings, focal_source = _camera_choice(video_path, settings, video)

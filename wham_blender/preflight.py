@@ -138,9 +138,10 @@ def check_inputs(args) -> dict[str, Path]:
         path = Path(value).expanduser()
         if not path.exists():
             raise MissingAssetError(f"{what} not found: {path}")
-        if not path.is_file():
+        if not path.is_file() and not (name == "camera_path" and path.is_dir()):  # a COLMAP model is a folder
             raise InputError(f"{what} {path} is not a file")
-        found[name] = path.resolve()
+        if path.is_file():
+            found[name] = path.resolve()
     smpl = getattr(args, "smpl", "") or ""
     if smpl:
         path = Path(smpl).expanduser()

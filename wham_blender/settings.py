@@ -32,7 +32,8 @@ class CaptureSettings:
 
     camera: str = "auto"            # auto: gyro if a log is given, else from footage (static detected);
                                     # import: a camera solved elsewhere (camera_path, a .chan file)
-    camera_path: str = ""           # the solved camera of --camera import (camera/chan.py)
+    camera_path: str = ""           # the solved camera of --camera import: a .chan file or a COLMAP model folder
+    camera_scale: float = 1.0       # metres per unit of an imported COLMAP model (COLMAP has no scale)
     gyro_path: str = ""
     gyro_offset: float | None = None  # seconds added to the gyro clock; None = automatic sync
     gyro_orientation: str = ""      # Gyroflow IMU orientation string, e.g. "YxZ"; "" = from the log; "auto" = search
@@ -78,8 +79,10 @@ class CaptureSettings:
             raise InputError(f"gyro units must be 'rad/s' or 'deg/s', got '{self.gyro_units}'")
         if self.camera == "import" and not self.camera_path:
             raise InputError("camera mode 'import' needs the solved camera (--camera-path FILE.chan)")
-        if self.camera_path and not Path(self.camera_path).is_file():
+        if self.camera_path and not Path(self.camera_path).exists():
             raise MissingAssetError(f"camera file not found: {self.camera_path}")
+        if not self.camera_scale > 0:
+            raise InputError(f"camera_scale must be a positive number of metres per model unit, got {self.camera_scale}")
         if self.camera_path and self.camera != "import":
             raise InputError("--camera-path is the solved camera of --camera import; give both")
         if self.camera == "gyro" and not self.gyro_path:
@@ -258,7 +261,10 @@ FLAGS: tuple[Flag, ...] = (
     Flag("--camera", "camera", frozenset({CAMERA}), "camera motion source (auto: gyro if --gyro is given, else footage)",
          choices=CAMERA_MODES),
     Flag("--camera-path", "camera_path", frozenset({CAMERA}), "the solved camera for --camera import: a Nuke-style "
-         ".chan file (frame tx ty tz rx ry rz [vfov]; y-up metres, degrees, ZXY; docs/stage-camera.md)"),
+         ".chan file (frame tx ty tz rx ry rz [vfov]; y-up metres, degrees, ZXY) or a COLMAP model folder "
+         "(docs/stage-camera.md)"),
+    Flag("--camera-scale", "camera_scale", frozenset({CAMERA}), "metres per unit of an imported COLMAP model "
+         "(default 1: the model is in metres)", float),
     Flag("--gyro", "gyro_path", frozenset({CAMERA}), "gyro log (.gcsv, Sensor Logger CSV, plain CSV, or camera file)"),
     Flag("--gyro-offset", "gyro_offset", frozenset({CAMERA}), "gyro time offset in seconds (default: automatic sync)", float),
     Flag("--gyro-orientation", "gyro_orientation", frozenset({CAMERA}),

@@ -113,3 +113,62 @@ def _to_motion(poses: dict, all_indices: list[int], K, fps, sampled: list[int]) 
     return CameraMotion(cam_R=cam_R, cam_angvel=angvel_from_rotations(cam_R, fps), source="colmap",
                         intrinsics=np.asarray(K, np.float64), fps=float(fps), cam_position=cam_position,
                         info=info)
+
+
+def read_model(folder, n_frames: int, fps: float, width: int, height: int, scale: float = 1.0) -> CameraMotion:
+    """A COLMAP model you reconstructed (a ``sparse/0`` folder: cameras/images .bin or .txt) as the
+    capture's camera (source ``"imported"``, like a .chan file).
+
+    Image ``k`` of the model is the video frame given by the number at the end of its file name,
+    counted from the lowest (``frame_000123.png`` … : the lowest number is video frame 0); frames the
+    model did not register are interpolated (slerp, linear), and the ends held. The model's world is
+    kept (OpenCV-style, as COLMAP's; the engine's native axes), its units times ``scale`` are metres
+    (COLMAP models have no scale of their own: align yours, or give ``--camera-scale``). K is the
+    model camera's, scaled to the clip's width.
+    """
+    import re
+
+    import pycolmap
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from ..errors import InputError, MissingAssetError
+
+    folder = Path(folder)
+    if not folder.is_dir() or not any((folder / f"images.{e}").is_file() for e in ("bin", "txt")):
+        raise MissingAssetError(f"not a COLMAP model folder (images.bin or images.txt): {folder}")
+    try:
+        model = pycolmap.Reconstruction(str(folder))
+    except Exception as exc:  # pycolmap raises its own error types for unreadable models
+        raise InputError(f"cannot read the COLMAP model {folder}: {exc}") from None
+    numbered = {}
+    for image in model.images.values():
+        found = re.search(r"(\d+)$", Path(image.name).stem)
+        if found and image.has_pose:
+            numbered[int(found.group(1))] = image
+    if len(numbered) < 2:
+        raise InputError(f"the COLMAP model {folder} has {len(numbered)} posed image(s) named with a frame number; "
+                         "it needs at least 2 (e.g. frame_000000.png …)")
+    first = min(numbered)
+    frames = np.array(sorted(k - first for k in numbered), np.float64)
+    if frames[-1] >= n_frames:
+        raise InputError(f"the COLMAP model's images reach frame {int(frames[-1])}; the clip has {n_frames}")
+    R = np.stack([numbered[int(f) + first].cam_from_world().rotation.matrix() for f in frames])
+    t = np.stack([np.asarray(numbered[int(f) + first].cam_from_world().translation) for f in frames])
+    C = -np.einsum("fji,fj->fi", R, t) * float(scale)
+    times = np.clip(np.arange(n_frames, dtype=np.float64), frames[0], frames[-1])
+    cam_R = Slerp(frames, Rotation.from_matrix(R))(times).as_matrix()
+    centres = np.stack([np.interp(times, frames, C[:, k]) for k in range(3)], axis=-1)
+    camera = numbered[int(frames[0]) + first].camera
+    f = float(camera.params[0])
+    s = width / float(camera.width)
+    K = np.array([[f * s, 0.0, width / 2.0], [0.0, f * s, height / 2.0], [0.0, 0.0, 1.0]])
+    if camera.model.name in ("PINHOLE", "OPENCV", "FULL_OPENCV", "OPENCV_FISHEYE"):
+        K[1, 1] = float(camera.params[1]) * s
+        K[0, 2], K[1, 2] = float(camera.params[2]) * s, float(camera.params[3]) * s
+    elif len(camera.params) >= 3:
+        K[0, 2], K[1, 2] = float(camera.params[1]) * s, float(camera.params[2]) * s
+    info = {"imported_from": str(folder.resolve()), "first_frame_number": int(first), "translation": "imported",
+            "format": "colmap", "registered": len(numbered), "scale_m_per_unit": float(scale),
+            "focal_source": "imported"}
+    return CameraMotion(cam_R=cam_R, cam_angvel=angvel_from_rotations(cam_R, fps), source="imported",
+                        intrinsics=K, fps=float(fps), cam_position=centres, info=info)
