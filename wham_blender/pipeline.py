@@ -196,27 +196,26 @@ class _Worker:
             raise self.error
 
 
-def _warm_up(settings: CaptureSettings):
-    """Import what the solve stage needs (torch, SciPy's filters, the world stage) in a thread of
-    its own while the clip is tracked, so the solve does not start with seconds of imports."""
-    def imports():
-        import importlib
+def _import_for_workers(hands: bool) -> None:
+    """Import, in this thread, what the worker threads import lazily. Two threads importing packages
+    that import each other can be handed a partially initialised module ("partially initialized
+    module 'torch' has no attribute 'Tensor'", which a fresh clone's CI run hit while a warm-up thread
+    imported torch), so no thread imports a package while the others run: the workers find theirs
+    loaded, and torch and the solve stage are imported by the solve itself."""
+    import importlib
 
-        for name in (".solvers.baseline", ".world.refine", ".body.fingers", ".solvers.hands"):
-            importlib.import_module(name, __package__)
-        if settings.refine or settings.checkpoint or settings.solver == "open_wham":
-            importlib.import_module("torch")
-
-    thread = threading.Thread(target=imports, name="wham-warm-up", daemon=True)
-    thread.start()
-    return thread
+    names = ["cv2", "pycolmap", "scipy.spatial.transform", "scipy.optimize", "scipy.ndimage"]
+    if hands:
+        names.append("mediapipe.python.solutions.hands")
+    for name in names:
+        importlib.import_module(name)
 
 
 def _track_and_camera(video_path, settings: CaptureSettings, progress, video, solve: bool = False):
     """Stages 1 and 2 at once: the clip is decoded once; each frame goes to the tracker here and,
     with the people the tracker found in it, to the camera tracker and (``solve``: the solve stage
     follows, and finds hands) to the hand finder, each in a thread of its own with a bounded queue,
-    so both cores work and no frame is decoded twice; the solve stage's imports are made meanwhile. The hands found are handed on in
+    so both cores work and no frame is decoded twice. The hands found are handed on in
     ``tracks.live["hands"]`` (``solvers.hands.attach_hands`` takes them). Tracks from the cache
     leave the workers with no frames: the camera then runs on its own, masking with the cached
     tracks, and the hands are found in the solve stage."""
@@ -233,10 +232,9 @@ def _track_and_camera(video_path, settings: CaptureSettings, progress, video, so
                                                   settings=footage_settings, video_info=video,
                                                   frames=frames, live_boxes=live_boxes)
 
+    _import_for_workers(solve and settings.hands)
     workers = [_Worker("wham-camera", camera)]
     live = None
-    if solve:
-        _warm_up(settings)
     if solve and settings.hands:
         from .people.hands import LiveHands
         from .solvers.hands import hand_settings
