@@ -3,7 +3,7 @@ bounds. The clip has no truth, so only the bounds are asserted: memory, pose gra
 people seen and followed, and a terminal free of third-party lines.
 
 ``../shared/data/real/street.avi`` (1280×720, 50 fps, 205 frames; its README says what it is).
-Measured on the 2-core machine: 14 s wall, 18 s CPU, 1.3 GB peak RSS, 3 pose graphs.
+Measured on the 2-core machine: 14-15 s wall, 16-19 s CPU, 1.0-1.25 GB peak RSS, 3 pose graphs.
 """
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def street(tmp_path_factory):
 def test_memory_and_pose_graphs_are_bounded(street):
     run, meta = street
     people = meta["info"]["people"]
-    assert run["peak_mib"] < 2048  # the goal; measured 1.3 GB (14.7 GB and rising before the bound)
+    assert run["peak_mib"] < 2048  # the goal; measured 1.0-1.25 GB (14.7 GB and rising before the bound)
     assert people["pose_graphs"] <= people["max_followed"] == 3
     assert people["solved"] and len(people["solved"]) == 1
 
