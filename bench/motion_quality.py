@@ -13,7 +13,9 @@ captures each with every open solver, refinement off and on, and prints one tabl
 - ``RTE`` %, ``W-MPJPE100``, ``WA-MPJPE100``, ``PA-MPJPE`` mm (wham_blender.training.metrics);
 - ``path%``: the pelvis's horizontal path length against the truth's (both measured in 1/3 s steps,
   so jitter does not count as travel), 100 = as far as the truth;
-- ``contactF1``: the results' contacts (> 0.5 per heel/toe point) against the truth's planted points.
+- ``contactF1``: the results' contacts (> 0.5 per heel/toe point) against the truth's planted points;
+- ``droop_err``, ``neck_head_err``, ``spine_err`` (degrees, :func:`posture_errors`): the head's droop
+  against the truth's, and the neck → head and pelvis → neck directions against the truth's.
 
 Run (about 2 minutes per clip per solver on two cores; renders are cached in ``--cache``)::
 
@@ -73,7 +75,7 @@ def render(clip: Clip, cache: Path, cmu: Path = SHARED_CMU) -> tuple[Path, Path]
 
 
 COLUMNS = ("tilt_deg", "plant2cm", "FS", "jitter", "jitter_true", "RTE", "W-MPJPE100", "WA-MPJPE100", "PA-MPJPE",
-           "path%", "contactF1")
+           "path%", "contactF1", "droop_err", "neck_head_err", "spine_err")
 GOALS = {"tilt_deg": 1.0, "plant2cm": 0.90, "FS": 4.0, "jitter_ratio": 1.3, "RTE": 3.0, "W-MPJPE100": 150.0,
          "PA-MPJPE": 60.0}
 
@@ -126,6 +128,7 @@ def quality(solved, truth, track_id: int | None = None, floor_at_zero: bool = Tr
            "jitter": float(metrics.jitter(pj, solved.fps).mean()),
            "jitter_true": float(metrics.jitter(tj, truth.fps).mean())}
     row.update({k: v for k, v in fm.motion_errors(pred, true).items() if k in COLUMNS or k == "MPJPE"})
+    row.update(posture_errors(pred, true, ip, it, up))
     row["path%"] = 100.0 * path_length(np.asarray(pred.trans_world)[ip] @ M.T, solved.fps) / max(
         path_length(np.asarray(true.trans_world)[it], truth.fps), 1e-6)
     contact = np.asarray(pred.contact)[ip] > 0.5
@@ -134,6 +137,30 @@ def quality(solved, truth, track_id: int | None = None, floor_at_zero: bool = Tr
     row["focal_px"] = float(solved.intrinsics[0, 0])
     row["focal_source"] = solved.info.get("camera", {}).get("focal_source", "?")
     return row
+
+
+def posture_errors(pred, true, ip, it, up) -> dict:
+    """Head, neck and spine against the truth (issue 28), degrees, medians over the shared frames:
+
+    - ``droop_err``: the results' neck → head angle from their world up minus the truth's from its up
+      (positive: the head hangs forward or aside more than the truth's);
+    - ``neck_head_err``, ``spine_err``: angle between the results' and the truth's neck → head and
+      pelvis → neck directions in the camera frame (no world alignment needed)."""
+    from . import footage_metrics as fm
+
+    def tilt(joints, axis):
+        v = joints[:, 15] - joints[:, 12]
+        return np.degrees(np.arccos(np.clip(v @ axis / np.linalg.norm(v, axis=1), -1.0, 1.0)))
+
+    def between(a, b):
+        cos = (a * b).sum(1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+        return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+    pw, tw = fm.world_joints(pred)[ip], fm.world_joints(true)[it]
+    pc, tc = fm.camera_frame_joints(pred)[ip], fm.camera_frame_joints(true)[it]
+    return {"droop_err": float(np.median(tilt(pw, up)) - np.median(tilt(tw, np.array([0.0, 1.0, 0.0])))),
+            "neck_head_err": float(np.median(between(pc[:, 15] - pc[:, 12], tc[:, 15] - tc[:, 12]))),
+            "spine_err": float(np.median(between(pc[:, 12] - pc[:, 0], tc[:, 12] - tc[:, 0])))}
 
 
 def capture_variants(mp4: Path, truth_path: Path, clip: Clip, solver: str, work: Path, progress=None,
