@@ -13,7 +13,7 @@ from .capture import WHAM_OT_capture
 from .clip import WHAM_OT_import_clip
 from .export import WHAM_OT_export_camera, WHAM_OT_export_fbx, WHAM_OT_export_glb
 from .preview import WHAM_OT_render_preview
-from .review import WHAM_OT_jump_unsure, WHAM_OT_resolve_range
+from .review import WHAM_OT_apply_contact_edits, WHAM_OT_jump_unsure, WHAM_OT_resolve_range
 from .retarget import WHAM_OT_retarget, WHAMRetargetSettings, register_settings, unregister_settings
 from .setup_check import WHAM_OT_check_setup
 from .solve import WHAM_OT_solve
@@ -25,7 +25,7 @@ CLASSES = (
     WHAM_OT_import_gyro, WHAM_OT_solve, WHAM_OT_bake, WHAM_OT_export_fbx, WHAM_OT_export_glb, WHAM_OT_export_camera,
     WHAM_OT_capture, WHAM_OT_render_preview, WHAM_OT_cancel, WHAM_OT_check_setup,
     WHAMRetargetSettings, WHAM_OT_retarget,
-    WHAM_OT_train_library, WHAM_OT_jump_unsure, WHAM_OT_resolve_range,
+    WHAM_OT_train_library, WHAM_OT_jump_unsure, WHAM_OT_resolve_range, WHAM_OT_apply_contact_edits,
 )
 
 

@@ -98,3 +98,29 @@ class WHAM_OT_resolve_range(EngineStepMixin, Operator):
                 written += splice_person_keys(arm, person, result, ground, capture.frame_range[0], a, b, result.fps)
         props.results_file = self._out
         return f"Frames {a}–{b} solved again: {written} keys replaced, every key outside the range kept"
+
+
+class WHAM_OT_apply_contact_edits(Operator):
+    """Pin the planted feet to the footprints as they are now: move, delete or duplicate footprint empties
+    (and change their frame_start / frame_end), then apply; a deleted footprint frees its foot, an added one
+    holds it still (core/foot_lock.py)"""
+
+    bl_idname = "wham.apply_contact_edits"
+    bl_label = "Apply Contact Edits"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    mode: EnumProperty(items=(("ik", "Leg IK", "An IK constraint per leg pins each planted ankle; the baked keys stay"),
+                              ("root", "Root Shift", "The root is shifted so planted ankles sit on their footprints")),
+                       default='ik')
+
+    def execute(self, context):
+        from ..core.foot_lock import apply_foot_lock
+
+        props = capture_props(context)
+        try:
+            capture = baked_from_props(props)
+            counts = [apply_foot_lock(bpy.data.objects[n], self.mode) for n in capture.armature_names
+                      if n in bpy.data.objects]
+        except Exception as exc:  # no footprints (baked without contacts) and the like: one line
+            return report_error(self, context, exc)
+        return report_done(self, context, f"Feet pinned to {sum(counts)} footprint(s) ({self.mode})")

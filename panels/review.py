@@ -43,6 +43,7 @@ def draw_review(layout, context, props) -> None:
     span = (f"frames {scene.frame_preview_start}–{scene.frame_preview_end}" if scene.use_preview_range
             else "set a preview range (Ctrl P) or select two markers")
     layout.operator("wham.resolve_range", text=f"Re-solve Range ({span})", icon='FILE_REFRESH')
+    layout.operator("wham.apply_contact_edits", icon='CON_KINEMATIC')
     if props.baked_camera:   # the body and the 2D keypoints over the footage, as the camera saw it
         layout.operator("view3d.view_camera", text="Look Through the Capture Camera", icon='VIEW_CAMERA')
 

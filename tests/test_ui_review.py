@@ -72,7 +72,8 @@ def test_jump_to_unsure_and_the_review_strip(baked):
     draw_review(stub, bpy.context, baked)
     icons = [entry[2] for entry in stub.log if entry[0] == "label"]
     assert icons.count('COLLECTION_COLOR_01') >= 1 and icons.count('COLLECTION_COLOR_04') >= 1
-    assert stub.names("operator") == ["wham.jump_unsure", "wham.jump_unsure", "wham.resolve_range", "view3d.view_camera"]
+    assert stub.names("operator") == ["wham.jump_unsure", "wham.jump_unsure", "wham.resolve_range",
+                                      "wham.apply_contact_edits", "view3d.view_camera"]
 
 
 def test_the_keypoints_ride_with_the_camera_onto_the_footage(baked, crossing_results):

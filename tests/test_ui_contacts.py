@@ -1,0 +1,91 @@
+"""Edited contacts drive the foot lock (issue 30, deliverable 4, the contacts part): Review → Apply
+Contact Edits pins the feet to the footprints as the animator left them — a deleted footprint frees
+its foot, an added one holds the ankle there within 2 mm while the leg can reach it (the pelvis is not
+moved to make it reach: the world path is not solved again). A synthetic walk baked with contacts."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import test_ui_support as support
+from test_bake_data import walk_results
+
+bpy = pytest.importorskip("bpy")
+
+
+@pytest.fixture
+def baked(tmp_path):
+    support.fresh_scene(tmp_path / "cache")
+    path = tmp_path / "walk.npz"
+    walk_results(gap=None).save(path)
+    props = bpy.context.scene.wham_capture
+    props.results_file, props.with_contacts, props.with_mesh = str(path), True, False
+    assert bpy.ops.wham.bake() == {'FINISHED'}
+    return bpy.data.objects[props.baked_armatures.split(",")[0]]
+
+
+def left_prints(arm):
+    group = bpy.data.objects[arm["wham_footprints"]]
+    return sorted((o for o in group.children if o.get("foot") == "left"), key=lambda o: o["frame_start"])
+
+
+def influence(arm, frame):
+    bpy.context.scene.frame_set(frame)
+    return arm.pose.bones["left_knee"].constraints["WHAM foot lock left"].influence
+
+
+def test_a_deleted_footprint_frees_its_foot_and_an_added_one_holds_it(baked):
+    arm = baked
+    assert bpy.ops.wham.apply_contact_edits() == {'FINISHED'}
+    prints = left_prints(arm)
+    gone = prints[1]
+    mid = (gone["frame_start"] + gone["frame_end"]) // 2
+    assert influence(arm, mid) == pytest.approx(1.0)
+    for child in list(gone.children):
+        bpy.data.objects.remove(child)
+    bpy.data.objects.remove(gone)                                # the animator deletes a false contact
+    assert bpy.ops.wham.apply_contact_edits() == {'FINISHED'}
+    assert influence(arm, mid) == pytest.approx(0.0)
+    # ... and adds a shorter one inside the freed stretch: a copy of another footprint, its ankle target
+    # put where the ankle is at the new contact's first frame
+    source = left_prints(arm)[0]
+    start = mid - 2
+    scene = bpy.context.scene
+    scene.frame_set(start)
+    here = np.array(arm.matrix_world @ arm.pose.bones["left_ankle"].head)
+    added = source.copy()
+    added["frame_start"], added["frame_end"] = start, start + 3
+    source.users_collection[0].objects.link(added)
+    ankle_target = [c for c in source.children if c.name.endswith("ankle")][0].copy()
+    source.users_collection[0].objects.link(ankle_target)
+    ankle_target.parent = added
+    ankle_target.name = f"{added.name} ankle"                   # footprints_of finds the target by its name
+    ankle_target.matrix_world.translation = here
+    bpy.context.view_layer.update()
+    target = np.array(ankle_target.matrix_world.translation)
+    def errors(mode):
+        assert bpy.ops.wham.apply_contact_edits(mode=mode) == {'FINISHED'}
+        out = []
+        for frame in range(start, start + 4):
+            scene.frame_set(frame)
+            out.append(float(np.linalg.norm(np.array(arm.matrix_world @ arm.pose.bones["left_ankle"].head) - target)))
+        return out
+
+    ik = errors("ik")
+    print("added contact, ankle from its footprint (m):", ik)
+    # leg IK holds it within 2 mm while the leg can reach the footprint (measured 0.01 mm); two frames on,
+    # the baked pelvis has moved on and the stretched leg falls 11-35 mm short (the root shift does not
+    # help here: the other foot is planted too, 28-67 mm) — an added contact holds as far as the legs reach
+    assert max(ik[:2]) < 2e-3, ik
+    assert max(ik) < 0.05, ik
+
+
+def test_without_footprints_it_is_one_line(tmp_path):
+    support.fresh_scene(tmp_path / "cache")
+    path = tmp_path / "walk.npz"
+    walk_results(gap=None).save(path)
+    props = bpy.context.scene.wham_capture
+    props.results_file, props.with_contacts, props.with_mesh = str(path), False, False
+    assert bpy.ops.wham.bake() == {'FINISHED'}
+    with pytest.raises(RuntimeError, match="no footprints"):
+        bpy.ops.wham.apply_contact_edits()
