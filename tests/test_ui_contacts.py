@@ -13,15 +13,20 @@ from test_bake_data import walk_results
 bpy = pytest.importorskip("bpy")
 
 
-@pytest.fixture
-def baked(tmp_path):
+def bake_walk(tmp_path, contacts: bool):
+    """The synthetic walk baked from the sidebar in a fresh scene; returns its armature."""
     support.fresh_scene(tmp_path / "cache")
     path = tmp_path / "walk.npz"
     walk_results(gap=None).save(path)
     props = bpy.context.scene.wham_capture
-    props.results_file, props.with_contacts, props.with_mesh = str(path), True, False
+    props.results_file, props.with_contacts, props.with_mesh = str(path), contacts, False
     assert bpy.ops.wham.bake() == {'FINISHED'}
     return bpy.data.objects[props.baked_armatures.split(",")[0]]
+
+
+@pytest.fixture
+def baked(tmp_path):
+    return bake_walk(tmp_path, contacts=True)
 
 
 def left_prints(arm):
@@ -81,11 +86,6 @@ def test_a_deleted_footprint_frees_its_foot_and_an_added_one_holds_it(baked):
 
 
 def test_without_footprints_it_is_one_line(tmp_path):
-    support.fresh_scene(tmp_path / "cache")
-    path = tmp_path / "walk.npz"
-    walk_results(gap=None).save(path)
-    props = bpy.context.scene.wham_capture
-    props.results_file, props.with_contacts, props.with_mesh = str(path), False, False
-    assert bpy.ops.wham.bake() == {'FINISHED'}
+    bake_walk(tmp_path, contacts=False)
     with pytest.raises(RuntimeError, match="no footprints"):
         bpy.ops.wham.apply_contact_edits()
