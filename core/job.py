@@ -39,16 +39,12 @@ from ..wham_blender.progress import Progress
 EXTENSION_ROOT = Path(__file__).resolve().parent.parent
 
 
-def engine_setup_hint(root: Path = EXTENSION_ROOT) -> str:
-    """How to give the engine its packages, true where the extension is: a source checkout has
-    ``scripts/setup.sh`` (it makes ``.venv``); an installed extension's zip has no scripts, so it
-    names the packages' list instead (Preferences → Check Setup shows what is missing)."""
-    if (Path(root) / "scripts" / "setup.sh").is_file():
-        return (f"run {Path(root) / 'scripts' / 'setup.sh'} and set Preferences → WHAM Capture → External Python "
-                f"to {Path(root) / '.venv' / 'bin' / 'python'}")
-    return ("install the engine's packages (torch, opencv-contrib-python-headless, mediapipe 0.10.21, pycolmap, "
-            "scipy; Check Setup lists what is missing) into a Python 3.11 and set Preferences → WHAM Capture → "
-            "External Python to it")
+def engine_setup_hint() -> str:
+    """How to give the engine its packages, true where the extension is (``pipeline.setup_fix``:
+    a source checkout's scripts/setup.sh, or the packages an installed extension's zip lacks), and
+    where Blender then finds it."""
+    fix, python = _engine("pipeline").setup_fix()
+    return f"{fix} and set Preferences → WHAM Capture → External Python to {python}"
 
 
 def training_available(root: Path = EXTENSION_ROOT) -> bool:
@@ -509,20 +505,12 @@ def resolve_job(results_file: str, frames: str, settings, output: str, python: s
         pipeline = _engine("pipeline")
         settings_mod = _engine("settings")
         old = results_mod.load(results_file)
-        merged = settings_mod.CaptureSettings(**{**{k: v for k, v in old.info.get("settings", {}).items()
-                                                    if k in settings.to_dict()},
-                                                 **_changed(settings, settings_mod)}).validated()
+        merged = settings_mod.merged_settings(old.info.get("settings", {}), settings)
         new, _ = pipeline.resolve(old, frames, merged, progress, video_path=clip or None)
         progress.check_cancelled()
         new.save(output)
         return new
     return ThreadJob("Re-solve", work)
-
-
-def _changed(settings, settings_mod) -> dict:
-    """The fields of ``settings`` that differ from the defaults (what the panels set)."""
-    default = settings_mod.CaptureSettings()
-    return {k: v for k, v in settings.to_dict().items() if v != getattr(default, k)}
 
 
 def camera_job(clip: str, tracks_file: str, settings, output: str, python: str | None) -> Job:

@@ -86,7 +86,7 @@ def settings_from_props(props, prefs) -> StepSettings:
                          "Preferences → Add-ons → WHAM Capture → WHAM Checkpoint")
     person, person_ids = _person_choice(props)
     official = models_in_folder(engine.detector_dir) if props.model == 'CHECKPOINT' else {}
-    camera_mode, camera_path = _camera_choice(props, engine, clip)
+    camera_mode, camera_path = _camera_choice(props, engine)
     capture = CaptureSettings(
         camera=camera_mode, camera_path=camera_path, gyro_path=_abspath(props.gyro_path),
         gyro_offset=None if props.gyro_auto_offset else float(props.gyro_offset),
@@ -98,7 +98,7 @@ def settings_from_props(props, prefs) -> StepSettings:
         frame_start=int(props.frame_start), frame_stop=int(props.frame_stop) or None,
         stride=int(props.stride), cache_dir=engine.cache_dir, hmr2_checkpoint=official.get("hmr2", ""),
         vitpose_checkpoint=official.get("vitpose", ""), yolo_weights=official.get("yolo", ""),
-        hands=bool(props.with_hands), max_people=int(getattr(props, "max_people", 0)), height=height_text(props))
+        hands=bool(props.with_hands), max_people=int(props.max_people), height=height_text(props))
     bake = BakeSettings(root_mode=props.root_mode, with_mesh=props.with_mesh,
                         with_contacts=props.with_contacts, with_camera=props.with_camera,
                         with_trajectory=props.with_trajectory, with_overlay=props.with_overlay,
@@ -109,7 +109,7 @@ def settings_from_props(props, prefs) -> StepSettings:
                         export_preset=props.export_preset, export_path=_abspath(props.export_path))
 
 
-def _camera_choice(props, engine, clip: str) -> tuple[str, str]:
+def _camera_choice(props, engine) -> tuple[str, str]:
     """The engine's camera mode and camera file: the scene's active camera is written as a .chan file
     next to the clip's step files (named by its animation's fingerprint, so it is written once)."""
     mode = props.camera_mode

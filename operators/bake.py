@@ -29,7 +29,7 @@ def baked_from_props(props):
     from ..core.bake_file import BakedCapture
 
     names = tuple(n for n in props.baked_armatures.split(",") if n)
-    if not names or any(n not in bpy.data.objects for n in names):
+    if not _names_a_baked_capture(props):
         if adopt_capture(props):
             names = tuple(n for n in props.baked_armatures.split(",") if n)
         elif not names:
@@ -41,6 +41,29 @@ def baked_from_props(props):
     meshes = [n for n in props.baked_meshes.split(",") if n in bpy.data.objects]
     return BakedCapture(collection_name=props.baked_collection, armature_names=list(names), camera_name=camera,
                         frame_range=(props.baked_frame_start, props.baked_frame_end), mesh_names=meshes)
+
+
+def baked_armatures(props) -> list:
+    """The armature objects of the scene's capture (``baked_from_props``: raises when there is none)."""
+    return [bpy.data.objects[n] for n in baked_from_props(props).armature_names if n in bpy.data.objects]
+
+
+def _names_a_baked_capture(props) -> bool:
+    """The scene's fields name baked armatures that are all in the file."""
+    names = [n for n in props.baked_armatures.split(",") if n]
+    return bool(names) and all(n in bpy.data.objects for n in names)
+
+
+def results_file_of(props, context=None) -> str:
+    """The absolute results file of the scene's capture; a file baked elsewhere names its own
+    (``adopt_capture``). Raises InputError when there is none."""
+    path = bpy.path.abspath(props.results_file)
+    if not os.path.isfile(path):
+        adopt_capture(props, context)
+        path = bpy.path.abspath(props.results_file)
+    if not os.path.isfile(path):
+        raise InputError("no solved motion yet: run Solve Motion in the Solve panel first")
+    return path
 
 
 def adopt_capture(props, context=None) -> bool:
@@ -72,8 +95,7 @@ def adopt_captures_on_load(_dummy=None) -> None:
         props = getattr(scene, "wham_capture", None)
         if props is None:
             continue
-        names = [n for n in props.baked_armatures.split(",") if n]
-        if not names or any(n not in bpy.data.objects for n in names):
+        if not _names_a_baked_capture(props):
             adopt_capture(props)
 
 

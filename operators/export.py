@@ -8,7 +8,7 @@ from bpy.props import EnumProperty, StringProperty
 from bpy.types import Operator
 
 from ..properties import PRESET_ITEMS
-from .bake import baked_from_props
+from .bake import baked_from_props, results_file_of
 from .base import capture_props, report_done, report_error
 
 
@@ -103,21 +103,12 @@ class WHAM_OT_export_camera(_PickFile, Operator):
 
     def execute(self, context):
         from ..wham_blender.camera.chan import export_results_camera
-        from ..wham_blender.errors import InputError
         from ..wham_blender.io.results import load
 
         props = capture_props(context)
         path = self.target(props)
         try:
-            results_file = bpy.path.abspath(props.results_file)
-            if not os.path.isfile(results_file):
-                from .bake import adopt_capture
-
-                adopt_capture(props, context)  # a file baked elsewhere names its results file
-                results_file = bpy.path.abspath(props.results_file)
-            if not os.path.isfile(results_file):
-                raise InputError("no solved motion yet: run Solve Motion in the Solve panel first")
-            results = load(results_file)
+            results = load(results_file_of(props, context))
             export_results_camera(results, path, self.world)
         except Exception as exc:  # one report line
             return report_error(self, context, exc)

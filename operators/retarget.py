@@ -6,13 +6,12 @@ and the planted-feet mode. The motion comes from the Solve step's results file.
 """
 from __future__ import annotations
 
-import os
-
 import bpy
 from bpy.props import EnumProperty, IntProperty, PointerProperty, StringProperty
 from bpy.types import Operator, PropertyGroup
 
 from ..wham_blender.errors import InputError
+from .bake import results_file_of
 from .base import capture_props, report_done, report_error
 
 MAP_ITEMS = (
@@ -60,14 +59,9 @@ class WHAM_OT_retarget(Operator):
         try:
             if rprops.target is None:
                 raise InputError("pick an armature to retarget onto")
-            if not os.path.isfile(bpy.path.abspath(props.results_file)):
-                from .bake import adopt_capture
-
-                adopt_capture(props, context)  # a file baked elsewhere names its results file
-            if not os.path.isfile(bpy.path.abspath(props.results_file)):
-                raise InputError("no solved motion yet: run Solve Motion in the Solve panel first")
+            results_file = results_file_of(props, context)   # a file baked elsewhere names its own
             spec = bpy.path.abspath(rprops.map_file) if rprops.bone_map == 'FILE' else rprops.bone_map
-            results = bake_file.load_any(bpy.path.abspath(props.results_file), bake_file.BakeSettings())
+            results = bake_file.load_any(results_file, bake_file.BakeSettings())
             name = bake_file.capture_name(results, props.results_file)
             result = retarget.retarget(results, rprops.target, spec, None if rprops.person < 0 else rprops.person,
                                        capture_name=name, feet=rprops.feet, scene=context.scene)

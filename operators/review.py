@@ -7,7 +7,7 @@ from bpy.props import EnumProperty
 from bpy.types import Operator
 
 from ..core import job as jobs
-from .bake import baked_from_props
+from .bake import baked_armatures, baked_from_props, results_file_of
 from .base import EngineStepMixin, capture_props, report_done, report_error
 
 
@@ -25,12 +25,10 @@ class WHAM_OT_jump_unsure(Operator):
     def execute(self, context):
         from ..core.review import jump_target
 
-        props = capture_props(context)
         try:
-            capture = baked_from_props(props)
+            arms = baked_armatures(capture_props(context))
         except Exception as exc:  # nothing baked: one line
             return report_error(self, context, exc)
-        arms = [bpy.data.objects[n] for n in capture.armature_names if n in bpy.data.objects]
         scene = context.scene
         target = jump_target(arms, scene.frame_current, forward=self.direction == 'NEXT')
         if target is None:
@@ -69,14 +67,10 @@ class WHAM_OT_resolve_range(EngineStepMixin, Operator):
     def make_job(self, context, settings, keys):
         import os
 
-        from ..wham_blender.errors import InputError
-
         props = capture_props(context)
         baked_from_props(props)
-        if not os.path.isfile(bpy.path.abspath(props.results_file)):
-            raise InputError("no results file for this bake: run Solve Motion first")
+        source = results_file_of(props, context)
         a, b = chosen_range(context.scene, props)
-        source = bpy.path.abspath(props.results_file)
         stem = os.path.splitext(source)[0].split("-resolved-")[0]
         self._range, self._out = (a, b), f"{stem}-resolved-{a}-{b}.npz"
         return jobs.resolve_job(source, f"{a}-{b}", settings.capture, self._out,
@@ -116,11 +110,8 @@ class WHAM_OT_apply_contact_edits(Operator):
     def execute(self, context):
         from ..core.foot_lock import apply_foot_lock
 
-        props = capture_props(context)
         try:
-            capture = baked_from_props(props)
-            counts = [apply_foot_lock(bpy.data.objects[n], self.mode) for n in capture.armature_names
-                      if n in bpy.data.objects]
+            counts = [apply_foot_lock(arm, self.mode) for arm in baked_armatures(capture_props(context))]
         except Exception as exc:  # no footprints (baked without contacts) and the like: one line
             return report_error(self, context, exc)
         return report_done(self, context, f"Feet pinned to {sum(counts)} footprint(s) ({self.mode})")

@@ -540,13 +540,15 @@ def capture(video_path, output_path, settings: CaptureSettings = CaptureSettings
     return results
 
 
-def _setup_fix() -> str:
-    """The fix for a missing package, true for this copy of the engine (a source checkout has scripts/)."""
+def setup_fix() -> tuple[str, str]:
+    """(what to do, the Python that then runs the engine) for missing packages, true for this copy of
+    the engine: a source checkout has scripts/setup.sh (it makes .venv); an installed extension has no
+    scripts, so the packages are named (Check Setup lists which are missing)."""
     root = Path(__file__).resolve().parents[1]
     if (root / "scripts" / "setup.sh").is_file():
-        return f"run {root / 'scripts' / 'setup.sh'} (it makes .venv) and run the engine with {root / '.venv' / 'bin' / 'python'}"
-    return "install the engine's packages into this Python (pip install torch opencv-contrib-python-headless scipy pycolmap; " \
-           "mediapipe==0.10.21 with --no-deps)"
+        return f"run {root / 'scripts' / 'setup.sh'} (it makes .venv)", str(root / ".venv" / "bin" / "python")
+    return ("install the engine's packages (torch, opencv-contrib-python-headless, scipy, pycolmap, and "
+            "mediapipe==0.10.21 with --no-deps) into a Python 3.11", "it")
 
 
 @dataclass
@@ -567,7 +569,7 @@ def check_setup(settings: CaptureSettings = CaptureSettings()) -> list[SetupChec
                         ("pycolmap", "camera motion estimation"), ("scipy", "rotations and filters")):
         found = importlib.util.find_spec(module) is not None
         checks.append(SetupCheck(module, found, why if found else f"{module} is not importable here",
-                                 "" if found else _setup_fix()))
+                                 "" if found else "{} and run the engine with {}".format(*setup_fix())))
     if settings.smpl_dir:
         try:
             from .body import smpl as body_model

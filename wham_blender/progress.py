@@ -108,13 +108,13 @@ class TerminalProgress(Progress):
     FRAME_STAGES = ("track people", "camera", "find hands", "follow person")  # they count frames
 
     def emit(self) -> None:
-        from tqdm import tqdm
-
         if self.total < self.MIN_TOTAL:
             return
         with self._lock:
             if self._bar is None or self._bar_stage != self.stage:
                 self._close_bar()
+                from tqdm import tqdm   # only when a bar is drawn: scripts and the add-on never import it
+
                 self._bar = tqdm(total=int(round(self.total)), desc=self.stage,
                                  unit="frame" if self.stage in self.FRAME_STAGES else "step", file=self.stream,
                                  dynamic_ncols=True, mininterval=0.2, leave=True,

@@ -355,12 +355,15 @@ def settings_from_args(args) -> CaptureSettings:
 def settings_over(base: dict, args) -> CaptureSettings:
     """``base`` (e.g. the settings a results file records) with the flags the command line set to
     something other than their default (``resolve``: options not given keep the capture's own)."""
-    given = settings_from_args(args).to_dict()
+    return merged_settings(base, settings_from_args(args))
+
+
+def merged_settings(base: dict, given: CaptureSettings) -> CaptureSettings:
+    """``base`` (a settings dict, e.g. a results file's) with every field of ``given`` that is not its
+    default (the CLI's flags, the add-on's panels); unknown keys of ``base`` are dropped."""
     names = {f.name for f in fields(CaptureSettings)}
     values = {k: v for k, v in dict(base or {}).items() if k in names}
-    for key, value in given.items():
-        if value != getattr(_DEFAULTS, key):
-            values[key] = value
+    values.update({k: v for k, v in given.to_dict().items() if v != getattr(_DEFAULTS, k)})
     try:
         return CaptureSettings(**values).validated()
     except TypeError as exc:

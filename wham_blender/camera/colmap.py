@@ -93,18 +93,25 @@ def reconstruct_camera(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, 
     return _to_motion(poses, list(range(start, start + n_frames)), K, fps, indices)
 
 
-def _to_motion(poses: dict, all_indices: list[int], K, fps, sampled: list[int]) -> CameraMotion:
-    """Re-anchor registered poses to the first frame and fill the unregistered frames."""
+def _fill_poses(known: np.ndarray, R: np.ndarray, t: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cam_from_world rotations (N, 3, 3) and translations (N, 3) known at frames ``known`` (N,) →
+    rotations and camera centres (model world) at ``times``: slerp and linear between, held at the ends."""
     from scipy.spatial.transform import Rotation, Slerp
 
+    known = np.asarray(known, np.float64)
+    C = -np.einsum("fji,fj->fi", R, t)
+    times = np.clip(np.asarray(times, np.float64), known[0], known[-1])
+    return (Slerp(known, Rotation.from_matrix(R))(times).as_matrix(),
+            np.stack([np.interp(times, known, C[:, k]) for k in range(3)], axis=-1))
+
+
+def _to_motion(poses: dict, all_indices: list[int], K, fps, sampled: list[int]) -> CameraMotion:
+    """Re-anchor registered poses to the first frame and fill the unregistered frames."""
     got = sorted(poses)
     if len(got) < 2:
         raise CaptureError(f"pycolmap registered only {len(got)} frame(s) of {len(sampled)}")
-    R = np.stack([poses[i][0] for i in got])                          # cam_from_world rotations
-    C = np.stack([-poses[i][0].T @ poses[i][1] for i in got])          # camera centres (model world)
-    times = np.asarray(all_indices, np.float64)
-    interp_R = Slerp(np.asarray(got, float), Rotation.from_matrix(R))(np.clip(times, got[0], got[-1])).as_matrix()
-    interp_C = np.stack([np.interp(times, got, C[:, k]) for k in range(3)], axis=-1)
+    interp_R, interp_C = _fill_poses(np.asarray(got), np.stack([poses[i][0] for i in got]),
+                                     np.stack([poses[i][1] for i in got]), all_indices)
     R0 = interp_R[0]
     cam_R = interp_R @ R0.T                                           # world = first frame's camera
     cam_position = (interp_C - interp_C[0]) @ R0.T
@@ -129,7 +136,6 @@ def read_model(folder, n_frames: int, fps: float, width: int, height: int, scale
     import re
 
     import pycolmap
-    from scipy.spatial.transform import Rotation, Slerp
 
     from ..errors import InputError, MissingAssetError
 
@@ -152,12 +158,10 @@ def read_model(folder, n_frames: int, fps: float, width: int, height: int, scale
     frames = np.array(sorted(k - first for k in numbered), np.float64)
     if frames[-1] >= n_frames:
         raise InputError(f"the COLMAP model's images reach frame {int(frames[-1])}; the clip has {n_frames}")
-    R = np.stack([numbered[int(f) + first].cam_from_world().rotation.matrix() for f in frames])
-    t = np.stack([np.asarray(numbered[int(f) + first].cam_from_world().translation) for f in frames])
-    C = -np.einsum("fji,fj->fi", R, t) * float(scale)
-    times = np.clip(np.arange(n_frames, dtype=np.float64), frames[0], frames[-1])
-    cam_R = Slerp(frames, Rotation.from_matrix(R))(times).as_matrix()
-    centres = np.stack([np.interp(times, frames, C[:, k]) for k in range(3)], axis=-1)
+    poses = [numbered[int(f) + first].cam_from_world() for f in frames]
+    cam_R, centres = _fill_poses(frames, np.stack([p.rotation.matrix() for p in poses]),
+                                 np.stack([np.asarray(p.translation) for p in poses]), np.arange(n_frames))
+    centres = centres * float(scale)
     camera = numbered[int(frames[0]) + first].camera
     f = float(camera.params[0])
     s = width / float(camera.width)

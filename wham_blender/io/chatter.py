@@ -99,8 +99,9 @@ class QuietNative:
                         out.append(kept + b"\n")
                 if out:
                     self._write(target, b"".join(out))
-            if pending and self._strip(pending) is not None:
-                self._write(target, self._strip(pending))
+            rest = self._strip(pending) if pending else None
+            if rest is not None:
+                self._write(target, rest)
         finally:
             os.close(read_end)
 

@@ -385,11 +385,6 @@ class FrameDetector:
         self.proposals: np.ndarray | None = None  # (N, 4) xyxy of this frame's search, None: no search
         self.looks = 0
 
-    @property
-    def followed(self) -> list[int]:
-        """Ids of the tracks followed in full now."""
-        return list(self._followers)
-
     def close(self) -> None:
         self._still.close()
         self.pool.close()
@@ -597,7 +592,7 @@ class FrameDetector:
         boxes = self.proposals if self.proposals is not None else np.zeros((0, 4), np.float32)
         poses = np.concatenate([others, np.asarray([p.box for p in people], np.float32).reshape(-1, 4)])
         if len(boxes) and len(poses):
-            boxes = boxes[[not _overlaps(b, [_Box(q) for q in poses], self.settings.covered_iou, 0.6) for b in boxes]]
+            boxes = boxes[[not _overlaps_boxes(b, poses, self.settings.covered_iou, 0.6) for b in boxes]]
         self.proposals = np.concatenate([others, boxes])
 
     def _pick(self, found: list[PoseEstimate]) -> list[PoseEstimate]:
@@ -632,13 +627,6 @@ class FrameDetector:
             return False
         into.append(found)
         return True
-
-
-@dataclass
-class _Box:
-    """A bare box where ``_overlaps`` expects a person."""
-
-    box: np.ndarray
 
 
 def _height(box) -> float:
@@ -684,9 +672,14 @@ def paint_out(image: np.ndarray, people, origin=(0.0, 0.0)) -> np.ndarray:
 def _overlaps(box: np.ndarray, people, limit: float, inside: float = 1.01) -> bool:
     """True when ``box`` (4,) overlaps one of the people's boxes by more than ``limit`` IoU, or
     lies more than ``inside`` (fraction of its own area) within one of them."""
-    if not len(people):
+    return _overlaps_boxes(box, [p.box for p in people], limit, inside)
+
+
+def _overlaps_boxes(box: np.ndarray, boxes, limit: float, inside: float = 1.01) -> bool:
+    """:func:`_overlaps` against bare boxes (N, 4) xyxy."""
+    if not len(boxes):
         return False
-    others = np.stack([p.box for p in people])
+    others = np.asarray(boxes).reshape(-1, 4)   # the boxes' own dtype, as before (float32 people boxes)
     if box_iou(box[None], others)[0].max() > limit:
         return True
     lt = np.maximum(box[:2], others[:, :2])

@@ -31,6 +31,7 @@ from ..errors import InputError, MissingAssetError
 from ..io.atomic import write_npz
 from ..io.cache import cache_file
 from ..io.npzfile import read_npz
+from .detection import release_freed_memory
 
 SIDES = ("left", "right")
 # BlazePose landmark indices per side: wrist, pinky, index, thumb (hand points), shoulder, hip.
@@ -182,8 +183,6 @@ class HandsPool:
 
     def acquire(self):
         if self._free:
-            from .detection import release_freed_memory
-
             graph = self._free.pop()
             graph.reset()
             release_freed_memory()

@@ -775,7 +775,7 @@ def follow_seen(video_path, tracks: Tracks, seen_id: int, settings: TrackingSett
             ``min_track_frames`` valid frames).
         CancelledError: the progress sink was cancelled.
     """
-    from .detection import BlazePose, PoseEstimate, square_region
+    from .detection import BlazePose, PoseEstimate, _Follower, square_region
 
     settings = settings or TrackingSettings.from_dict(tracks.settings)
     sink = progress_mod.ensure(progress)
@@ -795,8 +795,9 @@ def follow_seen(video_path, tracks: Tracks, seen_id: int, settings: TrackingSett
     stop = min(int(tracks.video.n_frames), int(rows[-1, 1]) + pad + 1)
     others = _landmarks_by_frame(tracks)
     d = settings.detection
-    still, follower = BlazePose(False, d.min_visibility), BlazePose(True, d.min_visibility)
-    kalman, window, last = None, None, -10 ** 9
+    still = BlazePose(False, d.min_visibility)
+    follower = _Follower(BlazePose(True, d.min_visibility), None, np.zeros(2))  # its window is set when found
+    kalman, last = None, -10 ** 9
     store = _Collected()
     total = max(1, len(range(start, stop, settings.stride)))
     try:
@@ -808,18 +809,16 @@ def follow_seen(video_path, tracks: Tracks, seen_id: int, settings: TrackingSett
             else:
                 guess = _interpolated_box(rows, index)
             found = None
-            if window is not None and index - last == settings.stride:
-                centre = (guess[:2] + guess[2:]) / 2.0 + window[1]
-                region = np.concatenate([centre - window[0] / 2, centre + window[0] / 2]).astype(np.float32)
-                found = follower.estimate(rgb, region, paint=paint)
+            if follower.side is not None and index - last == settings.stride:
+                found = follower.model.estimate(rgb, follower.window(guess), paint=paint)
             if found is None or found.score < d.min_score:
                 region = square_region(guess, d.look_again_margin)
                 found = still.estimate(rgb, region, paint=paint)
                 if found is not None and found.score >= d.min_score:
-                    follower.reset()
-                    follower.estimate(rgb, region, paint=paint)  # seed the tracking state
-                    centre = (found.box[:2] + found.box[2:]) / 2.0
-                    window = (float(region[2] - region[0]), (region[:2] + region[2:]) / 2.0 - centre)
+                    follower.model.reset()
+                    follower.model.estimate(rgb, region, paint=paint)  # seed the tracking state
+                    follower.side = float(region[2] - region[0])
+                    follower.offset = (region[:2] + region[2:]) / 2.0 - (found.box[:2] + found.box[2:]) / 2.0
             if found is not None and found.score >= d.min_score and _near(found.box, guess, d.look_again_margin) \
                     and is_valid_detection(found.keypoints):
                 _collect(store, index, found, rgb)
@@ -831,7 +830,7 @@ def follow_seen(video_path, tracks: Tracks, seen_id: int, settings: TrackingSett
             sink.update("follow person", done + 1, total)
     finally:
         still.close()
-        follower.close()
+        follower.model.close()
     if len(store.frames) < settings.min_track_frames:
         raise InputError(f"seen person {seen_id} was found in full in {len(store.frames)} frames, fewer than "
                          f"the {settings.min_track_frames} a track needs (too small, hidden or mostly outside the frame)")
@@ -860,6 +859,12 @@ def unfollowed_seen(tracks: Tracks, min_sightings: int = 1) -> list[tuple[int, i
     return sorted(out, key=lambda r: (-r[3], r[0]))
 
 
+def _landmark_boxes(track: Track, rows) -> np.ndarray:
+    """(N, 4) xyxy extents of the track's image landmarks at ``rows``."""
+    lm = track.landmarks_2d[rows, :, :2]
+    return np.concatenate([lm.min(axis=1), lm.max(axis=1)], axis=1)
+
+
 def _followed_as(tracks: Tracks, rows: np.ndarray) -> int | None:
     """The track whose landmark box matches most of a seen person's sightings (IoU > 0.5), if any."""
     from .detection import box_iou
@@ -867,11 +872,11 @@ def _followed_as(tracks: Tracks, rows: np.ndarray) -> int | None:
     for tid, track in tracks.tracks.items():
         if track.landmarks_2d is None:
             continue
-        where = {int(f): i for i, f in enumerate(track.frame_ids)}
-        hits = [float(box_iou(r[2:], np.concatenate([track.landmarks_2d[where[int(r[1])], :, :2].min(axis=0),
-                                                     track.landmarks_2d[where[int(r[1])], :, :2].max(axis=0)]))[0, 0]) > 0.5
-                for r in rows if int(r[1]) in where]
-        if hits and sum(hits) >= 0.5 * len(rows):
+        shared, i, j = np.intersect1d(track.frame_ids, rows[:, 1].astype(np.int64), return_indices=True)
+        if not len(shared):
+            continue
+        iou = np.diag(box_iou(rows[j, 2:], _landmark_boxes(track, i)))
+        if (iou > 0.5).sum() >= 0.5 * len(rows):
             return int(tid)
     return None
 
@@ -881,17 +886,13 @@ def _same_person(tracks: Tracks, new: Track) -> int | None:
     least half of the frames they share."""
     from .detection import box_iou
 
-    def boxes(track, rows):
-        lm = track.landmarks_2d[rows, :, :2]
-        return np.concatenate([lm.min(axis=1), lm.max(axis=1)], axis=1)
-
     for tid, track in tracks.tracks.items():
         if track.landmarks_2d is None:
             continue
         shared, a, b = np.intersect1d(track.frame_ids, new.frame_ids, return_indices=True)
         if len(shared) == 0:
             continue
-        iou = np.diag(box_iou(boxes(track, a), boxes(new, b)))
+        iou = np.diag(box_iou(_landmark_boxes(track, a), _landmark_boxes(new, b)))
         if (iou > 0.5).mean() >= 0.5:
             return int(tid)
     return None

@@ -47,12 +47,11 @@ def match_people(old, sub, a: int, b: int, max_distance: float = 0.25) -> dict[i
 
 
 def rigid_fit(target: np.ndarray, source: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(R, t) minimising Σ|R s + t − y|² over corresponding points (N, 3) (Kabsch, no scale)."""
+    """(R, t) minimising Σ|R s + t − y|² over corresponding points (N, 3) (``kinematics.kabsch``, no scale)."""
+    from ..body.kinematics import kabsch
+
     ys, xs = target.mean(0), source.mean(0)
-    H = (source - xs).T @ (target - ys)
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    R = kabsch(source - xs, (target - ys)[None], np.ones((1, len(source))))[0]
     return R, ys - R @ xs
 
 
