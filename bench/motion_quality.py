@@ -46,12 +46,16 @@ class Clip:
     variant: str
     camera_height: float   # the camera looks at the pelvis (~0.95 m): 0.95 m = level, 2.3 m ≈ 15° down
     focal_given: bool
+    seed: int = 0          # the hand-held shake of the camera path
 
 
 CLIPS = (
     Clip("pan7_K", "007_01", 0.3, 2.2, "pan_tilt", 1.5, True),
     Clip("pan15", "007_03", 0.2, 3.0, "pan_tilt", 2.3, False),
     Clip("moving", "007_04", 0.2, 3.0, "moving", 1.5, False),
+    Clip("moving_b", "007_05", 0.3, 3.0, "moving", 1.8, False, seed=1),
+    Clip("moving_c", "007_06", 0.2, 3.0, "moving", 1.2, False, seed=2),
+    Clip("dolly", "007_07", 0.2, 3.0, "dolly", 1.5, False, seed=3),
     Clip("static0", "007_02", 0.2, 2.4, "static", 0.95, False),
 )
 RENDER_WIDTH, RENDER_HEIGHT = 480, 270
@@ -70,14 +74,40 @@ def render(clip: Clip, cache: Path, cmu: Path = SHARED_CMU) -> tuple[Path, Path]
 
     settings = RenderSettings(width=RENDER_WIDTH, height=RENDER_HEIGHT)
     render_clip(mp4, cmu / clip.bvh[:3] / f"{clip.bvh}.bvh", clip.start_s, clip.duration_s, clip.variant,
-                settings, camera=CameraPath(height=clip.camera_height), truth_path=truth)
+                settings, camera=CameraPath(height=clip.camera_height), truth_path=truth, seed=clip.seed)
     return mp4, truth
 
 
 COLUMNS = ("tilt_deg", "plant2cm", "FS", "jitter", "jitter_true", "RTE", "W-MPJPE100", "WA-MPJPE100", "PA-MPJPE",
-           "path%", "contactF1", "droop_err", "neck_head_err", "spine_err")
+           "path%", "contactF1", "droop_err", "neck_head_err", "spine_err", "slope_deg", "cam_path%")
 GOALS = {"tilt_deg": 1.0, "plant2cm": 0.90, "FS": 4.0, "jitter_ratio": 1.3, "RTE": 3.0, "W-MPJPE100": 150.0,
-         "PA-MPJPE": 60.0}
+         "PA-MPJPE": 60.0, "slope_deg": 1.0, "cam_path%": 10.0}
+
+
+def path_slope_deg(trans: np.ndarray) -> float:
+    """Slope of a y-up path: the least-squares rise of its height over its horizontal distance
+    along the main direction of travel, degrees (a level walk: 0)."""
+    p = np.asarray(trans, np.float64)
+    xz = p[:, [0, 2]] - p[:, [0, 2]].mean(0)
+    if len(p) < 3 or np.ptp(xz) < 0.3:
+        return float("nan")   # under 30 cm of travel a slope means nothing
+    along = xz @ np.linalg.svd(xz, full_matrices=False)[2][0]
+    rise = np.polyfit(along, p[:, 1], 1)[0]
+    return float(np.degrees(np.arctan(abs(rise))))
+
+
+def camera_path_error(centres: np.ndarray | None, centres_true: np.ndarray, M: np.ndarray) -> float:
+    """RMS distance of the results' camera centres from the truth's after the world alignment (the
+    rotation ``M`` from the cameras, the best shift), as % of the truth's travel; NaN for a camera
+    that travels under 10 cm."""
+    true = np.asarray(centres_true, np.float64)
+    travel = float(np.linalg.norm(np.diff(true, axis=0), axis=1).sum())
+    if travel < 0.1:
+        return float("nan")
+    est = np.zeros_like(true) if centres is None else np.asarray(centres, np.float64) @ M.T
+    d = true - est
+    d -= d.mean(0)
+    return float(100.0 * np.sqrt(np.mean(np.sum(d ** 2, axis=1))) / travel)
 
 
 def world_rotation_to_truth(cam_R: np.ndarray, cam_R_true: np.ndarray) -> np.ndarray:
@@ -129,6 +159,8 @@ def quality(solved, truth, track_id: int | None = None, floor_at_zero: bool = Tr
            "jitter_true": float(metrics.jitter(tj, truth.fps).mean())}
     row.update({k: v for k, v in fm.motion_errors(pred, true).items() if k in COLUMNS or k == "MPJPE"})
     row.update(posture_errors(pred, true, ip, it, up))
+    row["slope_deg"] = path_slope_deg(np.asarray(pred.trans_world)[ip])
+    row["cam_path%"] = camera_path_error(solved.cam_position, truth.cam_position, M)
     row["path%"] = 100.0 * path_length(np.asarray(pred.trans_world)[ip] @ M.T, solved.fps) / max(
         path_length(np.asarray(true.trans_world)[it], truth.fps), 1e-6)
     contact = np.asarray(pred.contact)[ip] > 0.5
@@ -164,7 +196,7 @@ def posture_errors(pred, true, ip, it, up) -> dict:
 
 
 def capture_variants(mp4: Path, truth_path: Path, clip: Clip, solver: str, work: Path, progress=None,
-                     open_model: str = "") -> dict:
+                     open_model: str = "", camera_travel: bool = True) -> dict:
     """{'before': row, 'floor': row, 'refined': row, 'timing': {...}} for one clip and solver.
 
     'before' is this engine before issue 15: the default focal guess (or the given one), the
@@ -177,7 +209,8 @@ def capture_variants(mp4: Path, truth_path: Path, clip: Clip, solver: str, work:
 
     truth = results_mod.load(truth_path)
     focal = float(truth.intrinsics[0, 0]) if clip.focal_given else None
-    base = CaptureSettings(focal_px=focal, solver=solver, cache_dir=str(work / "cache"), open_model=open_model)
+    base = CaptureSettings(focal_px=focal, solver=solver, cache_dir=str(work / "cache"), open_model=open_model,
+                           camera_travel=camera_travel)
     tracks = pipeline.run_tracking(mp4, base, progress)
     out, timing = {}, {}
     camera_old = pipeline.run_camera(mp4, tracks, with_overrides(base, estimate_focal=False), progress)
@@ -222,7 +255,7 @@ def format_table(rows: list[dict]) -> str:
         cells = [r["clip"], r["solver"], r["stage"], f"{r['focal_px']:.0f} {r['focal_source']}"]
         for c in COLUMNS:
             v = r.get(c, float("nan"))
-            cells.append(f"{100 * v:.0f} %" if c == "plant2cm" else f"{v:.2f}" if c in ("tilt_deg", "RTE", "contactF1")
+            cells.append(f"{100 * v:.0f} %" if c == "plant2cm" else f"{v:.2f}" if c in ("tilt_deg", "RTE", "contactF1", "slope_deg")
                          else f"{v:.1f}")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -236,6 +269,8 @@ def main(argv=None) -> int:
     ap.add_argument("--open-model", default="", help="open-WHAM weights to use instead of the shipped ones "
                                                       "(a `train` command's MODEL.pt)")
     ap.add_argument("--render-only", action="store_true")
+    ap.add_argument("--no-camera-travel", action="store_true", help="capture with the camera only turning "
+                                                                     "(the engine before issue 27)")
     ap.add_argument("--json", help="also write the rows to this JSON file")
     args = ap.parse_args(argv)
     import torch
@@ -251,7 +286,8 @@ def main(argv=None) -> int:
             continue
         for solver in args.solvers:
             model = args.open_model if solver == "open_wham" else ""
-            result = capture_variants(mp4, truth, clip, solver, cache, open_model=model)
+            result = capture_variants(mp4, truth, clip, solver, cache, open_model=model,
+                                      camera_travel=not args.no_camera_travel)
             label = f"{solver} ({Path(model).name})" if model else solver
             for stage in ("before", "floor", "refined"):
                 rows.append({"clip": clip.name, "solver": label, "stage": stage, **result[stage],

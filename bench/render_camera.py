@@ -12,7 +12,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from wham_blender.errors import InputError
 
-VARIANTS = ("pan_tilt", "moving", "static")
+VARIANTS = ("pan_tilt", "moving", "dolly", "static")
 
 
 def look_at(positions: np.ndarray, targets: np.ndarray, roll: np.ndarray | None = None) -> np.ndarray:
@@ -44,6 +44,7 @@ class CameraPath:
     tilt_period_s: float = 3.5
     jitter_deg: float = 0.3      # hand-held shake (smooth noise) on pan, tilt and roll
     dolly_fraction: float = 0.6  # moving variant: camera travel / subject travel along the path
+                                 # (dolly: the camera tracks sideways with the subject, all of its travel)
     seed: int = 0
 
 
@@ -66,6 +67,9 @@ def camera_track(pelvis: np.ndarray, fps: float, path: CameraPath) -> tuple[np.n
         travel = spread @ along
         pos_xz = pos_xz + path.dolly_fraction * gaussian_filter1d(travel, fps * 0.5, mode="nearest")[:, None] * along
         pos_xz = pos_xz + 0.6 * np.sin(2 * np.pi * t / 7.0)[:, None] * side  # push in / pull out
+    if path.variant == "dolly":   # a tracking shot: level, at a fixed distance, keeping pace with the subject
+        travel = spread @ along
+        pos_xz = pos_xz + gaussian_filter1d(travel, fps * 0.5, mode="nearest")[:, None] * along
     height = np.full(n, path.height)
     if path.variant == "moving":
         height = path.height + 0.25 * np.sin(2 * np.pi * t / 5.0)

@@ -152,9 +152,35 @@ def test_colmap_reconstruction_of_a_travelling_camera(travelling_room):
     _, ab = rotation_errors_deg(motion.cam_R, truth)
     # measured here: about 2.5° at the end of the 1.7 m, 35° move (320×180, MJPEG); see docs/stage-camera.md
     assert ab.max() < 3.5
-    # positions are up to scale: after fitting the scale, the path matches the truth
-    est = motion.cam_position
+    # positions are up to scale (the people fix it later: world/travel.py), so they are not metres
+    assert motion.cam_position is None
+    est = motion.path_shape
     scale = np.sum(est * position) / np.sum(est * est)
     assert scale > 0
     # measured here: about 12 % of the path length at worst (the vertical axis drifts)
     assert np.abs(est * scale - position).max() < 0.15 * np.linalg.norm(position[-1])
+
+
+def _scaled_path_error(est: np.ndarray, position: np.ndarray) -> float:
+    """Largest distance of the best-scaled path from the truth, as a share of the truth's reach."""
+    scale = np.sum(est * position) / np.sum(est * est)
+    assert scale > 0
+    return float(np.linalg.norm(est * scale - position, axis=1).max() / np.linalg.norm(position, axis=1).max())
+
+
+def test_footage_method_finds_the_travel_of_a_travelling_camera(travelling_room):
+    """issue 27: the background's tracks with the rotations give the camera's path up to a scale."""
+    video, truth, position, K = travelling_room
+    motion = estimate_camera(video, intrinsics=K, method="footage")
+    assert motion.path_shape is not None and motion.cam_position is None
+    # measured here: 2.9 % of the 1.7 m reach at worst, and the rotations refined with the path
+    # err by at most 0.18° (2.6° before: a rotation fitted without the travel absorbs parallax)
+    assert _scaled_path_error(motion.path_shape, position) < 0.05
+    assert rotation_errors_deg(motion.cam_R, truth)[1].max() < 0.4
+
+
+def test_footage_method_keeps_a_turning_camera_still(panning_room):
+    video, _, _, K = panning_room
+    motion = estimate_camera(video, intrinsics=K, method="footage")
+    assert motion.path_shape is None
+    assert motion.info["translation"]["reach_per_depth"] < 0.02

@@ -76,7 +76,9 @@ def _camera_choice(video_path, settings: CaptureSettings, video):
     focal_kw, focal_source, estimate, accept = camera_focal(video_path, video.width, video.height, settings)
     K = intrinsics_matrix(video.width, video.height, **focal_kw)
     return mode, K, footage.FootageSettings(estimate_focal=estimate, focal_accept_ratio=accept,
-                                            segment_people=settings.segment_people), focal_source
+                                            segment_people=settings.segment_people,
+                                            record_tracks=footage.FootageSettings.record_tracks
+                                            if settings.camera_travel else 0), focal_source
 
 
 def run_camera(video_path, tracks=None, settings: CaptureSettings = CaptureSettings(), progress=None, video=None):
@@ -334,6 +336,7 @@ def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSet
                                        None if features is None else features[tid])
         else:
             persons[tid] = _solve_one(solver, track, camera, cam_R, tracks.fps, info, settings)
+    camera, persons = _camera_in_metres(camera, persons, cam_R, tracks, settings, solver)
     if settings.hands:
         from .solvers.hands import attach_hands
 
@@ -365,6 +368,37 @@ def _people_info(tracks, ids) -> dict:
     """What tracking saw and followed, and the bounds it worked within (results ``meta.info.people``)."""
     seen = dict(tracks.settings.get("people", {}))
     return {**seen, "solved": [int(i) for i in ids]}
+
+
+def _camera_in_metres(camera, persons: dict, cam_R: np.ndarray, tracks, settings: CaptureSettings, solver: str):
+    """(camera, persons) with the camera's path in metres (issue 27): a path known only up to a
+    scale (``path_shape``: the footage's background, a COLMAP model) is scaled by the people's
+    planted feet (world/travel.py) and the baseline's people are solved again along it (its world
+    path follows its cameras); ``meta.info.camera.translation.source`` says how it was found."""
+    from dataclasses import replace
+
+    info = dict(getattr(camera, "info", {}) or {})
+    found = dict(info.get("translation") or {})
+    if camera.cam_position is not None:   # an imported camera: its centres are in metres
+        found["source"] = "imported"
+        return replace(camera, info={**info, "translation": found}), persons
+    shape = getattr(camera, "path_shape", None)
+    if shape is None or not persons or not settings.camera_travel:
+        found["source"] = "none"
+        return replace(camera, info={**info, "translation": found}), persons
+    from .world.travel import metric_scale
+
+    scale, scale_info = metric_scale(persons, cam_R, np.asarray(shape, np.float64) @ FLIP_YZ.T, float(tracks.fps))
+    found.update(scale_info)
+    if scale is None:
+        found["source"] = "none"
+        return replace(camera, info={**info, "translation": found}), persons
+    found["source"] = ("colmap" if camera.source == "colmap" else "footage") + "+people"
+    camera = replace(camera, cam_position=scale * np.asarray(shape, np.float64), info={**info, "translation": found})
+    if solver == "baseline":
+        persons = {tid: _solve_one(solver, tracks.tracks[tid], camera, cam_R, tracks.fps, tracks.video, settings)
+                   for tid in persons}
+    return camera, persons
 
 
 def _world_cam_position(camera) -> np.ndarray | None:

@@ -41,6 +41,8 @@ class CaptureSettings:
     estimate_focal: bool | None = None  # self-calibrate the focal length: None = when clearly better (world/focal.py)
     refine: bool = True             # world stage: whole-clip refinement (world/refine.py); floor and gravity always
     segment_people: bool = False    # also mask people out of the background with MediaPipe segmentation
+    camera_travel: bool = True      # the camera's own path from the footage (camera/translation.py), in
+                                    # metres from the people (world/travel.py); off: the camera only turns
     person: str = "subject"         # "subject" (longest/largest track), "all", or ids "3" / "1,4"
     height: str = ""                # the actors' standing heights in metres: "1.62" for everyone solved, or
                                     # per track "0:1.62,3:1.85"; "" = unknown (the default skeleton's 1.70 m)
@@ -274,6 +276,8 @@ FLAGS: tuple[Flag, ...] = (
     Flag("--estimate-focal", "estimate_focal", frozenset({CAMERA}),
          "self-calibrate the focal length from the footage's rotation (default: when no focal is given, the camera "
          "turns and the estimate fits clearly better)", kind="bool"),
+    Flag("--camera-travel", "camera_travel", frozenset({CAMERA}), "the camera's own path from the footage, in metres "
+         "from the people's planted feet (default on; off: the camera only turns, as on a tripod)", kind="bool"),
     Flag("--segment-people", "segment_people", frozenset({CAMERA}), "also mask people with MediaPipe segmentation", kind="true"),
     Flag("--focal", "focal_px", frozenset({CAMERA}), "focal length in pixels", float),
     Flag("--focal-mm", "focal_mm", frozenset({CAMERA}), "focal length in mm (needs --sensor-mm)", float),

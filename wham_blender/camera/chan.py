@@ -138,7 +138,7 @@ def read_chan(path, n_frames: int, fps: float, width: int, height: int,
         raise InputError(f"{path} has no field of view column and no focal length was given (--focal)")
     down = cam_R_yup[0] @ np.array([0.0, -1.0, 0.0])  # gravity (the file's −y) in the first camera's frame
     info = {"imported_from": str(Path(path).resolve()), "first_frame_number": int(rows[0, 0]),
-            "translation": "imported", "gravity_cam": down.tolist(), "travel_m": round(float(
+            "translation": {"source": "imported"}, "gravity_cam": down.tolist(), "travel_m": round(float(
                 np.linalg.norm(np.diff(centres, axis=0), axis=1).sum()), 4)}
     if focal_source:
         info["focal_source"] = focal_source

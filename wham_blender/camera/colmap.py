@@ -118,7 +118,7 @@ def _to_motion(poses: dict, all_indices: list[int], K, fps, sampled: list[int]) 
     info = {"method": "colmap", "registered": len(got), "sampled": len(sampled),
             "registered_share": round(len(got) / max(1, len(sampled)), 4)}
     return CameraMotion(cam_R=cam_R, cam_angvel=angvel_from_rotations(cam_R, fps), source="colmap",
-                        intrinsics=np.asarray(K, np.float64), fps=float(fps), cam_position=cam_position,
+                        intrinsics=np.asarray(K, np.float64), fps=float(fps), path_shape=cam_position,
                         info=info)
 
 
@@ -171,7 +171,7 @@ def read_model(folder, n_frames: int, fps: float, width: int, height: int, scale
         K[0, 2], K[1, 2] = float(camera.params[2]) * s, float(camera.params[3]) * s
     elif len(camera.params) >= 3:
         K[0, 2], K[1, 2] = float(camera.params[1]) * s, float(camera.params[2]) * s
-    info = {"imported_from": str(folder.resolve()), "first_frame_number": int(first), "translation": "imported",
+    info = {"imported_from": str(folder.resolve()), "first_frame_number": int(first), "translation": {"source": "imported"},
             "format": "colmap", "registered": len(numbered), "scale_m_per_unit": float(scale),
             "focal_source": "imported"}
     return CameraMotion(cam_R=cam_R, cam_angvel=angvel_from_rotations(cam_R, fps), source="imported",

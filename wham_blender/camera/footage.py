@@ -33,6 +33,7 @@ from .intrinsics import check_intrinsics, default_focal_px, intrinsics_matrix
 from .masks import PersonSegmenter, ignore_mask, person_boxes_by_frame, resize_mask
 from ..body.rotations import rotation_angles_deg
 from .motion import METHODS, CameraMotion, ColmapSettings, angvel_from_rotations, static_motion
+from .translation import BackgroundTracks, path_from_background
 
 # --------------------------------------------------------------------------------------------
 # Settings
@@ -65,6 +66,8 @@ class FootageSettings:
     estimate_focal: bool = False      # self-calibrate the focal length from the rotation, re-solve
     focal_accept_ratio: float = 1.0   # ... using the estimate only when its fit cost is at most this
                                       # share of the given focal's (world.focal: 'clearly better')
+    record_tracks: int = 120          # background corners per keyframe kept for the camera's
+                                      # translation (camera/translation.py); 0 = none
 
     def validated(self) -> "FootageSettings":
         if self.process_width < 64:
@@ -132,7 +135,7 @@ def estimate_camera(video_path, intrinsics=None, tracks=None, method: str = "aut
             motion.info["advice"] = ("the camera translates (parallax in "
                                      f"{motion.info['parallax_frames']} of {motion.n_frames} frames); "
                                      "method 'colmap' also recovers its path")
-        if method == "auto" and is_static(motion.cam_R, settings.static_max_deg):
+        if method == "auto" and motion.path_shape is None and is_static(motion.cam_R, settings.static_max_deg):
             motion = static_motion(motion.n_frames, motion.fps, K,
                                    dict(motion.info, method="auto", detected_static=True))
     motion.info["start"] = start
@@ -204,12 +207,40 @@ def track_rotations(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, K: 
         if accept:
             cam_R = resolve_chain(tracker.records, _K_with_focal(tracker.K, f_small))
             K = _K_with_focal(K, f_est)
+            tracker.K = _K_with_focal(tracker.K, f_small)
         elif abs(f_est / K[0, 0] - 1.0) > 0.15 and not settings.estimate_focal:
             info["advice_focal"] = (f"the footage fits a focal length near {f_est:.0f} px better than the "
                                     f"{K[0, 0]:.0f} px used; give the real focal length, or set "
                                     f"estimate_focal, for accurate rotation")
+    shape = None
+    if settings.record_tracks > 0:   # the camera's own path, up to a scale the people fix later
+        path = path_from_background(tracker.tracks, cam_R, tracker.K)
+        if f_small is not None and settings.estimate_focal and not info["focal_estimate_used"]:
+            # A camera that travels fits pure rotations about equally badly at any focal length, so
+            # the rotation test above cannot accept the estimate; the background's tracks with the
+            # camera's travel can. Both focal lengths are tried with the parallax-aware rotations
+            # (the relative pose where a rotation alone fits badly); the estimate is used when it
+            # explains the tracks clearly better and the camera is seen to travel.
+            size = tracker.key_gray.shape[::-1]
+            K_est = _K_with_focal(tracker.K, f_small)
+            R_est = resolve_chain(tracker.records, K_est, settings, size)
+            path_est = path_from_background(tracker.tracks, R_est, K_est)
+            R_used = resolve_chain(tracker.records, tracker.K, settings, size)
+            path_used = path_from_background(tracker.tracks, R_used, tracker.K)
+            info["focal_travel_fit"] = {"estimate": path_est.info.get("robust_cost"),
+                                        "used": path_used.info.get("robust_cost")}
+            if not path_est.still and (path_est.info["robust_cost"]
+                                       <= settings.focal_accept_ratio * path_used.info["robust_cost"]):
+                path, cam_R, K = path_est, R_est, _K_with_focal(K, f_est)
+                info["focal_estimate_used"] = True
+                info["focal_accepted_by"] = "the background's tracks with the camera's travel"
+            elif not path_used.still:
+                path, cam_R = path_used, R_used
+        info["translation"] = path.info
+        if not path.still:
+            shape, cam_R = path.centres, path.cam_R
     return CameraMotion(cam_R=cam_R, cam_angvel=angvel_from_rotations(cam_R, fps), source="footage",
-                        intrinsics=K, fps=float(fps), info=info)
+                        intrinsics=K, fps=float(fps), info=info, path_shape=shape)
 
 
 class _KeyframeTracker:
@@ -235,10 +266,12 @@ class _KeyframeTracker:
         self.lk = dict(winSize=(settings.lk_window, settings.lk_window), maxLevel=settings.lk_levels,
                        criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, settings.lk_iterations, 0.01))
         self.info = {"keyframes": [], "inliers": [], "lost_frames": [], "link_config": {}, "parallax_frames": 0}
-        self.camera = None
         self.frame = -1
         self.key_frame = 0
         self.records: list[tuple] = []
+        self.key_ids = np.zeros(0, np.int64)   # each tracked corner's index in its keyframe
+        self.epoch = -1                        # keyframes taken so far − 1
+        self.tracks = BackgroundTracks()
         self.focal_links: dict[int, tuple] = {}   # keyframe -> widest-turning link (angle, pk, pc)
 
     def step(self, gray: np.ndarray, ignore: np.ndarray, scale: float) -> np.ndarray:
@@ -282,6 +315,9 @@ class _KeyframeTracker:
                                         (self.cv2.TERM_CRITERIA_EPS | self.cv2.TERM_CRITERIA_COUNT, 20, 0.01)
                                         ).reshape(-1, 2)
         self.key_pts, self.cur_pts = pts.astype(np.float32), pts.astype(np.float32).copy()
+        self.key_ids = np.arange(len(pts))
+        self.epoch += 1
+        self._keep_tracks()
         self.n_key_corners = max(len(pts), 1)
         self.key_R, self.key_gray = R_world.copy(), gray
         self.key_frame = self.frame
@@ -302,7 +338,16 @@ class _KeyframeTracker:
         xi = np.clip(np.round(p1[:, 0]).astype(int), 0, w - 1)
         yi = np.clip(np.round(p1[:, 1]).astype(int), 0, h - 1)
         ok &= ~ignore[yi, xi]
-        self.key_pts, self.cur_pts = self.key_pts[ok], p1[ok].astype(np.float32)
+        self.key_pts, self.cur_pts, self.key_ids = self.key_pts[ok], p1[ok].astype(np.float32), self.key_ids[ok]
+        self._keep_tracks()
+
+    def _keep_tracks(self) -> None:
+        """Where this frame sees the first ``record_tracks`` corners of the keyframe (all of the
+        background's tracked corners, parallax included: the translation solve is robust itself)."""
+        n = self.s.record_tracks
+        if n > 0:
+            keep = self.key_ids < n
+            self.tracks.add(self.frame, self.epoch, self.key_ids[keep], self.cur_pts[keep], self.K)
 
     def _solve(self) -> tuple[np.ndarray | None, int]:
         """Rotation keyframe → current frame from the tracked corners, and the inlier count."""
@@ -321,7 +366,7 @@ class _KeyframeTracker:
             if R_parallax is not None:
                 self._record(("fixed", self.key_frame, R_parallax))
                 return R_parallax, int(inl.sum())
-        self._record(("rot", self.key_frame, self.key_pts[inl].copy(), self.cur_pts[inl].copy()))
+        self._record(("rot", self.key_frame, self.key_pts.copy(), self.cur_pts.copy(), inl))
         angle = rotation_angles_deg(R[None])[0]
         if angle > self.focal_links.get(self.key_frame, (0.0,))[0] and inl.sum() >= 20:
             self.focal_links[self.key_frame] = (angle, self.key_pts[inl].copy(), self.cur_pts[inl].copy())
@@ -332,41 +377,13 @@ class _KeyframeTracker:
         if self.s.estimate_focal:
             self.records.append(entry)
 
-    def _rotation_fit_share(self, R: np.ndarray) -> float:
-        """Share of tracked corners that a pure rotation R moves to within 2 RANSAC thresholds."""
-        rays = self._bearings(self.key_pts) @ R.T @ self.K.T
-        pred = rays[:, :2] / rays[:, 2:3]
-        return float(np.mean(np.linalg.norm(pred - self.cur_pts, axis=1) < 2 * self.s.ransac_px))
-
     def _parallax_rotation(self, R_rotation_only: np.ndarray) -> np.ndarray | None:
-        """The relative-pose rotation when the camera also translates, else None.
-
-        A pure rotation explains nearly every static corner; when it explains fewer than
-        ``parallax_max_fit`` of them and pycolmap's relative pose (LO-RANSAC, then refined)
-        explains clearly more, the view has parallax and the relative pose's rotation is used.
-        """
-        share = self._rotation_fit_share(R_rotation_only)
-        if share >= self.s.parallax_max_fit:
-            return None
-        pc = self.pycolmap
-        if self.camera is None:
-            h, w = self.key_gray.shape
-            self.camera = pc.Camera(model="PINHOLE", width=w, height=h,
-                                    params=[self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]])
-        p1, p2 = self.key_pts.astype(np.float64), self.cur_pts.astype(np.float64)
-        result = pc.estimate_relative_pose(self.camera, p1, self.camera, p2, self.ransac)
-        if result is None or result["num_inliers"] < max(self.s.min_inliers, 1.25 * share * len(p1)):
-            return None
-        pose = result["cam2_from_cam1"]
-        try:
-            refined = pc.refine_relative_pose(pose, self.camera, p1, self.camera, p2,
-                                              np.asarray(result["inlier_mask"], bool).reshape(-1, 1))
-            if isinstance(refined, dict) and "cam2_from_cam1" in refined:
-                pose = refined["cam2_from_cam1"]
-        except (TypeError, RuntimeError, ValueError):
-            pass  # keep the LO-RANSAC pose
-        self.info["parallax_frames"] = self.info.get("parallax_frames", 0) + 1
-        return np.asarray(pose.rotation.matrix())
+        """The relative-pose rotation when the camera also translates, else None (parallax_rotation)."""
+        h, w = self.key_gray.shape
+        R = parallax_rotation(R_rotation_only, self.key_pts, self.cur_pts, self.K, (w, h), self.s, self.ransac)
+        if R is not None:
+            self.info["parallax_frames"] = self.info.get("parallax_frames", 0) + 1
+        return R
 
     def _bearings(self, pts: np.ndarray) -> np.ndarray:
         return _unit_rays(pts, self.K_inv)
@@ -392,6 +409,43 @@ class _KeyframeTracker:
         counts[name] = counts.get(name, 0) + 1
 
 
+def rotation_fit_share(R: np.ndarray, p_key: np.ndarray, p_cur: np.ndarray, K: np.ndarray, max_px: float) -> float:
+    """Share of tracked corners that a pure rotation R moves to within ``max_px`` pixels."""
+    rays = _unit_rays(p_key, np.linalg.inv(K)) @ R.T @ K.T
+    pred = rays[:, :2] / rays[:, 2:3]
+    return float(np.mean(np.linalg.norm(pred - p_cur, axis=1) < max_px))
+
+
+def parallax_rotation(R_rotation_only: np.ndarray, p_key: np.ndarray, p_cur: np.ndarray, K: np.ndarray,
+                      size: tuple[int, int], s: FootageSettings, ransac) -> np.ndarray | None:
+    """The relative-pose rotation when the camera also translates, else None.
+
+    A pure rotation explains nearly every static corner; when it explains fewer than
+    ``parallax_max_fit`` of them and pycolmap's relative pose (LO-RANSAC, then refined)
+    explains clearly more, the view has parallax and the relative pose's rotation is used.
+    """
+    import pycolmap as pc
+
+    share = rotation_fit_share(R_rotation_only, p_key, p_cur, K, 2 * s.ransac_px)
+    if share >= s.parallax_max_fit:
+        return None
+    camera = pc.Camera(model="PINHOLE", width=int(size[0]), height=int(size[1]),
+                       params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+    p1, p2 = np.asarray(p_key, np.float64), np.asarray(p_cur, np.float64)
+    result = pc.estimate_relative_pose(camera, p1, camera, p2, ransac)
+    if result is None or result["num_inliers"] < max(s.min_inliers, 1.25 * share * len(p1)):
+        return None
+    pose = result["cam2_from_cam1"]
+    try:
+        refined = pc.refine_relative_pose(pose, camera, p1, camera, p2,
+                                          np.asarray(result["inlier_mask"], bool).reshape(-1, 1))
+        if isinstance(refined, dict) and "cam2_from_cam1" in refined:
+            pose = refined["cam2_from_cam1"]
+    except (TypeError, RuntimeError, ValueError):
+        pass  # keep the LO-RANSAC pose
+    return np.asarray(pose.rotation.matrix())
+
+
 def kabsch_rotation(p_key: np.ndarray, p_cur: np.ndarray, K_inv: np.ndarray) -> np.ndarray:
     """Rotation (3, 3) taking the bearings of pixels ``p_key`` (N, 2) onto those of ``p_cur``."""
     from scipy.spatial.transform import Rotation
@@ -411,9 +465,20 @@ def _K_with_focal(K: np.ndarray, f: float) -> np.ndarray:
     return out
 
 
-def resolve_chain(records: list[tuple], K: np.ndarray) -> np.ndarray:
-    """Rebuild the per-frame rotations (T, 3, 3) from the tracker's records with intrinsics K."""
+def resolve_chain(records: list[tuple], K: np.ndarray, parallax: FootageSettings | None = None,
+                  size: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """Rebuild the per-frame rotations (T, 3, 3) from the tracker's records with intrinsics K;
+    with ``parallax`` (the tracker's settings) a frame whose corners a pure rotation does not
+    explain takes the relative pose's rotation, as the tracker does when the focal is known
+    (``size``: the tracked frame's width and height)."""
     K_inv = np.linalg.inv(K)
+    ransac = None
+    if parallax is not None:
+        import pycolmap
+
+        ransac = pycolmap.RANSACOptions(max_error=parallax.ransac_px)
+        ransac.min_num_trials = parallax.ransac_min_trials
+        ransac.random_seed = 0
     out = np.empty((len(records), 3, 3))
     for f, entry in enumerate(records):
         if entry[0] == "hold":
@@ -421,7 +486,12 @@ def resolve_chain(records: list[tuple], K: np.ndarray) -> np.ndarray:
         elif entry[0] == "fixed":
             out[f] = entry[2] @ out[entry[1]]
         else:
-            out[f] = kabsch_rotation(entry[2], entry[3], K_inv) @ out[entry[1]]
+            _, key, pk, pc, inl = entry
+            R = kabsch_rotation(pk[inl], pc[inl], K_inv)
+            if ransac is not None:
+                R_parallax = parallax_rotation(R, pk, pc, K, size, parallax, ransac)
+                R = R if R_parallax is None else R_parallax
+            out[f] = R @ out[key]
     return out
 
 

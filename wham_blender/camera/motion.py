@@ -45,7 +45,10 @@ class CameraMotion:
     source: str                       # 'static' | 'footage' | 'gyro' | 'colmap'
     intrinsics: np.ndarray            # (3, 3) pixels of the upright frame
     fps: float
-    cam_position: np.ndarray | None = None   # (T, 3) camera centre in the world (colmap; no scale)
+    cam_position: np.ndarray | None = None   # (T, 3) camera centre in the world, metres (imported)
+    # (T, 3) the camera's path up to one scale (the footage's background, a COLMAP reconstruction):
+    # the capture fixes its metres from the people (world/travel.py) and fills cam_position
+    path_shape: np.ndarray | None = None
     info: dict = field(default_factory=dict)  # diagnostics (JSON-serialisable)
     timestamps: np.ndarray | None = None      # (T,) seconds of each frame, when known
 
@@ -63,6 +66,8 @@ class CameraMotion:
                   "intrinsics": np.asarray(self.intrinsics, np.float64)}
         if self.cam_position is not None:
             arrays["cam_position"] = np.asarray(self.cam_position, np.float64)
+        if self.path_shape is not None:
+            arrays["path_shape"] = np.asarray(self.path_shape, np.float64)
         if self.timestamps is not None:
             arrays["timestamps"] = np.asarray(self.timestamps, np.float64)
         write_npz(path, arrays)
@@ -81,7 +86,8 @@ class CameraMotion:
                 raise InputError(f"{path}: key '{key}' is missing")
         motion = cls(cam_R=data["cam_R"], cam_angvel=data["cam_angvel"], source=meta["source"],
                      intrinsics=data["intrinsics"], fps=float(meta["fps"]), info=meta.get("info", {}),
-                     cam_position=data.get("cam_position"), timestamps=data.get("timestamps"))
+                     cam_position=data.get("cam_position"), timestamps=data.get("timestamps"),
+                     path_shape=data.get("path_shape"))
         _check_motion(motion, path)
         return motion
 
@@ -144,5 +150,7 @@ def _check_motion(motion: CameraMotion, where) -> None:
         raise InputError(f"{where}: intrinsics must be (3, 3), got {np.shape(motion.intrinsics)}")
     if motion.cam_position is not None and np.shape(motion.cam_position) != (T, 3):
         raise InputError(f"{where}: cam_position must be ({T}, 3), got {np.shape(motion.cam_position)}")
+    if motion.path_shape is not None and np.shape(motion.path_shape) != (T, 3):
+        raise InputError(f"{where}: path_shape must be ({T}, 3), got {np.shape(motion.path_shape)}")
     if motion.source not in SOURCES:
         raise InputError(f"{where}: source {motion.source!r} is not one of {', '.join(SOURCES)}")

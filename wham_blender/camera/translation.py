@@ -1,0 +1,306 @@
+"""The camera's own path: its shape from the background, its scale in metres from the people (issue 27).
+
+Footage: the footage tracker keeps where each background corner of a keyframe is seen in every
+frame (``BackgroundTracks``). With the rotations known, a corner j first seen along the world
+bearing b_j from centre C_a lies at X_j = C_a + d_j b_j, and each later view t along bearing u
+(camera frame) says u × R_t (X_j − C_t) = 0 — linear in the centres C and the depths d. One sparse
+least-squares solve (depths normalised to a mean of 1, C_0 = 0, a weak smoothness on C, robust
+weights re-computed twice, each residual divided by the corner's depth so that it is an angle)
+gives the camera path up to one scale. A camera that only turns, or whose travel the background
+cannot tell from noise, is kept still (``PathShape.still``).
+
+Metres: the people fix the scale. A planted foot does not move in the world, so over each
+contact R_tᵀ f_t + s c_t is the same point (f_t: the foot in camera coordinates, in metres from
+the body's size). One linear least-squares fit gives s (``metric_scale``). The same fit scales a
+COLMAP path (arbitrary units) — ``source`` then says ``colmap+people``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class BackgroundTracks:
+    """Observations of background corners: frame, corner key (keyframe epoch, index), pixel
+    position in the tracked (possibly downscaled) frame, whose intrinsics are ``K``."""
+
+    def __init__(self):
+        self._frames, self._keys, self._px = [], [], []
+        self.K = None
+
+    def add(self, frame: int, epoch: int, ids: np.ndarray, pts: np.ndarray, K: np.ndarray) -> None:
+        if len(ids) == 0:
+            return
+        self.K = np.asarray(K, np.float64)
+        self._frames.append(np.full(len(ids), frame, np.int32))
+        self._keys.append((np.int64(epoch) << 20) + np.asarray(ids, np.int64))
+        self._px.append(np.asarray(pts, np.float32))
+
+    def arrays(self, K: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(frames (N,), point index (N,) 0..M−1, bearings (N, 3) unit, camera frame) through
+        intrinsics ``K`` (default: the tracker's)."""
+        if not self._frames:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
+        frames = np.concatenate(self._frames).astype(np.int64)
+        _, point = np.unique(np.concatenate(self._keys), return_inverse=True)
+        px = np.concatenate(self._px).astype(np.float64)
+        rays = np.c_[px, np.ones(len(px))] @ np.linalg.inv(self.K if K is None else K).T
+        return frames, point, rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+    def __len__(self) -> int:
+        return int(sum(len(f) for f in self._frames))
+
+
+@dataclass
+class PathShape:
+    """The camera centres (T, 3) in the footage world, up to one scale (mean background depth = 1)."""
+
+    centres: np.ndarray
+    still: bool
+    info: dict = field(default_factory=dict)
+    cam_R: np.ndarray | None = None   # the rotations refined with the path (the input's when still)
+
+
+def path_from_background(tracks: BackgroundTracks, cam_R: np.ndarray, K: np.ndarray | None = None,
+                         smooth: float = 0.3, min_reach: float = 0.02, rounds: int = 4, joint_steps: int = 8,
+                         damping: float = 0.003, robust_px: float = 1.0) -> PathShape:
+    """Camera centres (T, 3) from the background corners and the rotations ``cam_R`` (T, 3, 3),
+    world-to-camera (see the module docstring); ``K``: intrinsics of the tracked frame (default:
+    the tracker's). ``still`` when the solved reach is below ``min_reach`` of the mean background
+    depth; otherwise ``joint_steps`` Gauss–Newton steps refine rotations, centres and depths
+    together (a rotation fitted without the travel absorbs part of the parallax: on the
+    travelling room of tests/test_camera_blender.py the largest rotation error falls from 2.6° to
+    0.2° and the path error from 32 % to 3 % of its reach), and ``cam_R`` holds those rotations.
+
+    ``smooth``: weight of C's second difference against one corner's residual (radians × mean
+    depth); ``damping``: holds each step's rotation change near zero; ``robust_px``: the Cauchy
+    scale of the residuals, in pixels of the tracked frame."""
+    R = np.array(cam_R, np.float64)
+    T = len(R)
+    frames, point, u = tracks.arrays(K)
+    obs = _Observations.build(frames, point, u, T)
+    if obs is None:
+        return PathShape(np.zeros((T, 3)), True, {"reason": "too few background tracks",
+                                                   "observations": int(len(frames))}, R)
+    weight = np.ones(obs.n)
+    focal = float((tracks.K if K is None else np.asarray(K, np.float64))[0, 0])
+    scale = robust_px / focal
+
+    def reweighted(R, C, depth):   # Cauchy weights: moving things and bad tracks drop out
+        angle = obs.angles(R, C, depth)
+        return angle, 1.0 / (1.0 + (angle / scale) ** 2)
+
+    for _ in range(rounds):
+        C, depth = _solve_centres(obs, R, weight, smooth)
+        angle, weight = reweighted(R, C, depth)
+    reach = float(np.linalg.norm(C - C[0], axis=1).max())
+    still = reach < min_reach
+    if not still:
+        for _ in range(joint_steps):
+            R, C, depth = _refine_jointly(obs, R, C, depth, weight, smooth, damping)
+            angle, weight = reweighted(R, C, depth)
+        reach = float(np.linalg.norm(C - C[0], axis=1).max())
+    still_angle = obs.angles(R, np.zeros_like(C), depth)
+    inlier = weight > 0.5
+    travel = float(np.linalg.norm(np.diff(C, axis=0), axis=1).sum())
+    rms = lambda a: round(float(np.degrees(np.sqrt(np.mean(a[inlier] ** 2)))), 4)  # noqa: E731
+    info = {"observations": obs.n, "points": obs.n_points, "travel_per_depth": round(travel, 4),
+            "reach_per_depth": round(reach, 4), "rms_deg_moving": rms(angle), "rms_deg_still": rms(still_angle),
+            "inlier_share": round(float(inlier.mean()), 3),
+            "robust_cost": round(float(np.mean(np.log1p((angle / scale) ** 2))), 5)}
+    if still:
+        info["reason"] = f"the background shows no travel (reach {reach:.3f} of its depth < {min_reach})"
+        return PathShape(np.zeros((T, 3)), True, info, np.array(cam_R, np.float64))
+    return PathShape(C, False, info, R)
+
+
+@dataclass
+class _Observations:
+    """Later views (frame f, point j, camera bearing u) of points first seen in frame a."""
+
+    f: np.ndarray
+    j: np.ndarray
+    u: np.ndarray
+    a: np.ndarray
+    u_first: np.ndarray    # (M, 3) each point's bearing in its first view
+    n_frames: int
+
+    @property
+    def n(self) -> int:
+        return int(len(self.f))
+
+    @property
+    def n_points(self) -> int:
+        return int(len(self.u_first))
+
+    @classmethod
+    def build(cls, frames, point, u, n_frames: int):
+        if n_frames < 3 or len(frames) < 50:
+            return None
+        order = np.lexsort((frames, point))
+        frames, point, u = frames[order], point[order], u[order]
+        first = np.r_[True, point[1:] != point[:-1]]
+        M = int(point.max()) + 1
+        anchor = np.zeros(M, np.int64)
+        anchor[point[first]] = frames[first]
+        u_first = np.zeros((M, 3))
+        u_first[point[first]] = u[first]
+        later = ~first & (frames != anchor[point])
+        f, j = frames[later], point[later]
+        if len(f) < 50 or len(np.unique(j)) < 8:
+            return None
+        return cls(f, j, u[later], anchor[j], u_first, n_frames)
+
+    def cross(self) -> np.ndarray:
+        uu = self.u
+        out = np.zeros((self.n, 3, 3))
+        out[:, 0, 1], out[:, 0, 2] = -uu[:, 2], uu[:, 1]
+        out[:, 1, 0], out[:, 1, 2] = uu[:, 2], -uu[:, 0]
+        out[:, 2, 0], out[:, 2, 1] = -uu[:, 1], uu[:, 0]
+        return out
+
+    def points(self, R, C, depth) -> np.ndarray:
+        """(M, 3) world points X_j = C_a + d_j R_aᵀ u_a."""
+        first_frame = np.zeros(self.n_points, np.int64)
+        first_frame[self.j] = self.a
+        b = np.einsum("mji,mj->mi", R[first_frame], self.u_first)
+        return C[first_frame] + depth[:, None] * b
+
+    def angles(self, R, C, depth) -> np.ndarray:
+        """(N,) angle (radians) between each later view's bearing and the direction to its point."""
+        v = np.einsum("nij,nj->ni", R[self.f], self.points(R, C, depth)[self.j] - C[self.f])
+        v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
+        return np.arccos(np.clip((v * self.u).sum(1), -1.0, 1.0))
+
+
+def _solve_centres(obs: _Observations, R: np.ndarray, weight: np.ndarray, smooth: float):
+    """Centres (T, 3), C_0 = 0, and depths (M,), mean 1, minimising Σ w |[u]× R_f (C_a + d b − C_f)|²
+    + smooth² Σ |ΔΔC|² + a weak pull of each depth to 1 (a sparse KKT solve)."""
+    from scipy import sparse
+    from scipy.sparse.linalg import spsolve
+
+    T, M, N = obs.n_frames, obs.n_points, obs.n
+    first_frame = np.zeros(M, np.int64)
+    first_frame[obs.j] = obs.a
+    bearing = np.einsum("mji,mj->mi", R[first_frame], obs.u_first)
+    A = obs.cross() @ R[obs.f] * weight[:, None, None]      # (N, 3, 3) on world vectors
+    coef_d = np.einsum("nij,nj->ni", A, bearing[obs.j])
+    n_c = 3 * (T - 1)
+    rows3 = 3 * np.arange(N)[:, None] + np.arange(3)[None]
+    r_idx, c_idx, data = [], [], []
+    for sign, frm in ((1.0, obs.a), (-1.0, obs.f)):
+        s = frm > 0
+        cols = 3 * (frm[s, None] - 1) + np.arange(3)[None]
+        r_idx.append(np.repeat(rows3[s], 3, axis=1).ravel())
+        c_idx.append(np.tile(cols, (1, 3)).ravel())
+        data.append((sign * A[s]).reshape(-1))
+    r_idx.append(rows3.ravel())
+    c_idx.append(np.repeat(n_c + obs.j, 3))
+    data.append(coef_d.ravel())
+    n_rows = 3 * N
+    # second differences of C (C_0 = 0 drops out)
+    t = np.arange(1, T - 1)
+    for k, coef in ((t - 1, 1.0), (t, -2.0), (t + 1, 1.0)):
+        keep = k > 0
+        rows = n_rows + 3 * (t[keep, None] - 1) + np.arange(3)[None]
+        r_idx.append(rows.ravel())
+        c_idx.append((3 * (k[keep, None] - 1) + np.arange(3)[None]).ravel())
+        data.append(np.full(rows.size, smooth * coef))
+    n_rows += 3 * (T - 2)
+    ridge = 1e-3
+    r_idx.append(n_rows + np.arange(M))
+    c_idx.append(n_c + np.arange(M))
+    data.append(np.full(M, ridge))
+    rhs = np.zeros(n_rows + M)
+    rhs[n_rows:] = ridge
+    mat = sparse.csr_matrix((np.concatenate(data), (np.concatenate(r_idx), np.concatenate(c_idx))),
+                            shape=(n_rows + M, n_c + M))
+    g = np.zeros(n_c + M)
+    g[n_c:] = 1.0 / M
+    kkt = sparse.bmat([[mat.T @ mat, sparse.csc_matrix(g[:, None])], [sparse.csr_matrix(g[None]), None]],
+                      format="csc")
+    x = spsolve(kkt, np.r_[mat.T @ rhs, 1.0])
+    C = np.vstack([np.zeros(3), x[:n_c].reshape(T - 1, 3)])
+    return C, np.clip(x[n_c:n_c + M], 0.05, None)
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) cross-product matrices of (N, 3) vectors."""
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+def _refine_jointly(obs: _Observations, R: np.ndarray, C: np.ndarray, depth: np.ndarray, weight: np.ndarray,
+                    smooth: float, damping: float):
+    """One Gauss–Newton step on rotations, centres and depths together: a rotation fitted without
+    the travel absorbs part of the parallax, so each frame's rotation may turn by a small ω_t
+    (R_t ← exp([ω_t]×) R_t; frame 0 fixed; ``damping`` holds ω near 0) while C and d move."""
+    from scipy import sparse
+    from scipy.sparse.linalg import spsolve
+    from scipy.spatial.transform import Rotation
+
+    T, M, N = obs.n_frames, obs.n_points, obs.n
+    first_frame = np.zeros(M, np.int64)
+    first_frame[obs.j] = obs.a
+    f, a, j = obs.f, obs.a, obs.j
+    ux = _skew(obs.u) * weight[:, None, None]
+    b = np.einsum("mji,mj->mi", R[first_frame], obs.u_first)[j]
+    v = C[a] + depth[j, None] * b - C[f]
+    Rv = np.einsum("nij,nj->ni", R[f], v)
+    resid = np.einsum("nij,nj->ni", ux, Rv)
+    uxR = ux @ R[f]
+    blocks = {"Ca": (uxR, a, 0), "Cf": (-uxR, f, 0),
+              "wf": (-(ux @ _skew(Rv)), f, 1),
+              "wa": (depth[j, None, None] * (uxR @ np.swapaxes(R[a], 1, 2) @ _skew(obs.u_first[j])), a, 1)}
+    n_c = 3 * (T - 1)
+    off = {0: 0, 1: n_c + M}
+    rows3 = 3 * np.arange(N)[:, None] + np.arange(3)[None]
+    r_idx, c_idx, data = [], [], []
+    for block, frm, kind in blocks.values():
+        s = frm > 0
+        cols = off[kind] + 3 * (frm[s, None] - 1) + np.arange(3)[None]
+        r_idx.append(np.repeat(rows3[s], 3, axis=1).ravel())
+        c_idx.append(np.tile(cols, (1, 3)).ravel())
+        data.append(block[s].reshape(-1))
+    r_idx.append(rows3.ravel())
+    c_idx.append(np.repeat(n_c + j, 3))
+    data.append(np.einsum("nij,nj->ni", uxR, b).ravel())
+    rhs = [-resid.ravel()]
+    n_rows = 3 * N
+    t = np.arange(1, T - 1)
+    second = C[:-2] - 2 * C[1:-1] + C[2:]
+    for k, coef in ((t - 1, 1.0), (t, -2.0), (t + 1, 1.0)):
+        keep = k > 0
+        rows = n_rows + 3 * (t[keep, None] - 1) + np.arange(3)[None]
+        r_idx.append(rows.ravel())
+        c_idx.append((3 * (k[keep, None] - 1) + np.arange(3)[None]).ravel())
+        data.append(np.full(rows.size, smooth * coef))
+    rhs.append(-smooth * second.ravel())
+    n_rows += 3 * (T - 2)
+    ridge = 1e-3
+    r_idx.append(n_rows + np.arange(M))
+    c_idx.append(n_c + np.arange(M))
+    data.append(np.full(M, ridge))
+    rhs.append(ridge * (1.0 - depth))
+    n_rows += M
+    r_idx.append(n_rows + np.arange(n_c))
+    c_idx.append(n_c + M + np.arange(n_c))
+    data.append(np.full(n_c, damping))
+    rhs.append(np.zeros(n_c))
+    n_rows += n_c
+    n_unknown = 2 * n_c + M
+    mat = sparse.csr_matrix((np.concatenate(data), (np.concatenate(r_idx), np.concatenate(c_idx))),
+                            shape=(n_rows, n_unknown))
+    g = np.zeros(n_unknown)
+    g[n_c:n_c + M] = 1.0 / M
+    kkt = sparse.bmat([[mat.T @ mat, sparse.csc_matrix(g[:, None])], [sparse.csr_matrix(g[None]), None]],
+                      format="csc")
+    x = spsolve(kkt, np.r_[mat.T @ np.concatenate(rhs), 1.0 - depth.mean()])
+    C_new = C + np.vstack([np.zeros(3), x[:n_c].reshape(T - 1, 3)])
+    d_new = np.clip(depth + x[n_c:n_c + M], 0.05, None)
+    omega = np.vstack([np.zeros(3), x[n_c + M:n_unknown].reshape(T - 1, 3)])
+    return Rotation.from_rotvec(omega).as_matrix() @ R, C_new, d_new
