@@ -55,7 +55,7 @@ CLIPS = (
     Clip("moving", "007_04", 0.2, 3.0, "moving", 1.5, False),
     Clip("moving_b", "007_05", 0.3, 3.0, "moving", 1.8, False, seed=1),
     Clip("moving_c", "007_06", 0.2, 3.0, "moving", 1.2, False, seed=2),
-    Clip("dolly", "007_07", 0.2, 3.0, "dolly", 1.5, False, seed=3),
+    Clip("dolly", "007_07", 0.1, 3.0, "dolly", 1.5, False, seed=3),
     Clip("static0", "007_02", 0.2, 2.4, "static", 0.95, False),
 )
 RENDER_WIDTH, RENDER_HEIGHT = 480, 270

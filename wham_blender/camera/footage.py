@@ -191,13 +191,13 @@ def track_rotations(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, K: 
                                 f"or method 'static' for a camera on a tripod")
     info = dict(tracker.info, method="footage", n_frames=count, start=start,
                 lost_share=round(lost / max(count - 1, 1), 4))
-    K = np.asarray(K, np.float64)
+    K = K_default = np.asarray(K, np.float64)
+    scale_px = tracker.K[0, 0] / K[0, 0]   # pixels of the tracked (downscaled) frame per pixel of the clip
     f_small = estimate_focal(tracker.focal_links, tracker.K, tracker.key_gray.shape[1])
     if f_small is None:
         info["focal_estimate_px"] = None   # the clip turns too little to tell
     else:
-        scale = tracker.K[0, 0] / K[0, 0]
-        f_est = f_small / scale
+        f_est = f_small / scale_px
         info["focal_estimate_px"] = round(float(f_est), 2)
         cost_est = focal_fit_cost(tracker.focal_links, tracker.K, f_small)
         cost_used = focal_fit_cost(tracker.focal_links, tracker.K, float(tracker.K[0, 0]))
@@ -207,40 +207,61 @@ def track_rotations(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, K: 
         if accept:
             cam_R = resolve_chain(tracker.records, _K_with_focal(tracker.K, f_small))
             K = _K_with_focal(K, f_est)
-            tracker.K = _K_with_focal(tracker.K, f_small)
         elif abs(f_est / K[0, 0] - 1.0) > 0.15 and not settings.estimate_focal:
             info["advice_focal"] = (f"the footage fits a focal length near {f_est:.0f} px better than the "
                                     f"{K[0, 0]:.0f} px used; give the real focal length, or set "
                                     f"estimate_focal, for accurate rotation")
     shape = None
     if settings.record_tracks > 0:   # the camera's own path, up to a scale the people fix later
-        path = path_from_background(tracker.tracks, cam_R, tracker.K)
-        if f_small is not None and settings.estimate_focal and not info["focal_estimate_used"]:
-            # A camera that travels fits pure rotations about equally badly at any focal length, so
-            # the rotation test above cannot accept the estimate; the background's tracks with the
-            # camera's travel can. Both focal lengths are tried with the parallax-aware rotations
-            # (the relative pose where a rotation alone fits badly); the estimate is used when it
-            # explains the tracks clearly better and the camera is seen to travel.
-            size = tracker.key_gray.shape[::-1]
-            K_est = _K_with_focal(tracker.K, f_small)
-            R_est = resolve_chain(tracker.records, K_est, settings, size)
-            path_est = path_from_background(tracker.tracks, R_est, K_est)
-            R_used = resolve_chain(tracker.records, tracker.K, settings, size)
-            path_used = path_from_background(tracker.tracks, R_used, tracker.K)
-            info["focal_travel_fit"] = {"estimate": path_est.info.get("robust_cost"),
-                                        "used": path_used.info.get("robust_cost")}
-            if not path_est.still and (path_est.info["robust_cost"]
-                                       <= settings.focal_accept_ratio * path_used.info["robust_cost"]):
-                path, cam_R, K = path_est, R_est, _K_with_focal(K, f_est)
-                info["focal_estimate_used"] = True
-                info["focal_accepted_by"] = "the background's tracks with the camera's travel"
-            elif not path_used.still:
-                path, cam_R = path_used, R_used
+        if settings.estimate_focal:
+            K_tracked = K_default.copy()
+            K_tracked[:2] *= scale_px
+            path, R_travel, f_travel = _travel_with_focal(tracker, settings, K_tracked, f_small, info)
+            if R_travel is not None:
+                cam_R, K = R_travel, _K_with_focal(K_default, f_travel / scale_px)
+                info["focal_estimate_used"] = f_travel != K_default[0, 0] * scale_px
+                info["focal_chosen_by"] = "the background's tracks with the camera's travel"
+        else:   # the tracker's rotations already take the relative pose where parallax shows
+            path = path_from_background(tracker.tracks, cam_R, tracker.K)
         info["translation"] = path.info
         if not path.still:
             shape, cam_R = path.centres, path.cam_R
     return CameraMotion(cam_R=cam_R, cam_angvel=angvel_from_rotations(cam_R, fps), source="footage",
                         intrinsics=K, fps=float(fps), info=info, path_shape=shape)
+
+
+def _travel_with_focal(tracker, settings: FootageSettings, K_default: np.ndarray, f_estimate: float | None,
+                       info: dict):
+    """(path, rotations, focal) of the camera's travel while the focal length is being estimated;
+    rotations and focal are None when the camera is seen to travel with neither focal length.
+
+    A camera that travels fits pure rotations about equally badly at any focal length, so the
+    rotation test cannot judge the estimate; the background's tracks with the camera's travel
+    can. The default and the estimated focal length are each tried with the parallax-aware
+    rotations (the relative pose where a rotation alone fits badly, as the tracker does when the
+    focal is known); the estimate is used when the camera is seen to travel with it and it
+    explains the tracks clearly better than the default (``focal_accept_ratio``). An estimate the
+    rotation test accepted is the only one tried (a wrong focal length makes a turning camera look
+    as if it travelled). ``K_default`` and the focal lengths are in pixels of the tracked frame."""
+    size = tracker.key_gray.shape[::-1]
+    focals = {} if info.get("focal_estimate_used") else {"default": float(K_default[0, 0])}
+    if f_estimate is not None:
+        focals["estimate"] = float(f_estimate)
+    paths = {}
+    for name, f in focals.items():
+        K_track = _K_with_focal(K_default, f)
+        R = resolve_chain(tracker.records, K_track, settings, size)
+        paths[name] = (path_from_background(tracker.tracks, R, K_track), R)
+    info["focal_travel_fit"] = {name: p.info.get("robust_cost") for name, (p, _) in paths.items()}
+    est, default = paths.get("estimate"), paths.get("default")
+    if est is not None and not est[0].still and (default is None or default[0].still or (
+            est[0].info["robust_cost"] <= settings.focal_accept_ratio * default[0].info["robust_cost"])):
+        pick = "estimate"
+    elif default is not None and not default[0].still:
+        pick = "default"
+    else:
+        return (default or est)[0], None, None
+    return paths[pick][0], paths[pick][1], focals[pick]
 
 
 class _KeyframeTracker:
