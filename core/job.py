@@ -489,16 +489,19 @@ def follow_job(clip: str, tracks_file: str, seen_id: int, output: str, python: s
     return ThreadJob("Follow", work)
 
 
-def resolve_job(results_file: str, frames: str, settings, output: str, python: str | None, clip: str = "") -> Job:
+def resolve_job(results_file: str, frames: str, settings, output: str, python: str | None, clip: str = "",
+                pins: str = "") -> Job:
     """Frames 'A-B' of a results file solved again with ``settings`` and spliced in → ``output``
-    (``python -m wham_blender resolve``); the result is the new Results."""
+    (``python -m wham_blender resolve``), pulled onto the poses of the ``pins`` file if one is given;
+    the result is the new Results."""
     results_mod = _engine("io.results")
 
     if python:
         from ..wham_blender.settings import STAGE_NAMES, to_argv
 
         argv = [python, "-m", "wham_blender", "resolve", results_file, "--frames", frames, "-o", output]
-        argv += (["--clip", clip] if clip else []) + to_argv(settings, STAGE_NAMES) + ["--progress", "json"]
+        argv += (["--clip", clip] if clip else []) + (["--pins", pins] if pins else [])
+        argv += to_argv(settings, STAGE_NAMES) + ["--progress", "json"]
         return SubprocessJob("Re-solve", argv, lambda: results_mod.load(output), output)
 
     def work(progress):
@@ -506,7 +509,8 @@ def resolve_job(results_file: str, frames: str, settings, output: str, python: s
         settings_mod = _engine("settings")
         old = results_mod.load(results_file)
         merged = settings_mod.merged_settings(old.info.get("settings", {}), settings)
-        new, _ = pipeline.resolve(old, frames, merged, progress, video_path=clip or None)
+        chosen = _engine("world.pins").load_pins(pins) if pins else None
+        new, _ = pipeline.resolve(old, frames, merged, progress, video_path=clip or None, pins=chosen)
         progress.check_cancelled()
         new.save(output)
         return new

@@ -73,8 +73,36 @@ class WHAM_OT_resolve_range(EngineStepMixin, Operator):
         a, b = chosen_range(context.scene, props)
         stem = os.path.splitext(source)[0].split("-resolved-")[0]
         self._range, self._out = (a, b), f"{stem}-resolved-{a}-{b}.npz"
+        pins = self._pins_file(context, source, a, b, f"{stem}-resolved-{a}-{b}-pins.json")
         return jobs.resolve_job(source, f"{a}-{b}", settings.capture, self._out,
-                                jobs.resolve_engine(settings.engine), settings.clip_path)
+                                jobs.resolve_engine(settings.engine), settings.clip_path, pins)
+
+    def _pins_file(self, context, source: str, a: int, b: int, path: str) -> str:
+        """The animator's keys inside the range (``core.resplice.find_pins``) written as the engine's
+        pins file; "" when there are none."""
+        import json
+
+        from ..core.resplice import find_pins
+        from ..wham_blender.io.results import load
+
+        capture = baked_from_props(capture_props(context))
+        old = load(source)
+        coll = bpy.data.collections.get(capture.collection_name)
+        ground = float(coll.get("wham_ground_height", 0.0)) if coll is not None else 0.0
+        pins = {}
+        for name in capture.armature_names:
+            arm = bpy.data.objects[name]
+            person = old.persons.get(int(arm.get("wham_person", -1)))
+            if person is not None:
+                mine = find_pins(arm, person, ground, capture.frame_range[0], a, b, old.fps)
+                if mine:
+                    pins[str(person.track_id)] = {str(f): v for f, v in sorted(mine.items())}
+        self._pinned = sum(len(v) for v in pins.values())
+        if not pins:
+            return ""
+        with open(path, "w") as fh:
+            json.dump(pins, fh, indent=1)
+        return path
 
     def apply(self, context, settings, keys, result):
         from ..core.resplice import splice_person_keys
@@ -91,7 +119,8 @@ class WHAM_OT_resolve_range(EngineStepMixin, Operator):
             if person is not None:
                 written += splice_person_keys(arm, person, result, ground, capture.frame_range[0], a, b, result.fps)
         props.results_file = self._out
-        return f"Frames {a}–{b} solved again: {written} keys replaced, every key outside the range kept"
+        kept = f", {self._pinned} pinned frame(s) kept" if getattr(self, "_pinned", 0) else ""
+        return f"Frames {a}–{b} solved again: {written} keys replaced{kept}, every key outside the range kept"
 
 
 class WHAM_OT_apply_contact_edits(Operator):

@@ -129,9 +129,12 @@ def cmd_resolve(args) -> str:
     from .io.results import load
     from .pipeline import resolve
 
+    from .world.pins import load_pins
+
     results = load(args.results)
+    pins = load_pins(args.pins) if args.pins else None
     settings = settings_mod.settings_over(results.info.get("settings", {}), args)
-    new, record = resolve(results, args.frames, settings, _sink(args), video_path=args.clip or None)
+    new, record = resolve(results, args.frames, settings, _sink(args), video_path=args.clip or None, pins=pins)
     new.save(args.output)
     people = ", ".join(f"person {tid} ({p['rows_replaced']} rows)" for tid, p in record["persons"].items())
     return f"frames {record['frames'][0]}–{record['frames'][1]} solved again: {people} → {args.output}"
@@ -260,6 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="results file to write (.npz); frames outside A-B are "
                                                          "the input's, bit for bit")
     p.add_argument("--clip", default="", help="the clip (default: the one the results name)")
+    p.add_argument("--pins", default="", help="JSON of poses the re-solve must keep: {person: {frame: {joint: "
+                                              "[w,x,y,z], 'trans_world': [x,y,z]}}} (docs/cli.md#pins)")
     settings_mod.add_flags(p, settings_mod.STAGE_NAMES)
     _progress_flag(p)
     p.set_defaults(func=cmd_resolve)

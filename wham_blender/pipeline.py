@@ -510,23 +510,34 @@ def parse_frames(text: str, n_frames: int) -> tuple[int, int]:
     return a, b
 
 
-def resolve(results, frames: str, settings: CaptureSettings, progress=None, video_path: str | None = None):
+def resolve(results, frames: str, settings: CaptureSettings, progress=None, video_path: str | None = None,
+            pins=None):
     """Re-solve the video frames ``frames`` ('A-B') of a results object with ``settings`` and splice them
-    in (``world/splice.py``): rows outside the range are the original's, bit for bit. Returns
-    (new Results, info)."""
+    in (``world/splice.py``): rows outside the range are the original's, bit for bit. ``pins`` (the
+    pins file's JSON, ``world/pins.py``) are poses the new motion is pulled onto, checked before any
+    work starts. Returns (new Results, info)."""
     from dataclasses import replace
 
+    from .world.pins import check_pins, pin_person
     from .world.splice import splice
 
     clip = video_path or results.video_path
     if not clip:
         raise InputError("the results do not name their clip: give it (--clip)")
     a, b = parse_frames(frames, results.n_frames)
+    pins = check_pins(pins, results, a, b)
     start, stop = max(0, a - RESOLVE_MARGIN), min(results.n_frames, b + RESOLVE_MARGIN + 1)
     window = replace(settings, frame_start=start, frame_stop=stop, person="all",
                      min_track_frames=min(settings.min_track_frames, max(5, (b - a + 1) // 2)))
     sub = run_stages(clip, window.validated(), progress)["results"]
     spliced, info = splice(results, sub, a, b, RESOLVE_MARGIN, RESOLVE_BLEND)
+    if pins:
+        centres = np.zeros((results.n_frames, 3)) if results.cam_position is None else results.cam_position
+        persons = dict(spliced.persons)
+        for tid, mine in pins.items():
+            persons[tid], pinned = pin_person(persons[tid], mine, results.cam_R, centres, a, b)
+            info.setdefault(str(tid), {"rows_replaced": 0})["pins"] = pinned
+        spliced = replace(spliced, persons=persons)
     record = {"frames": [a, b], "margin": RESOLVE_MARGIN, "blend": RESOLVE_BLEND, "persons": info,
               "settings": to_jsonable(settings.to_dict())}
     spliced.info = dict(results.info, resolves=list(results.info.get("resolves", [])) + [record])
