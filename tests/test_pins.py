@@ -187,3 +187,101 @@ def test_a_bad_pins_file_is_one_line_before_any_work(captured, tmp_path, pins, m
     assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("error: ") and message in proc.stderr, proc.stderr
     assert proc.stdout == ""                              # nothing ran, nothing was reported
     assert not out.exists() and (digest(base), digest(path)) == before
+
+
+def keys_of(arm) -> dict:
+    from wham_capture.core.bake import object_fcurves
+
+    out = {}
+    for fc in object_fcurves(arm):
+        co = np.zeros(2 * len(fc.keyframe_points), np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        out[fc.data_path, fc.array_index] = co.reshape(-1, 2)
+    return out
+
+
+def bone_heads(arm, frames) -> np.ndarray:
+    import bpy
+
+    scene, out = bpy.context.scene, []
+    for f in frames:
+        scene.frame_set(int(f))
+        out.append([np.array(arm.matrix_world @ arm.pose.bones[n].head) for n in skeleton.JOINT_NAMES])
+    return np.array(out)
+
+
+def test_keys_set_by_hand_are_pins_of_resolve_range(captured, pinned, tmp_path):
+    """Review → Re-solve Range with the left elbow re-posed and the pelvis moved at frame 80 by hand (the
+    keys edited on the baked armature): after it, the keys there are the animator's within 0.5° / 1 mm, the
+    motion around them has no pop, and every key outside the range is as it was."""
+    bpy = pytest.importorskip("bpy")
+    import test_ui_support as support
+
+    base, _ = captured
+    plain = pinned[4]
+    support.fresh_scene(tmp_path / "cache")
+    from wham_capture.core.bake import object_fcurves
+    scene, props = bpy.context.scene, bpy.context.scene.wham_capture
+    props.results_file, props.clip_path, props.with_mesh = str(base), str(SAMPLE), False
+    assert bpy.ops.wham.bake() == {'FINISHED'}
+    arm = bpy.data.objects[props.baked_armatures.split(",")[0]]
+    frame = 1 + PIN_FRAMES[0]
+    curves = {(fc.data_path, fc.array_index): fc for fc in object_fcurves(arm)}
+
+    def key_at(path, n):
+        fc = [curves[path, i] for i in range(n)]
+        k = [next(p for p in c.keyframe_points if round(p.co.x) == frame) for c in fc]
+        return k
+
+    elbow = key_at('pose.bones["left_elbow"].rotation_quaternion', 4)
+    q = np.array([k.co.y for k in elbow])
+    w, x, y, z = q
+    bent = Rotation.from_quat([x, y, z, w]) * Rotation.from_rotvec(np.radians(25) * np.array([1.0, 0.0, 0.0]))
+    x, y, z, w = bent.as_quat()
+    for k, v in zip(elbow, (w, x, y, z)):
+        k.co.y = k.handle_left.y = k.handle_right.y = v
+    pelvis = key_at('pose.bones["pelvis"].location', 3)
+    for k, dv in zip(pelvis, (0.06, 0.0, -0.03)):
+        k.co.y += dv
+        k.handle_left.y, k.handle_right.y = k.co.y, k.co.y
+    for fc in curves.values():
+        fc.update()
+    before = keys_of(arm)
+    at = int(np.flatnonzero(before['pose.bones["pelvis"].location', 0][:, 0] == frame)[0])
+    want_q = np.array([before['pose.bones["left_elbow"].rotation_quaternion', i][at, 1] for i in range(4)], np.float64)
+    want_loc = np.array([before['pose.bones["pelvis"].location', i][at, 1] for i in range(3)], np.float64)
+    assert abs(want_q @ np.array([w, x, y, z]) / np.linalg.norm(want_q)) > 1 - 1e-6   # the edit is in the keys
+    scene.use_preview_range = True
+    scene.frame_preview_start, scene.frame_preview_end = 1 + A, 1 + B
+    assert bpy.ops.wham.resolve_range() == {'FINISHED'}
+    after = keys_of(arm)
+    for key, co in before.items():
+        if key[0].startswith("pose.bones"):
+            outside = (co[:, 0] < 1 + A) | (co[:, 0] > 1 + B)
+            assert np.array_equal(co[outside], after[key][outside]), key
+    row = int(np.flatnonzero(after['pose.bones["pelvis"].location', 0][:, 0] == frame)[0])
+    got_q = np.array([after['pose.bones["left_elbow"].rotation_quaternion', i][row, 1] for i in range(4)])
+    got_loc = np.array([after['pose.bones["pelvis"].location', i][row, 1] for i in range(3)])
+    deg = float(np.degrees(2 * np.arccos(min(1.0, abs(got_q @ want_q) / np.linalg.norm(got_q)))))
+    mm = float(np.linalg.norm(got_loc - want_loc)) * 1000
+    # the rest of the pose at the pin was solved again (a key the animator left alone is no pin)
+    knee = np.array([after['pose.bones["right_knee"].rotation_quaternion', i][row, 1] for i in range(4)])
+    knee0 = np.array([before['pose.bones["right_knee"].rotation_quaternion', i][row, 1] for i in range(4)])
+    print(f"Re-solve Range pins: {deg:.5f} deg, {mm:.5f} mm; right knee re-solved by "
+          f"{np.degrees(2 * np.arccos(min(1.0, abs(knee @ knee0)))):.3f} deg")
+    assert deg < 0.5 and mm < 1.0
+    assert not np.array_equal(knee, knee0)
+    # no pop: the baked motion around the pin, against the same re-solve without pins
+    frames = np.arange(1 + A - 2, 1 + B + 3)
+    J = bone_heads(arm, frames)
+    p0 = plain.persons[0]
+    ground = float(bpy.data.collections[arm.users_collection[0].name].get("wham_ground_height", 0.0))
+    rows0 = np.searchsorted(p0.frame_ids, frames - 1)
+    C = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+    J0 = (p0.joints_world[rows0].astype(np.float64) - [0.0, ground, 0.0]) @ C.T
+    near = np.isin(frames[1:-1], range(frame - 9, frame + 10))
+    added, own = float(jumps(J - J0).max()), float(np.percentile(jumps(J0), 99))
+    worst, fast = float(jumps(J)[near].max()), float(np.percentile(speeds(J0), 99))
+    print(f"baked: jump the pins add {added:.4f} (the re-solve's own 99th percentile {own:.4f}); largest jump "
+          f"near the pin {worst:.4f} (99th percentile velocity {fast:.4f})")
+    assert added < own and worst < fast
