@@ -14,6 +14,15 @@ Two modes:
   shifted horizontally so planted ankles sit over their targets; between contacts the shift is
   interpolated, so the body never jumps. The shift applied is stored on the armature and taken
   off again before the next run.
+
+In both modes the world path comes first (issue 30, deliverable 4): over the frames of every
+footprint the animator moved or added (one whose ankle target is not where the baked ankle was over
+its frames, on average, within ``EDITED_M``), the pelvis path is corrected by the smallest shift that
+lets each held leg reach its target without stretching (``world/pins.reach_offsets``: the hip within
+``REACH`` × the leg's length of the ankle target, every footprint held on that frame counted),
+faded in and out over ``PATH_FALLOFF`` frames (``world/pins.pin_curve``). Only the root channel's
+keys on those frames change; their values as baked are kept on the armature and put back, bit for
+bit, before the next run, so a deleted footprint leaves the path as baked.
 """
 from __future__ import annotations
 
@@ -28,6 +37,10 @@ from . import bake
 ANKLES = {"left": ("left_ankle", "left_knee"), "right": ("right_ankle", "right_knee")}
 CONSTRAINT_PREFIX = "WHAM foot lock"
 CORRECTION_KEY = "wham_root_correction"   # armature property: [frame, dx, dy, dz] rows applied
+PATH_KEY = "wham_path_correction"         # armature property: [frame, x, y, z] root keys as they were
+EDITED_M = 1e-3      # a footprint's ankle target this far from the baked ankle's mean was edited
+REACH = 0.998        # of the leg's length: how far the hip may be from a held ankle target
+PATH_FALLOFF = 6     # frames over which the path correction fades in and out
 MODES = ("ik", "root")
 
 
@@ -63,6 +76,7 @@ def apply_foot_lock(arm, mode: str = "ik", blend_frames: int = 3) -> int:
     bpy.context.view_layer.update()
     prints = footprints_of(arm)
     remove_foot_lock(arm)
+    _correct_path(arm, prints)
     if mode == "ik":
         _ik_lock(arm, prints, max(0, int(blend_frames)))
     else:
@@ -88,6 +102,86 @@ def remove_foot_lock(arm) -> None:
         rows = np.array(arm[CORRECTION_KEY], dtype=np.float64).reshape(-1, 4)
         _shift_root(arm, rows[:, 0], -rows[:, 1:])
         del arm[CORRECTION_KEY]
+    if PATH_KEY in arm.keys():
+        rows = np.array(arm[PATH_KEY], dtype=np.float32).reshape(-1, 4)
+        _set_root(arm, rows[:, 0], rows[:, 1:])
+        del arm[PATH_KEY]
+
+
+def _ankles_over(arm, frames) -> dict[int, dict[str, np.ndarray]]:
+    """{scene frame: {'left'/'right': (hip, ankle)}} world positions of the motion as it is now."""
+    scene, current, out = bpy.context.scene, bpy.context.scene.frame_current, {}
+    M = arm.matrix_world
+    for f in sorted(frames):
+        scene.frame_set(int(f))
+        out[int(f)] = {foot: (np.array(M @ arm.pose.bones[ANKLES[foot][1].replace("knee", "hip")].head),
+                              np.array(M @ arm.pose.bones[ankle].head)) for foot, (ankle, _) in ANKLES.items()}
+    scene.frame_set(current)
+    return out
+
+
+def _correct_path(arm, prints: list[Footprint]) -> int:
+    """Shift the root over the edited footprints' frames so that each held leg reaches (module
+    docstring); returns the number of frames whose keys changed."""
+    from ..wham_blender.world.pins import pin_curve, reach_offsets
+
+    if not prints:
+        return 0
+    frames = {f for p in prints for f in range(p.frame_start, p.frame_end + 1)}
+    pose = _ankles_over(arm, frames)
+    edited = [p for p in prints if np.linalg.norm(
+        np.mean([pose[f][p.foot][1] for f in range(p.frame_start, p.frame_end + 1)], axis=0) - p.target) > EDITED_M]
+    if not edited:
+        return 0
+    held = sorted({f for p in edited for f in range(p.frame_start, p.frame_end + 1)})
+    scale = float(np.linalg.norm(np.array(arm.matrix_world)[:3, 0]))
+    reach = np.array([REACH * scale * (arm.data.bones[knee.replace("knee", "hip")].length + arm.data.bones[knee].length)
+                      for _, knee in ANKLES.values()])
+    hips = np.array([[pose[f][foot][0] for foot in ANKLES] for f in held])
+    targets = np.full(hips.shape, np.nan)
+    for n, f in enumerate(held):
+        for p in prints:
+            if p.frame_start <= f <= p.frame_end:
+                targets[n, list(ANKLES).index(p.foot)] = p.target
+    shift = reach_offsets(hips, targets, reach)
+    keyed = _root_key_frames(arm)
+    delta = pin_curve(keyed, held, shift, int(keyed.min()), int(keyed.max()), PATH_FALLOFF)
+    moved = np.linalg.norm(delta, axis=1) > 0
+    if not moved.any():
+        return 0
+    originals = _root_values(arm, keyed[moved])
+    arm[PATH_KEY] = np.column_stack([keyed[moved], originals]).ravel().tolist()
+    _shift_root(arm, keyed[moved], delta[moved])
+    return int(moved.sum())
+
+
+def _root_values(arm, frames: np.ndarray) -> np.ndarray:
+    """(N, 3) the root channel's key values at ``frames``."""
+    out = []
+    for fc in _root_curves(arm):
+        co = np.empty(2 * len(fc.keyframe_points), np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        co = co.reshape(-1, 2)
+        index = {float(f): k for k, f in enumerate(co[:, 0])}
+        out.append([co[index[float(f)], 1] for f in np.asarray(frames, np.float32)])
+    return np.array(out, np.float32).T
+
+
+def _set_root(arm, frames: np.ndarray, values: np.ndarray) -> None:
+    """Put the root channel's keys at ``frames`` back to ``values`` (N, 3), exactly."""
+    for i, fc in enumerate(_root_curves(arm)):
+        n = len(fc.keyframe_points)
+        co = np.empty(2 * n, np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        co = co.reshape(n, 2)
+        index = {float(f): k for k, f in enumerate(co[:, 0])}
+        for f, v in zip(np.asarray(frames, np.float32), values[:, i]):
+            co[index[float(f)], 1] = v
+        flat = co.ravel()
+        fc.keyframe_points.foreach_set("co", flat)
+        fc.keyframe_points.foreach_set("handle_left", flat)
+        fc.keyframe_points.foreach_set("handle_right", flat)
+        fc.update()
 
 
 def _lock_name(arm, foot: str) -> str:

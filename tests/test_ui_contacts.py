@@ -1,7 +1,8 @@
-"""Edited contacts drive the foot lock (issue 30, deliverable 4, the contacts part): Review → Apply
-Contact Edits pins the feet to the footprints as the animator left them — a deleted footprint frees
-its foot, an added one holds the ankle there within 2 mm while the leg can reach it (the pelvis is not
-moved to make it reach: the world path is not solved again). A synthetic walk baked with contacts."""
+"""Edited contacts drive the foot lock and the world path (issue 30, deliverable 4, the contacts part):
+Review → Apply Contact Edits pins the feet to the footprints as the animator left them — a deleted
+footprint frees its foot and leaves the path as baked, an added one holds the ankle there within 2 mm
+over its whole contact, the pelvis path corrected over those frames so that the leg reaches without
+stretching, and every key outside them stays bit for bit. A synthetic walk baked with contacts."""
 from __future__ import annotations
 
 import numpy as np
@@ -39,9 +40,25 @@ def influence(arm, frame):
     return arm.pose.bones["left_knee"].constraints["WHAM foot lock left"].influence
 
 
+def body_keys(arm) -> dict:
+    """The bone keys (constraint influences left out) {(path, index): (N, 2) co}."""
+    from wham_capture.core.bake import object_fcurves
+
+    out = {}
+    for fc in object_fcurves(arm):
+        if fc.data_path.startswith("pose.bones") and "constraints" not in fc.data_path:
+            co = np.zeros(2 * len(fc.keyframe_points), np.float32)
+            fc.keyframe_points.foreach_get("co", co)
+            out[fc.data_path, fc.array_index] = co.reshape(-1, 2)
+    return out
+
+
 def test_a_deleted_footprint_frees_its_foot_and_an_added_one_holds_it(baked):
     arm = baked
+    baked_keys = body_keys(arm)
     assert bpy.ops.wham.apply_contact_edits() == {'FINISHED'}
+    unedited = body_keys(arm)
+    assert all(np.array_equal(baked_keys[k], unedited[k]) for k in baked_keys)   # no edit: the path as baked
     prints = left_prints(arm)
     gone = prints[1]
     mid = (gone["frame_start"] + gone["frame_end"]) // 2
@@ -51,6 +68,8 @@ def test_a_deleted_footprint_frees_its_foot_and_an_added_one_holds_it(baked):
     bpy.data.objects.remove(gone)                                # the animator deletes a false contact
     assert bpy.ops.wham.apply_contact_edits() == {'FINISHED'}
     assert influence(arm, mid) == pytest.approx(0.0)
+    freed = body_keys(arm)
+    assert all(np.array_equal(baked_keys[k], freed[k]) for k in baked_keys)        # the foot free, the path as baked
     # ... and adds a shorter one inside the freed stretch: a copy of another footprint, its ankle target
     # put where the ankle is at the new contact's first frame
     source = left_prints(arm)[0]
@@ -78,11 +97,28 @@ def test_a_deleted_footprint_frees_its_foot_and_an_added_one_holds_it(baked):
 
     ik = errors("ik")
     print("added contact, ankle from its footprint (m):", ik)
-    # leg IK holds it within 2 mm while the leg can reach the footprint (measured 0.01 mm); two frames on,
-    # the baked pelvis has moved on and the stretched leg falls 11-35 mm short (the root shift does not
-    # help here: the other foot is planted too, 28-67 mm) — an added contact holds as far as the legs reach
-    assert max(ik[:2]) < 2e-3, ik
-    assert max(ik) < 0.05, ik
+    # without the path correction the baked pelvis moved on and the stretched leg fell 11-35 mm short two
+    # frames on; with it the leg IK holds the ankle over the whole contact
+    assert max(ik) < 2e-3, ik
+    after = body_keys(arm)
+    from wham_capture.core.foot_lock import PATH_FALLOFF
+    near = lambda f: (f >= start - PATH_FALLOFF) & (f <= start + 3 + PATH_FALLOFF)  # noqa: E731
+    moved = set()
+    for key, co in baked_keys.items():
+        outside = ~near(co[:, 0])
+        assert np.array_equal(co[outside], after[key][outside]), key              # the rest of the bake as it was
+        if not np.array_equal(co, after[key]):
+            moved.add(key[0])
+    assert moved == {'pose.bones["pelvis"].location'}, moved                      # only the path changed
+    # the path correction lets the leg reach without stretching: the hip within the leg's length of the
+    # footprint on every frame of the contact
+    leg = arm.data.bones["left_hip"].length + arm.data.bones["left_knee"].length
+    reach = []
+    for frame in range(start, start + 4):
+        scene.frame_set(frame)
+        reach.append(float(np.linalg.norm(np.array(arm.matrix_world @ arm.pose.bones["left_hip"].head) - target)))
+    print(f"hip to footprint {np.round(reach, 4).tolist()} m, leg {leg:.4f} m")
+    assert max(reach) <= leg + 1e-5, (reach, leg)
 
 
 def test_without_footprints_it_is_one_line(tmp_path):
