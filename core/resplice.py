@@ -51,7 +51,24 @@ def splice_person_keys(arm, person, results, ground: float, frame_start: int, a:
             keys = [curves.get((f"{base}.location", i)) for i in range(3)]
             if all(k is not None for k in keys):
                 written += _overwrite(keys, frames, np.asarray(ch.location, np.float64), inside)
+    _forget_corrections(arm, frame_start + a, frame_start + b)
     return written
+
+
+def _forget_corrections(arm, lo: int, hi: int) -> None:
+    """The foot lock's root shifts (core/foot_lock.py) on the re-solved frames are in the new keys now
+    (they differ from the bake, so they went in as pins): take those rows out of the record the next
+    Apply Contact Edits undoes, so it does not undo them a second time."""
+    from .foot_lock import CORRECTION_KEY, PATH_KEY
+
+    for key in (CORRECTION_KEY, PATH_KEY):
+        if key in arm.keys():
+            rows = np.array(arm[key], np.float64).reshape(-1, 4)
+            rows = rows[(rows[:, 0] < lo) | (rows[:, 0] > hi)]
+            if len(rows):
+                arm[key] = rows.ravel().tolist()
+            else:
+                del arm[key]
 
 
 def _overwrite(fcurves, frames: np.ndarray, values: np.ndarray, inside: np.ndarray, quaternion: bool = False) -> int:
