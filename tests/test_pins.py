@@ -285,3 +285,44 @@ def test_keys_set_by_hand_are_pins_of_resolve_range(captured, pinned, tmp_path):
     print(f"baked: jump the pins add {added:.4f} (the re-solve's own 99th percentile {own:.4f}); largest jump "
           f"near the pin {worst:.4f} (99th percentile velocity {fast:.4f})")
     assert added < own and worst < fast
+
+
+def test_root_bone_mode_pins_the_pelvis_where_the_root_was_moved(captured, tmp_path):
+    """Root-bone mode: moving the root key by hand at frame 80 moves the whole body; after Re-solve Range
+    the pelvis stands where that edit put it (within 1 mm), though the root itself is solved again."""
+    bpy = pytest.importorskip("bpy")
+    import test_ui_support as support
+
+    base, _ = captured
+    support.fresh_scene(tmp_path / "cache")
+    from wham_capture.core.bake import object_fcurves
+
+    scene, props = bpy.context.scene, bpy.context.scene.wham_capture
+    props.results_file, props.clip_path, props.with_mesh, props.root_mode = str(base), str(SAMPLE), False, 'root_bone'
+    assert bpy.ops.wham.bake() == {'FINISHED'}
+    arm = bpy.data.objects[props.baked_armatures.split(",")[0]]
+    frame = 1 + PIN_FRAMES[0]
+    for fc in object_fcurves(arm):
+        if fc.data_path == 'pose.bones["root"].location' and fc.array_index == 0:
+            k = next(p for p in fc.keyframe_points if round(p.co.x) == frame)
+            k.co.y += 0.08
+            k.handle_left.y = k.handle_right.y = k.co.y
+            fc.update()
+            edited = float(k.co.y)
+    root_x = next(fc for fc in object_fcurves(arm) if fc.data_path == 'pose.bones["root"].location'
+                  and fc.array_index == 0)
+    scene.frame_set(frame)
+    want = np.array(arm.matrix_world @ arm.pose.bones["pelvis"].head)
+    want_rot = np.array(arm.pose.bones["pelvis"].matrix)[:3, :3]
+    scene.use_preview_range = True
+    scene.frame_preview_start, scene.frame_preview_end = 1 + A, 1 + B
+    assert bpy.ops.wham.resolve_range() == {'FINISHED'}
+    scene.frame_set(frame)
+    got = np.array(arm.matrix_world @ arm.pose.bones["pelvis"].head)
+    got_rot = np.array(arm.pose.bones["pelvis"].matrix)[:3, :3]
+    mm, deg = float(np.linalg.norm(got - want)) * 1000, angle_deg(got_rot, want_rot)
+    moved = abs(root_x.evaluate(frame) - edited)
+    print(f"root-bone mode pin: pelvis {mm:.4f} mm, {deg:.4f} deg from the edit; the root key re-solved by "
+          f"{moved * 1000:.1f} mm")
+    assert mm < 1.0 and deg < 0.5
+    assert moved > 1e-3                      # the root itself was solved again (smoothed), the pelvis kept
