@@ -36,10 +36,10 @@ def _device_items(self, context):
 
 def _engine_inputs_changed(self, context):
     """SMPL folder, checkpoint or device changed: every scene's solve (and later steps) may be stale."""
-    from .core.settings import refresh_scene_states
+    from .core.jobs.settings import refresh_scene_states
 
     for scene in bpy.data.scenes:
-        refresh_scene_states(scene)
+        refresh_scene_states(scene, self)
 
 
 class WHAM_AddonPreferences(AddonPreferences):
@@ -88,7 +88,7 @@ class WHAM_AddonPreferences(AddonPreferences):
         col.prop(self, "cache_dir")
         col = layout.column(heading="Training")
         col.prop(self, "open_model")
-        from .core.job import training_available
+        from .core.jobs.job import training_available
 
         if training_available():   # the extension zip leaves the trainer out: no button that cannot work
             col.prop(self, "train_bvh_dir")

@@ -14,9 +14,10 @@ from bpy.types import PropertyGroup
 
 def _inputs_changed(self, context):
     """A step input changed: store each step's state (current / stale / not run) for the panels."""
-    from .core.settings import refresh_scene_states
+    from .core.jobs.settings import refresh_scene_states
+    from .preferences import get_preferences
 
-    refresh_scene_states(context.scene)
+    refresh_scene_states(context.scene, get_preferences(context))
 
 CAMERA_ITEMS = (
     ("AUTO", "Auto", "Gyro log when one is given, otherwise estimated from the footage"),
@@ -147,7 +148,7 @@ class WHAMCaptureSettings(PropertyGroup):
     export_preset: EnumProperty(name="Preset", items=PRESET_ITEMS, default='generic')
     export_path: StringProperty(name="Export To", subtype='FILE_PATH',
                                 description="FBX/GLB file to write (empty = next to the clip)")
-    # Step outputs and the input key each step ran with (see core/settings.step_keys)
+    # Step outputs and the input key each step ran with (see core/jobs/settings.step_keys)
     tracks_file: StringProperty(name="Tracks File", subtype='FILE_PATH')
     camera_file: StringProperty(name="Camera File", subtype='FILE_PATH')
     results_file: StringProperty(name="Results File", subtype='FILE_PATH')
@@ -187,10 +188,12 @@ CLASSES = (WHAMCaptureTrack, WHAMCaptureSeen, WHAMSetupCheck, WHAMCaptureSetting
 @bpy.app.handlers.persistent
 def _file_loaded(_dummy=None):
     """A .blend was opened: store the step states its scenes' results have now."""
-    from .core.settings import refresh_scene_states
+    from .core.jobs.settings import refresh_scene_states
+    from .preferences import get_preferences
 
+    prefs = get_preferences()
     for scene in bpy.data.scenes:
-        refresh_scene_states(scene)
+        refresh_scene_states(scene, prefs)
 
 
 def register():

@@ -30,7 +30,9 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 from test_bake_data import walk_results, write_clip  # noqa: E402
 
-from wham_capture.core import armature, bake, bake_file, export, scene  # noqa: E402
+from wham_capture.core.scene import armature, bake, scene  # noqa: E402
+from wham_capture.core.capture import bake_file  # noqa: E402
+from wham_capture.core.export import export  # noqa: E402
 from wham_capture.wham_blender.body import skeleton  # noqa: E402
 
 

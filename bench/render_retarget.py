@@ -8,7 +8,7 @@ A-pose, with their rolls) and its ``weights.mixamo.json`` skinning. That is a re
 rig with proportions and rest pose unlike the capture's. The script
 
 1. scales the character to 1.1× (a taller person than the capture's) and retargets
-   ``samples/sample_truth.npz`` onto it with ``map=auto`` through ``core.retarget``;
+   ``samples/sample_truth.npz`` onto it with ``map=auto`` through ``core.retarget.retarget``;
 2. prints the issue's checks on every frame: limb-direction error against the source (max),
    travel ratio / leg scale, planted-ankle slide against the scaled source's;
 3. with ``--render``, bakes the sample with the default body beside it and writes a Workbench
@@ -32,7 +32,9 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 from mathutils import Vector  # noqa: E402
 
-from wham_capture.core import bake_file, body_mesh, coords, retarget  # noqa: E402
+from wham_capture.core.capture import bake_file, body_mesh  # noqa: E402
+from wham_capture.core.scene import coords  # noqa: E402
+from wham_capture.core.retarget import retarget  # noqa: E402
 from wham_capture.wham_blender.io import results as results_mod  # noqa: E402
 
 SAMPLE = REPO / "samples" / "sample_truth.npz"

@@ -7,7 +7,7 @@ import bpy
 from bpy.app.handlers import persistent
 from bpy.types import Operator
 
-from ..core.settings import mark_done
+from ..core.jobs.settings import mark_done
 from ..wham_blender.errors import InputError
 from .base import InlineStepMixin, capture_props
 
@@ -26,7 +26,7 @@ def baked_from_props(props):
     name none (a file baked by the CLI, batch or ``blender -b``, or opened after a re-bake), the
     capture records in the file stand in: the one holding the active object, else the newest;
     the fields are filled from it (``adopt_capture``)."""
-    from ..core.bake_file import BakedCapture
+    from ..core.capture.bake_file import BakedCapture
 
     names = tuple(n for n in props.baked_armatures.split(",") if n)
     if not _names_a_baked_capture(props):
@@ -68,9 +68,9 @@ def results_file_of(props, context=None) -> str:
 
 def adopt_capture(props, context=None) -> bool:
     """Fill the scene's capture fields from a capture record in the open file (see
-    ``core.scene.captures_in_file``); False when the file holds none."""
-    from ..core.bake_file import capture_from_record
-    from ..core.scene import captures_in_file
+    ``core.scene.scene.captures_in_file``); False when the file holds none."""
+    from ..core.capture.bake_file import capture_from_record
+    from ..core.scene.scene import captures_in_file
 
     found = captures_in_file()
     if not found:
@@ -108,7 +108,7 @@ class WHAM_OT_bake(InlineStepMixin, Operator):
     step = "bake"
 
     def work(self, context, settings, keys, progress):
-        from ..core.bake_file import bake_results
+        from ..core.capture.bake_file import bake_results
 
         props = capture_props(context)
         if not os.path.isfile(props.results_file):

@@ -7,7 +7,7 @@
   ``Scene.wham_capture`` (drawn by the panel and the status bar); Esc or ``wham.cancel`` stops it.
 - ``execute`` (scripts, and every call in background mode) runs the same job and waits for it.
 - When the engine part has finished, ``apply`` writes the result into the scene on the main
-  thread; if it fails or is cancelled, everything it created is removed again (core.scene.Transaction).
+  thread; if it fails or is cancelled, everything it created is removed again (core.scene.scene.Transaction).
 
 Subclasses set ``step`` and implement ``make_job(context, settings, keys)`` and
 ``apply(context, settings, keys, result) -> str`` (the success message).
@@ -18,9 +18,9 @@ import traceback
 
 import bpy
 
-from ..core import job as jobs
-from ..core.scene import Transaction
-from ..core.settings import settings_from_props, step_keys
+from ..core.jobs import job as jobs
+from ..core.scene.scene import Transaction
+from ..core.jobs.settings import settings_from_props, step_keys
 from ..preferences import get_preferences
 from ..wham_blender.errors import CancelledError, WhamError
 

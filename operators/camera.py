@@ -8,8 +8,8 @@ import bpy
 from bpy.props import StringProperty
 from bpy.types import Operator
 
-from ..core import job as jobs
-from ..core.settings import mark_done, step_file
+from ..core.jobs import job as jobs
+from ..core.jobs.settings import mark_done, step_file
 from ..wham_blender.errors import InputError, MissingAssetError, WhamError
 from .base import EngineStepMixin, capture_props, report_done, report_error
 
@@ -44,7 +44,7 @@ def read_gyro_log(path: str):
     try:
         gyro = importlib.import_module(f"{__package__.rpartition('.')[0]}.wham_blender.camera.gyro")
     except ImportError as exc:
-        from ..core.job import engine_setup_hint
+        from ..core.jobs.job import engine_setup_hint
 
         raise MissingAssetError(f"the gyro reader cannot load here ({exc}): {engine_setup_hint()}") from None
     return gyro.load_gyro_log(path)

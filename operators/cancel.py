@@ -1,7 +1,7 @@
 """wham.cancel: stop the running capture step."""
 from bpy.types import Operator
 
-from ..core import job as jobs
+from ..core.jobs import job as jobs
 from .base import report_done
 
 

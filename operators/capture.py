@@ -14,8 +14,8 @@ import bpy
 from bpy.props import StringProperty
 from bpy.types import Operator
 
-from ..core import job as jobs
-from ..core.settings import STEPS, mark_done, step_file, step_keys
+from ..core.jobs import job as jobs
+from ..core.jobs.settings import STEPS, mark_done, step_file, step_keys
 from ..preferences import get_preferences
 from ..wham_blender.errors import InputError
 from .bake import store_baked
@@ -69,7 +69,7 @@ class WHAM_OT_capture(EngineStepMixin, Operator):
         write_status(capture_props(context), self._job.poll())
 
     def apply(self, context, settings, keys, result):
-        from ..core.bake_file import bake_results
+        from ..core.capture.bake_file import bake_results
 
         props = capture_props(context)
         baked = bake_results(self._files.results, settings.bake, context=context, progress=self._job.progress)
@@ -91,7 +91,7 @@ class WHAM_OT_capture(EngineStepMixin, Operator):
 
     def _write_outputs(self, context, baked) -> None:
         """Write every output to a temporary name, then move them all into place (or none)."""
-        from ..core.export import export_fbx, export_fbx_files, export_glb
+        from ..core.export.export import export_fbx, export_fbx_files, export_glb
 
         preset = capture_props(context).export_preset
         writers = {"fbx": lambda tmp: export_fbx(tmp, baked, preset),

@@ -8,7 +8,7 @@ import bpy
 from bpy.props import StringProperty
 from bpy.types import Operator
 
-from ..core.settings import refresh_states, step_keys
+from ..core.jobs.settings import refresh_states, step_keys
 from ..preferences import get_preferences
 from ..wham_blender.errors import InputError, MissingAssetError
 from .base import capture_props, report_done, report_error
@@ -56,7 +56,7 @@ def store_clip(props, path: str, info: dict, key: str) -> None:
     props.clip_width, props.clip_height = info["width"], info["height"]
     props.clip_rotation, props.clip_vfr = info["rotation"], info["vfr"]
     props.key_clip = key
-    refresh_states(props)
+    refresh_states(props, get_preferences())
 
 
 class WHAM_OT_import_clip(Operator):

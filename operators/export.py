@@ -45,7 +45,7 @@ class _ExportBase(_PickFile):
         path = self.target(props)
         try:
             capture = baked_from_props(props)
-            self.write(path, capture)  # core.export writes atomically
+            self.write(path, capture)  # core.export.export writes atomically
         except Exception as exc:  # exporter failures of any kind become one report line
             return report_error(self, context, exc)
         return report_done(self, context, f"Exported {len(capture.armature_names)} armature(s) to {path}")
@@ -63,7 +63,7 @@ class WHAM_OT_export_fbx(_ExportBase, Operator):
                          default='SCENE')
 
     def write(self, path, capture):
-        from ..core.export import export_fbx
+        from ..core.export.export import export_fbx
 
         preset = capture_props(bpy.context).export_preset if self.preset == 'SCENE' else self.preset
         export_fbx(path, capture, preset)
@@ -81,7 +81,7 @@ class WHAM_OT_export_glb(_ExportBase, Operator):
                          default='SCENE')
 
     def write(self, path, capture):
-        from ..core.export import export_glb
+        from ..core.export.export import export_glb
 
         preset = capture_props(bpy.context).export_preset if self.preset == 'SCENE' else self.preset
         export_glb(path, capture, preset)

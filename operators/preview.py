@@ -7,8 +7,8 @@ import bpy
 from bpy.props import BoolProperty, IntProperty, StringProperty
 from bpy.types import Operator
 
-from ..core import job as jobs
-from ..core.preview import PreviewRender, PreviewSettings
+from ..core.jobs import job as jobs
+from ..core.scene.preview import PreviewRender, PreviewSettings
 from .bake import baked_from_props
 from ..wham_blender.errors import CancelledError, InputError, WhamError
 from .base import capture_props, report_cancelled, report_done, report_error, tag_redraw, write_status

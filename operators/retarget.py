@@ -53,7 +53,8 @@ class WHAM_OT_retarget(Operator):
     save_map: StringProperty(name="Save Map", subtype='FILE_PATH', description="Also write the map used as JSON")
 
     def execute(self, context):
-        from ..core import bake_file, retarget
+        from ..core.capture import bake_file
+        from ..core.retarget import retarget
 
         props, rprops = capture_props(context), context.scene.wham_retarget
         try:

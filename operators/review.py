@@ -6,7 +6,7 @@ import bpy
 from bpy.props import EnumProperty
 from bpy.types import Operator
 
-from ..core import job as jobs
+from ..core.jobs import job as jobs
 from .bake import baked_armatures, baked_from_props, results_file_of
 from .base import EngineStepMixin, capture_props, report_done, report_error
 
@@ -23,7 +23,7 @@ class WHAM_OT_jump_unsure(Operator):
                             default='NEXT')
 
     def execute(self, context):
-        from ..core.review import jump_target
+        from ..core.scene.review import jump_target
 
         try:
             arms = baked_armatures(capture_props(context))
@@ -77,7 +77,7 @@ class WHAM_OT_resolve_range(EngineStepMixin, Operator):
                                 jobs.resolve_engine(settings.engine), settings.clip_path)
 
     def apply(self, context, settings, keys, result):
-        from ..core.resplice import splice_person_keys
+        from ..core.scene.resplice import splice_person_keys
 
         props = capture_props(context)
         capture = baked_from_props(props)
@@ -97,7 +97,7 @@ class WHAM_OT_resolve_range(EngineStepMixin, Operator):
 class WHAM_OT_apply_contact_edits(Operator):
     """Pin the planted feet to the footprints as they are now: move, delete or duplicate footprint empties
     (and change their frame_start / frame_end), then apply; a deleted footprint frees its foot, an added one
-    holds it still (core/foot_lock.py)"""
+    holds it still (core/scene/foot_lock.py)"""
 
     bl_idname = "wham.apply_contact_edits"
     bl_label = "Apply Contact Edits"
@@ -108,7 +108,7 @@ class WHAM_OT_apply_contact_edits(Operator):
                        default='ik')
 
     def execute(self, context):
-        from ..core.foot_lock import apply_foot_lock
+        from ..core.scene.foot_lock import apply_foot_lock
 
         try:
             counts = [apply_foot_lock(arm, self.mode) for arm in baked_armatures(capture_props(context))]

@@ -7,8 +7,8 @@ import tempfile
 
 from bpy.types import Operator
 
-from ..core import job as jobs
-from ..core.settings import engine_options
+from ..core.jobs import job as jobs
+from ..core.jobs.settings import engine_options
 from ..preferences import get_preferences
 from ..wham_blender.errors import WhamError
 from ..wham_blender.pipeline import SetupCheck, check_setup

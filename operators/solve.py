@@ -5,8 +5,8 @@ import os
 
 from bpy.types import Operator
 
-from ..core import job as jobs
-from ..core.settings import mark_done, step_file
+from ..core.jobs import job as jobs
+from ..core.jobs.settings import mark_done, step_file
 from ..wham_blender.errors import InputError
 from .base import EngineStepMixin, capture_props
 

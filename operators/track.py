@@ -7,8 +7,8 @@ import os
 from bpy.props import EnumProperty, IntProperty
 from bpy.types import Operator
 
-from ..core import job as jobs
-from ..core.settings import clip_cache_dir, mark_done, step_file
+from ..core.jobs import job as jobs
+from ..core.jobs.settings import clip_cache_dir, mark_done, step_file
 from .base import EngineStepMixin, capture_props, report_done
 
 

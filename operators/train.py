@@ -11,8 +11,8 @@ import sys
 
 from bpy.types import Operator
 
-from ..core import job as jobs
-from ..core.settings import engine_options
+from ..core.jobs import job as jobs
+from ..core.jobs.settings import engine_options
 from ..preferences import get_preferences
 from ..wham_blender.errors import InputError
 from .base import EngineStepMixin, capture_props, write_status

@@ -1,5 +1,5 @@
 """Shared by the sidebar panels: the mixin with space/region/category, and the step badge."""
-from ..core.job import format_seconds
+from ..core.jobs.job import format_seconds
 
 CATEGORY = "Capture from Video"
 STATE_TEXT = {'NONE': ("not run", 'RADIOBUT_OFF'), 'CURRENT': ("current", 'CHECKMARK'),

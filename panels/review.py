@@ -16,7 +16,7 @@ def _icon(value: float, low: float) -> str:
 
 
 def draw_review(layout, context, props) -> None:
-    from ..core.review import low_threshold, strip, value_at
+    from ..core.scene.review import low_threshold, strip, value_at
 
     names = [n for n in props.baked_armatures.split(",") if n in bpy.data.objects]
     if not names:

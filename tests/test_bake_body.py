@@ -10,7 +10,8 @@ from test_bake_data import walk_results
 
 bpy = pytest.importorskip("bpy")
 pkg = conftest.load_extension()
-from wham_capture.core import armature, bake_file, body_mesh  # noqa: E402
+from wham_capture.core.scene import armature  # noqa: E402
+from wham_capture.core.capture import bake_file, body_mesh  # noqa: E402
 from wham_capture.wham_blender.body import skeleton  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("empty_scene")

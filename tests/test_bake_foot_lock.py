@@ -9,7 +9,8 @@ from test_bake_data import walk_results
 
 bpy = pytest.importorskip("bpy")
 pkg = conftest.load_extension()
-from wham_capture.core import bake_file, foot_lock  # noqa: E402
+from wham_capture.core.capture import bake_file  # noqa: E402
+from wham_capture.core.scene import foot_lock  # noqa: E402
 
 
 pytestmark = pytest.mark.usefixtures("empty_scene")

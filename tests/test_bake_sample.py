@@ -13,7 +13,8 @@ bpy = pytest.importorskip("bpy")
 pkg = conftest.load_extension()
 from bpy_extras.object_utils import world_to_camera_view  # noqa: E402
 
-from wham_capture.core import bake_file, coords  # noqa: E402
+from wham_capture.core.capture import bake_file  # noqa: E402
+from wham_capture.core.scene import coords  # noqa: E402
 from wham_capture.wham_blender.io import results  # noqa: E402
 from wham_capture.wham_blender.body import skeleton  # noqa: E402
 

@@ -9,7 +9,8 @@ from test_bake_data import GROUND_Y, walk_results, write_clip
 
 bpy = pytest.importorskip("bpy")
 pkg = conftest.load_extension()
-from wham_capture.core import bake_file, coords, markers  # noqa: E402
+from wham_capture.core.capture import bake_file  # noqa: E402
+from wham_capture.core.scene import coords, markers  # noqa: E402
 from wham_capture.wham_blender import errors  # noqa: E402
 from wham_capture.wham_blender import progress  # noqa: E402
 from wham_capture.wham_blender.body import skeleton  # noqa: E402

@@ -14,7 +14,8 @@ from test_bake_data import walk_results
 
 bpy = pytest.importorskip("bpy")
 pkg = conftest.load_extension()
-from wham_capture.core import bake_file, coords  # noqa: E402
+from wham_capture.core.capture import bake_file  # noqa: E402
+from wham_capture.core.scene import coords  # noqa: E402
 from wham_capture.wham_blender.body import smpl as body_model  # noqa: E402
 from wham_capture.wham_blender.body import skeleton  # noqa: E402
 

@@ -15,7 +15,8 @@ from test_bake_data import walk_results
 
 bpy = pytest.importorskip("bpy")
 pkg = conftest.load_extension()
-from wham_capture.core import bake_file, export  # noqa: E402
+from wham_capture.core.capture import bake_file  # noqa: E402
+from wham_capture.core.export import export  # noqa: E402
 
 PRESETS = ("unreal", "unity", "generic")
 

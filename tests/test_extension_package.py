@@ -79,7 +79,7 @@ def test_package_install_files_registers_operators(extension_zip, tmp_path):
         result = bpy.ops.extensions.package_install_files(filepath={str(extension_zip)!r}, repo="user_default",
                                                           enable_on_install=True)
         before = dict(state(), result=sorted(result))
-        from bl_ext.user_default.wham_capture.core import job
+        from bl_ext.user_default.wham_capture.core.jobs import job
         before["hint"], before["training"] = job.engine_setup_hint(), job.training_available()
         try:
             bpy.ops.wham.train_library()

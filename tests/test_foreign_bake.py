@@ -11,7 +11,7 @@ from test_foreign_results import wham_layout
 bpy = pytest.importorskip("bpy")
 joblib = pytest.importorskip("joblib", reason="joblib writes the reference layout (pip install joblib)")
 pkg = conftest.load_extension()
-from wham_capture.core import bake_file  # noqa: E402
+from wham_capture.core.capture import bake_file  # noqa: E402
 from wham_capture.wham_blender import errors  # noqa: E402
 
 

@@ -13,7 +13,9 @@ from test_bake_data import walk_results
 
 bpy = pytest.importorskip("bpy")
 pkg = conftest.load_extension()
-from wham_capture.core import bake_file, coords, export, fingers  # noqa: E402
+from wham_capture.core.capture import bake_file  # noqa: E402
+from wham_capture.core.scene import coords, fingers  # noqa: E402
+from wham_capture.core.export import export  # noqa: E402
 from wham_capture.wham_blender.body import fingers as fg  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("empty_scene")
@@ -125,7 +127,7 @@ def test_retarget_name_maps_cover_every_finger():
 
 def test_the_sidebar_toggle_turns_off_hand_detection_and_finger_bones(tmp_path):
     import test_ui_support as support
-    from wham_capture.core.settings import settings_from_props, step_keys
+    from wham_capture.core.jobs.settings import settings_from_props, step_keys
     from wham_capture.preferences import get_preferences
     prefs = support.fresh_scene(tmp_path / "cache")
     props = bpy.context.scene.wham_capture

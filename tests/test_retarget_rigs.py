@@ -20,7 +20,8 @@ bpy = pytest.importorskip("bpy")
 pkg = conftest.load_extension()
 from mathutils import Vector  # noqa: E402
 
-from wham_capture.core import export, retarget  # noqa: E402
+from wham_capture.core.export import export  # noqa: E402
+from wham_capture.core.retarget import retarget  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("empty_scene")
 

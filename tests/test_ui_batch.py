@@ -1,6 +1,6 @@
 """The README's batch recipe through the bpy module: a folder of clips → files, log, exit status.
 
-``core.batch`` turns the scene's sidebar choices into ``python -m wham_blender batch`` flags and
+``core.jobs.batch`` turns the scene's sidebar choices into ``python -m wham_blender batch`` flags and
 runs the engine's batch (in this process here, since the bpy module's Python has the engine), so
 these tests run the real captures and bakes in child processes.
 """
@@ -22,7 +22,7 @@ bpy = pytest.importorskip("bpy")
 def batch():
     clip, cache = support.shared_people_run()
     support.fresh_scene(cache)
-    from wham_capture.core import batch
+    from wham_capture.core.jobs import batch
 
     return batch, clip
 

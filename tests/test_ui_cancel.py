@@ -1,7 +1,7 @@
 """Cancelling a long step (from another thread, as wham.cancel does) restores the scene.
 
 In background mode the operators run synchronously, so the cancel comes from a helper thread
-that calls ``core.job.cancel_active()`` (the function behind ``wham.cancel`` and Esc) while the
+that calls ``core.jobs.job.cancel_active()`` (the function behind ``wham.cancel`` and Esc) while the
 real stage is running: MediaPipe tracking of a clip, or the bake of a long results file.
 """
 from __future__ import annotations
@@ -15,7 +15,7 @@ import test_ui_support as support
 
 bpy = pytest.importorskip("bpy")
 support.extension()
-from wham_capture.core import job as jobs  # noqa: E402
+from wham_capture.core.jobs import job as jobs  # noqa: E402
 
 
 @pytest.fixture(autouse=True)

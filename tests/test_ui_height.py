@@ -28,7 +28,7 @@ def test_the_solve_panel_and_a_persons_own_height(tmp_path):
     assert abs(person_height(persons[ids[0]].rest_joints) - 1.60) < 0.016
     assert abs(person_height(persons[ids[1]].rest_joints) - 1.90) < 0.019
     props.tracks[1].height = 1.80                       # a changed height makes the solve stale
-    from wham_capture.core.settings import step_keys, step_state
+    from wham_capture.core.jobs.settings import step_keys, step_state
     from wham_capture.preferences import get_preferences
     assert step_state(props, step_keys(props, get_preferences()), "solve") == 'STALE'
     assert bpy.ops.wham.track() == {'FINISHED'} and props.tracks[1].height == pytest.approx(1.80)

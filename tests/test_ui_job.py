@@ -1,4 +1,4 @@
-"""core/job.py: engine work in a worker thread or a subprocess, progress, errors, cancel."""
+"""core/jobs/job.py: engine work in a worker thread or a subprocess, progress, errors, cancel."""
 from __future__ import annotations
 
 import os
@@ -10,8 +10,8 @@ import pytest
 import conftest
 
 pkg = conftest.load_extension()
-from wham_capture.core import job as jobs  # noqa: E402
-from wham_capture.core.settings import EngineOptions  # noqa: E402
+from wham_capture.core.jobs import job as jobs  # noqa: E402
+from wham_capture.core.jobs.settings import EngineOptions  # noqa: E402
 from wham_capture.wham_blender.errors import CancelledError, InputError, MissingAssetError  # noqa: E402
 from wham_capture.wham_blender.settings import CaptureSettings  # noqa: E402
 

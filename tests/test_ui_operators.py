@@ -79,7 +79,7 @@ def test_a_new_clip_clears_the_old_clips_people_and_results(tmp_path, clip, prop
 
 
 def test_bake_creates_the_capture_and_marks_the_step_current(baked):
-    from wham_capture.core.settings import step_keys, step_state
+    from wham_capture.core.jobs.settings import step_keys, step_state
     from wham_capture.preferences import get_preferences
 
     arm = bpy.data.objects[baked.baked_armatures]

@@ -127,7 +127,7 @@ def test_each_step_says_whether_its_result_is_current_or_stale(tmp_path):
     bpy.ops.wham.import_clip(filepath=str(clip))
     assert "Result: current" in _draw("VIEW3D_PT_wham_clip").names("label")
     assert any("160×120" in t for t in _draw("VIEW3D_PT_wham_clip").names("label"))
-    from wham_capture.core.settings import mark_done, step_keys
+    from wham_capture.core.jobs.settings import mark_done, step_keys
     from wham_capture.preferences import get_preferences
 
     (tmp_path / "tracks.npz").write_bytes(b"x")

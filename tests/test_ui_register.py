@@ -79,7 +79,7 @@ def test_installed_extension_runs_capture_headless_and_caches_under_its_user_fol
     code = textwrap.dedent(f"""
         import json, bpy
         bpy.ops.extensions.package_install_files(filepath={str(zip_path)!r}, repo="user_default", enable_on_install=True)
-        from bl_ext.user_default.wham_capture.core.settings import default_cache_dir
+        from bl_ext.user_default.wham_capture.core.jobs.settings import default_cache_dir
         from bl_ext.user_default.wham_capture.preferences import get_preferences
         prefs = get_preferences()
         default = default_cache_dir()

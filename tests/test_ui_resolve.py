@@ -18,7 +18,7 @@ SAMPLE = conftest.REPO / "samples" / "sample.mp4"
 
 
 def keys(arm) -> dict:
-    from wham_capture.core.bake import object_fcurves
+    from wham_capture.core.scene.bake import object_fcurves
 
     out = {}
     for fc in object_fcurves(arm):
@@ -39,7 +39,7 @@ def test_the_preview_range_is_solved_again_and_every_key_outside_it_is_kept(tmp_
     props.clip_path = str(SAMPLE)
     assert bpy.ops.wham.bake() == {'FINISHED'}
     arm = bpy.data.objects[props.baked_armatures.split(",")[0]]
-    from wham_capture.core.bake import object_fcurves
+    from wham_capture.core.scene.bake import object_fcurves
     fc = next(f for f in object_fcurves(arm) if f.data_path == 'pose.bones["left_elbow"].rotation_quaternion'
               and f.array_index == 1)
     fc.keyframe_points[20].co.y += 0.25               # an animator's edit outside the range

@@ -39,7 +39,7 @@ def baked(crossing_results, tmp_path):
 
 
 def test_confidence_is_keyed_for_every_person_and_frame_and_falls_behind_the_occluder(baked):
-    from wham_capture.core.review import confidence_series
+    from wham_capture.core.scene.review import confidence_series
 
     occluded = np.array(json.loads(CROSSING.with_suffix(".json").read_text())["occluded_frames"])
     arms = {bpy.data.objects[n]["wham_person"]: bpy.data.objects[n] for n in baked.baked_armatures.split(",")}

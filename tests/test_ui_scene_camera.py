@@ -33,7 +33,7 @@ def travelling_scene_camera(scene, n: int):
 def test_the_scene_camera_is_imported_and_comes_back_as_chan(tmp_path):
     clip = support.people_clip(tmp_path / "people.mp4")
     support.fresh_scene(tmp_path / "cache")
-    from wham_capture.core.camera import scene_camera_rows
+    from wham_capture.core.scene.camera import scene_camera_rows
     from wham_capture.wham_blender.camera.chan import FLIP_YZ, parse_chan, read_chan
 
     scene, props = bpy.context.scene, bpy.context.scene.wham_capture
@@ -55,7 +55,7 @@ def test_the_scene_camera_is_imported_and_comes_back_as_chan(tmp_path):
     assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.01                          # 0.01°
     assert abs(back.intrinsics[0, 0] - 30.0 / 36.0 * 640) < 0.01                             # the lens
     # a changed camera animation makes the camera step stale
-    from wham_capture.core.settings import step_keys, step_state
+    from wham_capture.core.jobs.settings import step_keys, step_state
     from wham_capture.preferences import get_preferences
     cam.location = (5.0, 0.0, 0.0)
     cam.keyframe_insert("location", frame=20)

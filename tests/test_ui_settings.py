@@ -16,7 +16,7 @@ def prefs(tmp_path):
 
 
 def _settings():
-    from wham_capture.core.settings import settings_from_props
+    from wham_capture.core.jobs.settings import settings_from_props
     from wham_capture.preferences import get_preferences
 
     return settings_from_props(bpy.context.scene.wham_capture, get_preferences())
@@ -70,7 +70,7 @@ def test_selected_people_and_the_checkpoint_model(tmp_path, prefs):
 
 
 def test_a_changed_setting_makes_its_step_and_the_later_ones_stale(tmp_path, prefs):
-    from wham_capture.core.settings import STEPS, mark_done, step_keys, step_state
+    from wham_capture.core.jobs.settings import STEPS, mark_done, step_keys, step_state
 
     props = bpy.context.scene.wham_capture
     props.clip_path = str(support.write_clip(tmp_path / "clip.mp4"))
@@ -105,7 +105,7 @@ def test_a_changed_setting_makes_its_step_and_the_later_ones_stale(tmp_path, pre
 
 
 def test_cli_options_give_the_same_settings_through_the_engine_cli(tmp_path):
-    from wham_capture.core.job import engine_argv
+    from wham_capture.core.jobs.job import engine_argv
     from wham_capture.wham_blender import cli
     from wham_capture.wham_blender.settings import CaptureSettings, settings_from_args
 
@@ -122,7 +122,7 @@ def test_cli_options_give_the_same_settings_through_the_engine_cli(tmp_path):
 
 def test_the_trained_open_model_preference_reaches_the_solve(tmp_path, prefs):
     """Preferences → Trained Open Model is the solve's --model (Open Default only) and part of its key."""
-    from wham_capture.core.settings import step_keys
+    from wham_capture.core.jobs.settings import step_keys
     from wham_capture.wham_blender.settings import to_argv
 
     props = bpy.context.scene.wham_capture

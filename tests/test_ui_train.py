@@ -12,7 +12,7 @@ import test_ui_support as support
 
 bpy = pytest.importorskip("bpy")
 pkg = conftest.load_extension()
-from wham_capture.core import job as jobs  # noqa: E402
+from wham_capture.core.jobs import job as jobs  # noqa: E402
 
 TINY = {"steps": 2, "batch": 1, "log_every": 1, "save_every": 1,
         "model": {"d_embed": 8, "n_layers": 1, "d_refiner": 8, "refiner_layers": 1, "lstm_dropout": 0.0,

@@ -22,7 +22,7 @@ def people(tmp_path):
 
 
 def _states():
-    from wham_capture.core.settings import STEPS, step_keys, step_state
+    from wham_capture.core.jobs.settings import STEPS, step_keys, step_state
     from wham_capture.preferences import get_preferences
 
     props = bpy.context.scene.wham_capture

@@ -88,7 +88,7 @@ def bake(results, blend: str = "", fbx: str = "", glb: str = "", preset: str = "
 
         load(results)  # validate the file before starting Blender-side work
     bpy = _bpy()
-    bake_file = importlib.import_module(f"{load_extension().__name__}.core.bake_file")
+    bake_file = importlib.import_module(f"{load_extension().__name__}.core.capture.bake_file")
     existing = bool(blend) and Path(blend).is_file()
     if existing:
         try:
@@ -106,7 +106,7 @@ def bake(results, blend: str = "", fbx: str = "", glb: str = "", preset: str = "
 
 def retarget(results, rig, blend: str = "", fbx: str = "", glb: str = "", preset: str = "generic", **options):
     """Bake a results file onto the user's rig (``.blend`` / ``.fbx`` / ``.glb``) and write the files asked
-    (``core/retarget.py``); ``options``: armature_name, bone_map, person_id, save_map.
+    (``core/capture/retarget_file.py``); ``options``: armature_name, bone_map, person_id, save_map.
     Returns ``(RetargetResult, written paths)``."""
     if not (blend or fbx or glb):
         raise InputError("nothing to write: give --blend, --fbx and/or --glb")
@@ -115,5 +115,5 @@ def retarget(results, rig, blend: str = "", fbx: str = "", glb: str = "", preset
 
         load(results)  # validate the file before starting Blender-side work
     _bpy()
-    core_retarget = importlib.import_module(f"{load_extension().__name__}.core.retarget")
+    core_retarget = importlib.import_module(f"{load_extension().__name__}.core.capture.retarget_file")
     return core_retarget.retarget_file(results, rig, blend=blend, fbx=fbx, glb=glb, preset=preset, **options)

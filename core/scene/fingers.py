@@ -21,8 +21,8 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-from ..wham_blender.body import fingers as fg
-from ..wham_blender.body import skeleton
+from ...wham_blender.body import fingers as fg
+from ...wham_blender.body import skeleton
 from . import bake, coords
 
 FINGER_BONES = fg.HAND_JOINT_NAMES

@@ -1,5 +1,5 @@
 """Where a bake is unsure (issue 30, deliverable 1): the per-frame confidence keyed on each baked
-armature (``["wham_confidence"]``, core/bake_file._key_confidence), read back for the sidebar's strip
+armature (``["wham_confidence"]``, core/capture/bake_file._key_confidence), read back for the sidebar's strip
 and for jumping to the next or previous unsure stretch."""
 from __future__ import annotations
 

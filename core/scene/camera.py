@@ -16,9 +16,9 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..wham_blender.camera.intrinsics import focal_mm_for_sensor
-from ..wham_blender.errors import MissingAssetError
-from ..wham_blender.body.rotations import make_continuous, matrices_to_quaternions
+from ...wham_blender.camera.intrinsics import focal_mm_for_sensor
+from ...wham_blender.errors import MissingAssetError
+from ...wham_blender.body.rotations import make_continuous, matrices_to_quaternions
 from . import bake, coords
 
 SENSOR_MM = 36.0
@@ -131,7 +131,7 @@ def scene_camera_rows(scene, camera_obj, n_frames: int, frame_start: int, width:
     Returns:
         (cam_R (T, 3, 3) world-to-camera OpenCV axes, centres (T, 3) m, K (3, 3)), y-up world.
     """
-    from ..wham_blender.errors import InputError
+    from ...wham_blender.errors import InputError
 
     if camera_obj is None or camera_obj.type != 'CAMERA':
         raise InputError("the scene has no active camera: set one (e.g. the one Blender's motion tracker solved)")
@@ -182,7 +182,7 @@ def create_keypoint_overlay(collection, camera_obj, name: str, person, results, 
     each where its keypoint is in the picture: looking through the baked camera, they sit on the
     footage's person, so a body that does not is seen by scrubbing (issue 30). A keypoint that is
     not seen (score ≤ 0.3, or the person untracked) shrinks to nothing. Returns the parent empty."""
-    from ..wham_blender.body.skeleton import COCO_NAMES
+    from ...wham_blender.body.skeleton import COCO_NAMES
 
     parent = bpy.data.objects.new(name, None)
     parent.empty_display_size = 0.01

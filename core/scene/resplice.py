@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..wham_blender.body import skeleton
+from ...wham_blender.body import skeleton
 from . import armature, bake, markers
 
 

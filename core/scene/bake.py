@@ -19,8 +19,8 @@ import bpy
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
-from ..wham_blender.body import skeleton
-from ..wham_blender.body.rotations import make_continuous, matrices_to_quaternions
+from ...wham_blender.body import skeleton
+from ...wham_blender.body.rotations import make_continuous, matrices_to_quaternions
 from . import coords
 
 ROOT_SMOOTHING_S = 0.1  # seconds; Gaussian σ of the root bone's travel and heading (see docs)

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import bpy
 
-from ..wham_blender.errors import InputError
+from ...wham_blender.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -236,7 +236,7 @@ def track_thumbnails(clip_path: str, tracks, folder, size: int = 96) -> dict[int
     import cv2
     import numpy as np
 
-    from ..wham_blender.io.video import iter_frames
+    from ...wham_blender.io.video import iter_frames
 
     wanted = {}
     for tid, track in tracks.tracks.items():

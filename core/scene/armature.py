@@ -20,8 +20,8 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-from ..wham_blender.body import skeleton
-from ..wham_blender.errors import InputError, MissingAssetError
+from ...wham_blender.body import skeleton
+from ...wham_blender.errors import InputError, MissingAssetError
 from . import coords
 
 ROOT_BONE = "root"
@@ -75,7 +75,7 @@ def load_smpl_model(smpl_dir: str) -> SmplModel:
     """Load the SMPL model from a folder (or file); raise MissingAssetError naming what is missing."""
     path = Path(smpl_dir).expanduser()
     try:
-        from ..wham_blender import body_model  # written by the body-model engineer
+        from ...wham_blender import body_model  # written by the body-model engineer
     except ImportError:
         body_model = None
     if body_model is not None and hasattr(body_model, "load_smpl"):

@@ -37,10 +37,10 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-from ..wham_blender.body.rotations import make_continuous, matrices_to_quaternions
-from ..wham_blender.errors import ExportError, InputError
-from ..wham_blender.io.atomic import atomic_path
-from . import bake
+from ...wham_blender.body.rotations import make_continuous, matrices_to_quaternions
+from ...wham_blender.errors import ExportError, InputError
+from ...wham_blender.io.atomic import atomic_path
+from ..scene import bake
 
 ROOT_BONE = "root"
 
@@ -151,7 +151,7 @@ def _write_atomically(filepath, suffix: str, write) -> str:
     return str(path)
 
 
-# --- animation data helpers (shared with core/retarget.py) ----------------------------------
+# --- animation data helpers (shared with core/retarget/retarget.py) ----------------------------------
 
 def action_fcurves(id_data) -> list:
     """The F-curves of ``id_data``'s active action (its slot's channelbag on 4.4+)."""

@@ -13,12 +13,12 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..wham_blender.errors import InputError, WhamError
-from ..wham_blender.io.cache import content_key
-from ..wham_blender.settings import CaptureSettings, models_in_folder
+from ...wham_blender.errors import InputError, WhamError
+from ...wham_blender.io.cache import content_key
+from ...wham_blender.settings import CaptureSettings, models_in_folder
 
 STEPS = ("clip", "track", "camera", "solve", "bake")
-ROOT_PACKAGE = __package__.rpartition(".")[0]
+ROOT_PACKAGE = __package__.rsplit(".", 2)[0]
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,7 @@ def settings_from_props(props, prefs) -> StepSettings:
         InputError: a choice cannot work (no clip, 'Selected' people with none ticked,
             the WHAM checkpoint chosen but none configured).
     """
-    from .bake_file import BakeSettings
+    from ..capture.bake_file import BakeSettings
 
     engine = engine_options(prefs)
     clip = _abspath(props.clip_path)
@@ -119,8 +119,8 @@ def _camera_choice(props, engine) -> tuple[str, str]:
         return "import", _abspath(props.camera_file)
     if mode != 'SCENE':
         return mode.lower(), ""
-    from . import camera as camera_mod
-    from ..wham_blender.camera.chan import write_chan
+    from ..scene import camera as camera_mod
+    from ...wham_blender.camera.chan import write_chan
 
     scene = props.id_data
     cam = scene.camera
@@ -218,7 +218,7 @@ def step_keys(props, prefs, clip_path: str | None = None) -> dict[str, str]:
 def _scene_camera_key(props) -> str:
     if props.camera_mode != 'SCENE':
         return ""
-    from .camera import scene_camera_key
+    from ..scene.camera import scene_camera_key
 
     return scene_camera_key(props.id_data.camera)
 
@@ -256,15 +256,14 @@ def store_step_states(props, keys: dict[str, str]) -> None:
             setattr(props, f"state_{step}", state)
 
 
-def refresh_states(props) -> None:
-    """Recompute and store the step states of one ``Scene.wham_capture``."""
-    from ..preferences import get_preferences
+def refresh_states(props, prefs) -> None:
+    """Recompute and store the step states of one ``Scene.wham_capture`` (``prefs``: the add-on's
+    preferences, passed in: core never looks them up)."""
+    store_step_states(props, step_keys(props, prefs))
 
-    store_step_states(props, step_keys(props, get_preferences()))
 
-
-def refresh_scene_states(scene) -> None:
+def refresh_scene_states(scene, prefs) -> None:
     """Recompute the step states of ``scene`` (after an input changed, a file loaded, a bake undone)."""
     props = getattr(scene, "wham_capture", None)
     if props is not None:
-        refresh_states(props)
+        refresh_states(props, prefs)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from ..wham_blender.errors import InputError
+from ...wham_blender.errors import InputError
 from . import bake
 
 ANKLES = {"left": ("left_ankle", "left_knee"), "right": ("right_ankle", "right_knee")}

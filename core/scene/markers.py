@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from ..wham_blender.body import skeleton
+from ...wham_blender.body import skeleton
 from . import coords
 
 CONTACT_THRESHOLD = 0.5

@@ -22,7 +22,7 @@ How each frame is made (all in the target's armature space, numpy, then keyed in
    Rigs whose parents are constrained (generated Rigify controls) get their bases through
    Blender's own evaluation (:func:`bases_evaluated`).
 5. The result is keyed into a new Action on the target (``<capture> P<id> retarget``), so it
-   exports with the presets of core/export.py.
+   exports with the presets of core/export/export.py.
 """
 from __future__ import annotations
 
@@ -34,14 +34,14 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..wham_blender.body import fingers as fg
-from ..wham_blender.body import skeleton
-from ..wham_blender.body.rotations import make_continuous
-from ..wham_blender.errors import InputError
-from . import armature as armature_mod
-from . import bake, coords, markers
-from . import scene as scene_mod
-from .fingers import FINGER_NAME_MAPS, finger_rest
+from ...wham_blender.body import fingers as fg
+from ...wham_blender.body import skeleton
+from ...wham_blender.body.rotations import make_continuous
+from ...wham_blender.errors import InputError
+from ..scene import armature as armature_mod
+from ..scene import bake, coords, markers
+from ..scene import scene as scene_mod
+from ..scene.fingers import FINGER_NAME_MAPS, finger_rest
 
 MAPS_DIR = Path(__file__).resolve().parent / "retarget_maps"
 BUILTIN_MAPS = ("mixamo", "rigify", "rigify_generated", "unreal", "cmu")
@@ -766,7 +766,7 @@ def pick_armature(objects, armature_name: str = "", where: str = "the scene"):
 
 @dataclass
 class RigExport:
-    """What core/export.py needs to export a retargeted rig with a preset (duck-types BakedCapture)."""
+    """What core/export/export.py needs to export a retargeted rig with a preset (duck-types BakedCapture)."""
 
     collection_name: str
     armature_names: list[str]
@@ -781,32 +781,3 @@ def rig_export(arm, result: RetargetResult) -> RigExport:
         o.parent == arm or any(m.type == "ARMATURE" and m.object == arm for m in o.modifiers))]
     return RigExport(result.action_name.rsplit(" P", 1)[0], [arm.name], result.frame_range,
                      [arm] + meshes, None, [m.name for m in meshes])
-
-
-def retarget_file(results_path, rig_path, armature_name: str = "", bone_map: str = "auto",
-                  person_id: int | None = None, blend=None, fbx=None, glb=None, preset: str = "generic",
-                  save_map=None) -> tuple[RetargetResult, list[str]]:
-    """The CLI's path: fresh scene, load results and rig, retarget, write the asked files."""
-    from . import bake_file, export
-    export.check_preset(preset)
-    for out in (blend, fbx, glb):
-        if out:
-            export.check_writable(out)
-    if bone_map not in ("auto",) + BUILTIN_MAPS:
-        load_map(bone_map)
-    results = bake_file.load_any(results_path, bake_file.BakeSettings())
-    name = bake_file.capture_name(results, results_path)
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    arm = load_rig(rig_path, armature_name)
-    result = retarget(results, arm, bone_map, person_id, capture_name=name)
-    written = []
-    target = rig_export(arm, result)
-    if fbx:
-        written.append(export.export_fbx(fbx, target, preset))
-    if glb:
-        written.append(export.export_glb(glb, target, preset))
-    if blend:
-        written.append(export.save_blend(blend))
-    if save_map:
-        written.append(result.bone_map.save(save_map))
-    return result, written

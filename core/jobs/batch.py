@@ -28,16 +28,16 @@ from pathlib import Path
 
 import bpy
 
-from ..wham_blender.settings import STAGE_NAMES, to_argv
-from ..wham_blender import batch as engine_batch
-from ..wham_blender.errors import WhamError
+from ...wham_blender.settings import STAGE_NAMES, to_argv
+from ...wham_blender import batch as engine_batch
+from ...wham_blender.errors import WhamError
 from . import job as job_mod
 from .settings import settings_from_props
 
 VIDEO_SUFFIXES = engine_batch.VIDEO_SUFFIXES
 FORMATS = engine_batch.FORMATS
-EXTENSION_ROOT = Path(__file__).resolve().parent.parent
-ROOT_PACKAGE = __package__.rpartition(".")[0]
+EXTENSION_ROOT = Path(__file__).resolve().parents[2]
+ROOT_PACKAGE = __package__.rsplit(".", 2)[0]
 
 
 @dataclass(frozen=True)
@@ -116,7 +116,7 @@ def engine_argv(folder, settings: BatchSettings, scene=None) -> tuple[list[str],
 def _run_engine(argv: list[str], python: str | None) -> int:
     """Run the engine's batch here (bpy module / Blender Python with the engine) or in ``python``."""
     if python is None:
-        from ..wham_blender import cli
+        from ...wham_blender import cli
 
         if not bpy.app.binary_path:
             return cli.main(argv)

@@ -13,12 +13,13 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..wham_blender import progress as progress_mod
-from ..wham_blender.io import results as results_mod
-from ..wham_blender.body import skeleton
-from ..wham_blender.errors import InputError
-from . import armature, bake, body_mesh, camera, markers
-from . import scene as scene_mod
+from ...wham_blender import progress as progress_mod
+from ...wham_blender.io import results as results_mod
+from ...wham_blender.body import skeleton
+from ...wham_blender.errors import InputError
+from ..scene import armature, bake, camera, markers
+from . import body_mesh
+from ..scene import scene as scene_mod
 
 ROOT_MODES = ("pelvis", "root_bone")
 CONTACT_PROPS = tuple(f"contact_{n}" for n in skeleton.CONTACT_NAMES)
@@ -145,7 +146,7 @@ def _bake_person(scene, coll, name, results, person, rest, geometry, ground, smp
     else:
         _key_visibility(writer, all_frames, shown, constant)
     if settings.with_hands and person.pose_hands is not None:  # finger bones, keys and capsules
-        from . import fingers
+        from ..scene import fingers
         hands = fingers.bake_fingers(arm, person, frames, interp, writer, coll, settings.with_mesh)
         if hands is not None:
             _key_visibility(bake.ChannelWriter(hands, f"{hands.name} visibility"), all_frames, shown, constant)
@@ -173,7 +174,7 @@ def _key_confidence(arm, writer, results, person, all_frames) -> list[tuple[int,
     """Key the per-frame confidence (``world/confidence.py``) as custom properties on the armature
     (F-curves an animator sees in the Graph Editor and the sidebar reads); returns the unsure stretches
     (video frame indices)."""
-    from ..wham_blender.world.confidence import LOW, low_stretches, person_confidence
+    from ...wham_blender.world.confidence import LOW, low_stretches, person_confidence
 
     values = person_confidence(results, person)
     linear = bake.key_interpolation(np.arange(len(all_frames)), True)
@@ -211,7 +212,7 @@ def load_any(results_or_path, settings: BakeSettings) -> results_mod.Results:
         return results_or_path
     path = Path(results_or_path)
     if path.suffix.lower() in (".pkl", ".pt", ".pth"):
-        from ..wham_blender.solvers import foreign_results
+        from ...wham_blender.solvers import foreign_results
         smpl = armature.validate_smpl_dir(settings.smpl_dir)
         return foreign_results.load_foreign(path, video_path=settings.clip_path, smpl=smpl)
     results = results_mod.load(path)
@@ -244,7 +245,7 @@ def capture_record(capture: BakedCapture, results, source, persons: dict, settin
     import time
     from dataclasses import asdict
 
-    from ..wham_blender.io.results import software_versions
+    from ...wham_blender.io.results import software_versions
 
     results_file = settings.results_name or (str(source) if isinstance(source, (str, Path)) else "")
     results_file = str(Path(results_file).resolve()) if results_file else ""
@@ -279,7 +280,7 @@ def bake_file(results_path, blend=None, fbx=None, glb=None, preset="generic",
     Output paths and the preset are checked before anything is baked; each file is written to a
     temporary name and moved into place, so an existing file survives a failed export.
     """
-    from . import export
+    from ..export import export
     export.check_preset(preset)
     outputs = [p for p in (blend, fbx, glb) if p]
     for path in outputs:

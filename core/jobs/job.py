@@ -32,11 +32,11 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
-from ..wham_blender.errors import BusyError, CancelledError, CaptureError, MissingAssetError, WhamError
-from ..wham_blender import progress as progress_mod
-from ..wham_blender.progress import Progress
+from ...wham_blender.errors import BusyError, CancelledError, CaptureError, MissingAssetError, WhamError
+from ...wham_blender import progress as progress_mod
+from ...wham_blender.progress import Progress
 
-EXTENSION_ROOT = Path(__file__).resolve().parent.parent
+EXTENSION_ROOT = Path(__file__).resolve().parents[2]
 
 
 def engine_setup_hint() -> str:
@@ -377,8 +377,8 @@ def engine_argv(python: str, stage: str, clip: str, inputs: dict, output: str, s
 
     The flags come from the engine's one flag table (``settings.to_argv``), so the subprocess
     rebuilds exactly the same settings."""
-    from ..wham_blender.cli import INPUT_FLAGS
-    from ..wham_blender.settings import STAGE_NAMES, to_argv
+    from ...wham_blender.cli import INPUT_FLAGS
+    from ...wham_blender.settings import STAGE_NAMES, to_argv
 
     argv = [python, "-m", "wham_blender", stage, clip, "-o", output]
     for name, path in inputs.items():
@@ -408,7 +408,7 @@ def train_job(python: str, bvh_dir: str, output: str, init: str = "", device: st
 # --- the engine steps as jobs ---------------------------------------------------------------
 
 def _engine(module: str):
-    return importlib.import_module(f"{__package__.rpartition('.')[0]}.wham_blender.{module}")
+    return importlib.import_module(f"{__package__.rsplit('.', 2)[0]}.wham_blender.{module}")
 
 
 @dataclass(frozen=True)
@@ -423,7 +423,7 @@ def _thumbnails(clip: str, tracks, thumbs_dir: str) -> dict:
     """People crops for the list, made off the main thread ({} without OpenCV or a folder)."""
     if not thumbs_dir:
         return {}
-    from .preview import track_thumbnails
+    from ..scene.preview import track_thumbnails
 
     return track_thumbnails(clip, tracks, thumbs_dir)
 
@@ -495,7 +495,7 @@ def resolve_job(results_file: str, frames: str, settings, output: str, python: s
     results_mod = _engine("io.results")
 
     if python:
-        from ..wham_blender.settings import STAGE_NAMES, to_argv
+        from ...wham_blender.settings import STAGE_NAMES, to_argv
 
         argv = [python, "-m", "wham_blender", "resolve", results_file, "--frames", frames, "-o", output]
         argv += (["--clip", clip] if clip else []) + to_argv(settings, STAGE_NAMES) + ["--progress", "json"]

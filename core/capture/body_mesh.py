@@ -24,8 +24,8 @@ import bpy
 import numpy as np
 import trimesh
 
-from ..wham_blender.body import skeleton
-from . import coords
+from ...wham_blender.body import skeleton
+from ..scene import coords
 
 # Capsule radius per bone (metres at 1.70 m height): named by the bone's joint.
 _RADII = {
@@ -74,7 +74,7 @@ def _makehuman_asset(root: str):
     Read once per process (about 0.3 s): the OBJ's vertices and faces, the vertex-group ranges,
     the joint-cube centroids and the ``cmu_mb`` weights summed per SMPL joint.
     """
-    from .retarget import load_map
+    from ..retarget.retarget import load_map
     base = Path(root)
     groups = json.loads((base / "mesh_metadata" / "basemesh_vertex_groups.json").read_text())
     verts, faces = [], []

@@ -1,0 +1,1 @@
+"""FBX (presets) and glTF-binary export of a capture or a retargeted rig."""

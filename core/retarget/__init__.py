@@ -1,0 +1,1 @@
+"""Retargeting onto any armature: bone maps (``retarget_maps/*.json``), the solve, the rig loader."""
