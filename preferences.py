@@ -10,12 +10,13 @@ from bpy.props import EnumProperty, StringProperty
 from bpy.types import AddonPreferences
 
 ENGINE_ITEMS = (
-    ("AUTO", "Automatic", "In a worker process of Blender's Python when torch, OpenCV and MediaPipe import "
-     "here, otherwise of the external Python below (a crash in the engine never takes Blender down)"),
+    ("AUTO", "Automatic", "In a worker process of the engine Install Engine set up; without it, of Blender's "
+     "Python when torch, OpenCV and MediaPipe import there, else of the external Python below (a crash in "
+     "the engine never takes Blender down)"),
     ("INTERNAL", "Blender's Python (thread)", "Run the engine in a worker thread inside Blender "
      "(no protection against native crashes; for debugging)"),
     ("EXTERNAL", "External Python", "Run the engine as a subprocess of the Python below "
-     "(e.g. the project's .venv/bin/python)"),
+     "(empty: the one Install Engine set up)"),
 )
 
 
@@ -60,7 +61,11 @@ class WHAM_AddonPreferences(AddonPreferences):
                          update=_engine_inputs_changed)
     engine_mode: EnumProperty(name="Run Engine", items=ENGINE_ITEMS, default='AUTO')
     python_path: StringProperty(name="External Python", subtype='FILE_PATH',
-                                description="Python with the engine's packages, e.g. <extension>/.venv/bin/python")
+                                description="Python with the engine's packages (empty: the one Install Engine "
+                                "set up)")
+    engine_wheels_dir: StringProperty(name="Offline Wheels", subtype='DIR_PATH',
+                                      description="Install Engine from this folder of wheels (pip --no-index "
+                                      "--find-links), for machines without access to the package index")
     cache_dir: StringProperty(name="Cache Folder", subtype='DIR_PATH',
                               description="Where stage results are kept (empty = the extension's user folder)")
     open_model: StringProperty(name="Trained Open Model", subtype='FILE_PATH', update=_engine_inputs_changed,
@@ -79,6 +84,7 @@ class WHAM_AddonPreferences(AddonPreferences):
         col.prop(self, "smpl_dir")
         col.prop(self, "checkpoint")
         col.prop(self, "detector_dir")
+        draw_engine_install(layout, context, self)
         col = layout.column(heading="Engine")
         col.prop(self, "device")
         col.prop(self, "engine_mode")
@@ -98,6 +104,36 @@ class WHAM_AddonPreferences(AddonPreferences):
             col.label(text="Training ships with the source checkout (python -m wham_blender train)", icon='INFO')
         layout.operator("wham.check_setup", icon='CHECKMARK')
         draw_setup_checks(layout, context.scene.wham_capture if context.scene else None)
+
+
+def draw_engine_install(layout, context, prefs) -> None:
+    """The engine's environment: where it is, its state, Install / Update / Remove, the running install."""
+    from .core.jobs import engine_env
+    from .core.jobs import job as jobs
+
+    box = layout.box()
+    env = engine_env.engine_env()
+    running = jobs.active_job()
+    installing = isinstance(running, engine_env.EngineInstallJob) and not running.finished
+    if installing:
+        status = running.poll()
+        box.progress(factor=status.fraction, type='BAR', text=f"{status.stage or 'starting'} {status.message}".strip())
+        box.operator("wham.cancel", text="Cancel Install", icon='CANCEL')
+    else:
+        state = env.state()
+        box.label(text=engine_env.status_line(env), icon='CHECKMARK' if state == "CURRENT" else 'INFO')
+        row = box.row()
+        if state in ("NONE", "INCOMPLETE"):
+            row.operator("wham.install_engine", text="Install Engine" if state == "NONE" else "Resume Install",
+                         icon='IMPORT')
+        else:
+            op = row.operator("wham.install_engine", text="Update Engine", icon='FILE_REFRESH')
+            op.update = state == "CURRENT"
+        if state != "NONE":
+            row.operator("wham.remove_engine", text="Remove", icon='TRASH')
+    box.prop(prefs, "engine_wheels_dir")
+    if env.log.is_file():
+        box.label(text=f"Log: {env.log}", icon='TEXT')
 
 
 def draw_setup_checks(layout, props) -> None:

@@ -25,6 +25,50 @@ from ..preferences import get_preferences
 from ..wham_blender.errors import CancelledError, WhamError
 
 
+# Operators that work before Install Engine (they set it up, report on it, or stop a job).
+WITHOUT_ENGINE = {"wham.install_engine", "wham.remove_engine", "wham.check_setup", "wham.cancel"}
+
+
+def needs_engine(cls):
+    """Give ``cls.execute``/``invoke`` one clear line naming Install Engine when the engine's packages
+    are not there (a stock Blender before Install Engine), never a traceback."""
+    if cls.__dict__.get("_wham_guarded") or getattr(cls, "bl_idname", "") in WITHOUT_ENGINE:
+        return cls
+    from ..core.jobs import engine_env
+
+    def checked(self, context, call):
+        engine_env.activate()
+        missing = engine_env.blender_side_missing()
+        try:
+            if not missing:
+                return call()
+        except ModuleNotFoundError as exc:  # a package the engine's set holds, missing here
+            missing = [exc.name or str(exc)]
+        message = engine_env.not_installed_message(missing)
+        self.report({'ERROR'}, message)
+        props = getattr(context.scene, "wham_capture", None) if context.scene else None
+        if props is not None:
+            props.last_report = message
+        return {'CANCELLED'}
+
+    def guard(name, method):   # Blender checks the argument count: one wrapper per signature
+        if name == "execute":
+            def run(self, context):
+                return checked(self, context, lambda: method(self, context))
+        else:
+            def run(self, context, event):
+                return checked(self, context, lambda: method(self, context, event))
+        run.__name__, run.__doc__ = method.__name__, method.__doc__
+        return run
+
+    for name in ("execute", "invoke"):
+        method = getattr(cls, name, None)
+        if method is not None:
+            setattr(cls, name, guard(name, method))
+    cls._wham_guarded = True
+    return cls
+
+
 def capture_props(context):
     return context.scene.wham_capture
 

@@ -7,6 +7,7 @@ import tempfile
 
 from bpy.types import Operator
 
+from ..core.jobs import engine_env
 from ..core.jobs import job as jobs
 from ..core.jobs.settings import engine_options
 from ..preferences import get_preferences
@@ -20,12 +21,23 @@ def blender_side_checks(engine) -> tuple[list[SetupCheck], str | None]:
     """Where the engine will run, and whether the cache folder is writable."""
     checks = []
     python = None
+    env = engine_env.engine_env()
     try:
         python = jobs.resolve_engine(engine)
-        where = f"external Python {python}" if python else "inside Blender's Python (worker thread)"
+        if python and python == engine.engine_python:
+            where = f"the engine's own environment, {python}"
+        elif python:
+            where = f"external Python {python}"
+        else:
+            where = "inside Blender's Python (worker thread)"
         checks.append(SetupCheck("engine", True, where))
     except WhamError as exc:
-        checks.append(SetupCheck("engine", False, str(exc), "see Preferences → Run Engine / External Python"))
+        checks.append(SetupCheck("engine", False, str(exc), f"run {jobs.INSTALL_HINT}"))
+    state = env.state()
+    # the environment matters when the engine runs there or nowhere; a checkout's .venv needs none
+    ok = state == "CURRENT" or (checks[0].ok and state == "NONE")
+    checks.append(SetupCheck("engine environment", ok, engine_env.status_line(env),
+                             "" if ok else f"run {jobs.INSTALL_HINT}"))
     try:
         os.makedirs(engine.cache_dir, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=engine.cache_dir):

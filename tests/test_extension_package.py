@@ -95,7 +95,7 @@ def test_package_install_files_registers_operators(extension_zip, tmp_path):
     assert state["before"]["types"], "no WHAM_* classes were registered"
     # what the installed extension tells a user is true of the installed extension (issue 29):
     # no pointer to the scripts/ the zip lacks, and no training it cannot run
-    assert "scripts" not in state["before"]["hint"] and "External Python" in state["before"]["hint"]
+    assert "scripts" not in state["before"]["hint"] and "Install Engine" in state["before"]["hint"]
     assert state["before"]["training"] is False
     assert "no trainer" in state["before"]["train"] and "\n" not in state["before"]["train"].strip()
     # Disabling unregisters everything: no classes and no Scene property stay behind.

@@ -134,8 +134,11 @@ def test_subprocess_job_streams_engine_progress_and_is_killed_on_cancel(tmp_path
 def test_where_the_engine_runs(tmp_path):
     assert jobs.resolve_engine(EngineOptions(engine_mode="INTERNAL")) is None   # the .venv has every package
     assert jobs.resolve_engine(EngineOptions(engine_mode="AUTO")) == sys.executable   # a worker process
-    with pytest.raises(MissingAssetError, match="External Python"):
+    with pytest.raises(MissingAssetError, match="Install Engine"):
         jobs.resolve_engine(EngineOptions(engine_mode="EXTERNAL"))
+    # Install Engine's environment, when there is one, is where AUTO and an empty External Python run
+    assert jobs.resolve_engine(EngineOptions(engine_mode="AUTO", engine_python="/env/python")) == "/env/python"
+    assert jobs.resolve_engine(EngineOptions(engine_mode="EXTERNAL", engine_python=sys.executable)) == sys.executable
     with pytest.raises(MissingAssetError, match="not found"):
         jobs.resolve_engine(EngineOptions(engine_mode="EXTERNAL", python_path=str(tmp_path / "python")))
     assert jobs.resolve_engine(EngineOptions(engine_mode="EXTERNAL", python_path=sys.executable)) == sys.executable

@@ -194,7 +194,7 @@ def test_engine_steps_need_a_clip():
 def test_external_engine_without_a_python_is_reported(clip, prefs, props):
     bpy.ops.wham.import_clip(filepath=str(clip))
     prefs.engine_mode = 'EXTERNAL'
-    _fails(bpy.ops.wham.track, "External Python")
+    _fails(bpy.ops.wham.track, "Install Engine")
 
 
 def test_cancel_with_nothing_running():

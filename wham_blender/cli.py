@@ -139,12 +139,15 @@ def cmd_resolve(args) -> str:
 
 def cmd_check(args) -> str:
     from .pipeline import check_setup
+    from .preflight import setup_fix
 
     checks = check_setup(settings_mod.settings_from_args(args))
     for c in checks:
         print(f"{'ok ' if c.ok else 'MISSING'} {c.name}: {c.detail}" + (f"  → {c.fix}" if c.fix and not c.ok else ""))
     if not all(c.ok for c in checks):
-        raise WhamError("some parts are missing (see the list above)")
+        missing = ", ".join(c.name for c in checks if not c.ok)
+        packages = any(not c.ok and c.fix == setup_fix() for c in checks)
+        raise WhamError(f"missing: {missing}" + (f"; to fix: {setup_fix()}" if packages else " (see the list above)"))
     return "setup complete"
 
 
@@ -322,7 +325,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
+    try:
+        parser = build_parser()
+    except ModuleNotFoundError as exc:   # a Python without the engine's packages: say which, and the fix
+        return _without_packages(exc, sys.argv[1:] if argv is None else list(argv))
     args = parser.parse_args(argv)
     args._terminal = sys.stderr.isatty()  # asked before the chatter filter puts a pipe there
     if getattr(args, "verbose", False):
@@ -331,6 +337,19 @@ def main(argv=None) -> int:
 
     with QuietNative():
         return _run(args)
+
+
+def _without_packages(exc: ModuleNotFoundError, argv: list[str]) -> int:
+    """``check`` lists each package (found or not); any other command prints one line."""
+    if argv[:1] == ["check"]:
+        checks = preflight.package_checks()
+        for c in checks:
+            print(f"{'ok ' if c.ok else 'MISSING'} {c.name}: {c.detail}")
+        missing = ", ".join(c.name for c in checks if not c.ok) or exc.name
+    else:
+        missing = exc.name
+    print(f"error: missing: {missing}; to fix: {preflight.setup_fix()}", file=sys.stderr)
+    return 1
 
 
 def _run(args) -> int:

@@ -8,6 +8,7 @@ is cheap and needs neither torch nor OpenCV.
 from __future__ import annotations
 
 import importlib.util
+import sys
 import queue
 import threading
 import time
@@ -17,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from . import progress as progress_mod
+from .preflight import SetupCheck, package_checks, setup_fix  # noqa: F401 (SetupCheck, setup_fix: API)
 from .errors import CaptureError, InputError, WhamError
 from .io.results import PersonResult, Results, software_versions, to_jsonable
 from .settings import CaptureSettings, open_model_available, parse_person
@@ -540,36 +542,9 @@ def capture(video_path, output_path, settings: CaptureSettings = CaptureSettings
     return results
 
 
-def setup_fix() -> tuple[str, str]:
-    """(what to do, the Python that then runs the engine) for missing packages, true for this copy of
-    the engine: a source checkout has scripts/setup.sh (it makes .venv); an installed extension has no
-    scripts, so the packages are named (Check Setup lists which are missing)."""
-    root = Path(__file__).resolve().parents[1]
-    if (root / "scripts" / "setup.sh").is_file():
-        return f"run {root / 'scripts' / 'setup.sh'} (it makes .venv)", str(root / ".venv" / "bin" / "python")
-    return ("install the engine's packages (torch, opencv-contrib-python-headless, scipy, pycolmap, and "
-            "mediapipe==0.10.21 with --no-deps) into a Python 3.11", "it")
-
-
-@dataclass
-class SetupCheck:
-    """One line of "Check setup": what was looked for, whether it is there, and the fix."""
-
-    name: str
-    ok: bool
-    detail: str
-    fix: str = ""
-
-
 def check_setup(settings: CaptureSettings = CaptureSettings()) -> list[SetupCheck]:
     """List what the engine finds and what is missing, with the fix for each."""
-    checks = []
-    for module, why in (("numpy", "arrays"), ("cv2", "video decoding (opencv-contrib-python-headless)"),
-                        ("mediapipe", "people detection and keypoints"), ("torch", "the motion networks"),
-                        ("pycolmap", "camera motion estimation"), ("scipy", "rotations and filters")):
-        found = importlib.util.find_spec(module) is not None
-        checks.append(SetupCheck(module, found, why if found else f"{module} is not importable here",
-                                 "" if found else "{} and run the engine with {}".format(*setup_fix())))
+    checks = package_checks()
     if settings.smpl_dir:
         try:
             from .body import smpl as body_model

@@ -20,9 +20,12 @@ is loaded or a file is written, and nothing (inputs, earlier outputs) is touched
 """
 from __future__ import annotations
 
+import importlib.util
 import math
 import os
+import sys
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import InputError, MissingAssetError
@@ -307,3 +310,52 @@ def check_tracks_file(path) -> None:
     from .people.tracking import Tracks
 
     Tracks.load(path)
+
+
+# --- what the engine needs installed (no numpy here: this runs in a Python that may lack it) ----
+
+INSTALL_COMMAND = 'blender -b --python-expr "import bpy; bpy.ops.wham.install_engine()"'
+
+
+def setup_fix() -> str:
+    """The one command that gives the engine its packages, true for this copy of the engine: a source
+    checkout has scripts/setup.sh (it makes .venv); an installed extension has Install Engine (the
+    same pinned set, from ``requirements/``, in the extension's own environment)."""
+    root = Path(__file__).resolve().parents[1]
+    if (root / "scripts" / "setup.sh").is_file():
+        return f"run `bash {root / 'scripts' / 'setup.sh'}` and use {root / '.venv' / 'bin' / 'python'}"
+    return f"run `{INSTALL_COMMAND}` (or Preferences → Add-ons → WHAM Capture → Install Engine)"
+
+
+_DISTRIBUTIONS = {"cv2": "opencv-contrib-python-headless"}
+
+
+def _version(module: str) -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version(_DISTRIBUTIONS.get(module, module))
+    except metadata.PackageNotFoundError:
+        return "version unknown"
+
+
+@dataclass
+class SetupCheck:
+    """One line of "Check setup": what was looked for, whether it is there, and the fix."""
+
+    name: str
+    ok: bool
+    detail: str
+    fix: str = ""
+
+
+def package_checks() -> list[SetupCheck]:
+    """One line per package the engine imports: its version, or the one command that installs them."""
+    checks = []
+    for module, why in (("numpy", "arrays"), ("cv2", "video decoding (opencv-contrib-python-headless)"),
+                        ("mediapipe", "people detection and keypoints"), ("torch", "the motion networks"),
+                        ("pycolmap", "camera motion estimation"), ("scipy", "rotations and filters")):
+        found = importlib.util.find_spec(module) is not None
+        checks.append(SetupCheck(module, found, f"{_version(module)}, {why}" if found else
+                                 f"{module} is not importable in {sys.executable}", "" if found else setup_fix()))
+    return checks

@@ -39,12 +39,12 @@ from ...wham_blender.progress import Progress
 EXTENSION_ROOT = Path(__file__).resolve().parents[2]
 
 
+INSTALL_HINT = "Preferences → Add-ons → WHAM Capture → Install Engine"
+
+
 def engine_setup_hint() -> str:
-    """How to give the engine its packages, true where the extension is (``pipeline.setup_fix``:
-    a source checkout's scripts/setup.sh, or the packages an installed extension's zip lacks), and
-    where Blender then finds it."""
-    fix, python = _engine("pipeline").setup_fix()
-    return f"{fix} and set Preferences → WHAM Capture → External Python to {python}"
+    """How to give the engine its packages, true for an installed extension and a checkout alike."""
+    return f"run {INSTALL_HINT} (it sets up the engine's own Python; nothing else to do)"
 
 
 def training_available(root: Path = EXTENSION_ROOT) -> bool:
@@ -347,14 +347,17 @@ def resolve_engine(engine) -> str | None:
     if engine.engine_mode == "INTERNAL":
         if missing:
             raise MissingAssetError(f"the engine needs {', '.join(missing)}, which Blender's Python cannot import: "
-                                    "set Preferences → WHAM Capture → Run Engine to External Python")
+                                    f"{engine_setup_hint()}, or set Run Engine to Automatic")
         return None
-    if engine.engine_mode == "AUTO" and not missing:
-        return sys.executable
-    python = engine.python_path
+    if engine.engine_mode == "AUTO":
+        if engine.engine_python:          # Install Engine's environment
+            return engine.engine_python
+        if not missing:
+            return sys.executable
+    python = engine.python_path or engine.engine_python
     if not python:
-        raise MissingAssetError(f"Blender's Python lacks {', '.join(missing) or 'nothing'} and no External Python is set: "
-                                + engine_setup_hint())
+        raise MissingAssetError(f"WHAM Capture's engine is not installed (Blender's Python lacks "
+                                f"{', '.join(missing) or 'nothing'}): {engine_setup_hint()}")
     if not os.path.isfile(python):
         raise MissingAssetError(f"External Python not found: {python} (Preferences → WHAM Capture → External Python)")
     return python

@@ -33,6 +33,7 @@ class EngineOptions:
     open_model: str = ""          # trained open WHAM weights (MODEL.pt of `train`); "" = the shipped ones
     detector_dir: str = ""
     cache_dir: str = ""
+    engine_python: str = ""       # the Python of Install Engine's environment, when one is usable
 
 
 @dataclass(frozen=True)
@@ -59,11 +60,20 @@ def default_cache_dir() -> str:
         return str(path)
 
 
+def installed_engine_python() -> str:
+    """The Python of Install Engine's environment when it is usable (and on ``sys.path``), else ''."""
+    from . import engine_env
+
+    env = engine_env.engine_env()
+    return str(env.python) if engine_env.activate(env) else ""
+
+
 def engine_options(prefs) -> EngineOptions:
     """Copy the preferences (or the defaults when the add-on has none) into EngineOptions."""
+    installed = installed_engine_python()
     if prefs is None:
-        return EngineOptions(cache_dir=default_cache_dir())
-    return EngineOptions(engine_mode=prefs.engine_mode, python_path=_abspath(prefs.python_path),
+        return EngineOptions(cache_dir=default_cache_dir(), engine_python=installed)
+    return EngineOptions(engine_mode=prefs.engine_mode, python_path=_abspath(prefs.python_path), engine_python=installed,
                          device=prefs.device or "cpu", smpl_dir=_abspath(prefs.smpl_dir),
                          checkpoint=_abspath(prefs.checkpoint), detector_dir=_abspath(prefs.detector_dir),
                          open_model=_abspath(getattr(prefs, "open_model", "")),
