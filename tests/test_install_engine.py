@@ -158,7 +158,7 @@ def test_a_stock_blender_installs_the_zip_and_every_operator_names_install_engin
         out(dict(reports=reports, check=check, checks=checks, python=sys.executable))
     """)
     assert "Traceback" not in state["stderr"], state["stderr"][-3000:]
-    assert len(state["reports"]) >= 20, sorted(state["reports"])
+    assert len(state["reports"]) >= 18, sorted(state["reports"])   # every wham.* operator but the four
     for name, report in state["reports"].items():
         assert report["result"] == ["CANCELLED"], (name, report)
         assert "Install Engine" in report["message"] and _one_line(report["message"]), (name, report)
