@@ -6,7 +6,9 @@ cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
 VENV=.venv
 STAMP=$VENV/.wham_capture_pins
-want=$(cat scripts/requirements.txt scripts/constraints.txt | sha256sum | cut -c1-16)
+# One source of truth for the pins: requirements/ (shipped in the extension zip; Preferences →
+# Install Engine installs requirements/engine.txt + engine-nodeps.txt under the same constraints).
+want=$(cat scripts/requirements.txt requirements/engine.txt requirements/engine-nodeps.txt requirements/constraints.txt | sha256sum | cut -c1-16)
 
 # External clients the export tests read files with (idempotent; each step skips when present):
 # assimp 5.2.5 (Debian assimp-utils), node (Debian nodejs/npm) and the Khronos glTF-Validator,
@@ -37,14 +39,14 @@ if [ ! -x "$VENV/bin/python" ]; then
   echo "setup: creating $VENV with $($PY --version)"
   "$PY" -m venv "$VENV"
 fi
-echo "setup: installing pinned packages in one resolver run (constraints: scripts/constraints.txt)"
+echo "setup: installing pinned packages in one resolver run (constraints: requirements/constraints.txt)"
 "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check \
-  -c scripts/constraints.txt -r scripts/requirements.txt 2>&1 | grep -v "is ignored: it is neither" || true
+  -c requirements/constraints.txt -r scripts/requirements.txt 2>&1 | grep -v "is ignored: it is neither" || true
 # mediapipe goes in without its declared dependencies: they would pull the GUI OpenCV build
 # (a second cv2 in the same folder) and jax, neither of which the pose/segmentation
-# solutions use. Its real runtime dependencies are in requirements.txt.
-echo "setup: installing mediapipe==0.10.21 and anny==0.6.2 (CC0 MakeHuman assets for rendered test footage) without dependencies"
-"$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-deps mediapipe==0.10.21 anny==0.6.2 2>&1 | grep -v "is ignored: it is neither" || true
+# solutions use. Its real runtime dependencies are in requirements/engine.txt.
+echo "setup: installing requirements/engine-nodeps.txt (mediapipe) and anny==0.6.2 (CC0 MakeHuman assets for rendered test footage) without dependencies"
+"$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-deps -r requirements/engine-nodeps.txt anny==0.6.2 2>&1 | grep -v "is ignored: it is neither" || true
 "$VENV/bin/python" -c "import bpy, torch, cv2, mediapipe, pycolmap, trimesh, numpy, ray; print('setup: bpy', bpy.app.version_string, '| torch', torch.__version__, '| cv2', cv2.__version__, '| mediapipe', mediapipe.__version__, '| pycolmap', pycolmap.__version__, '| numpy', numpy.__version__, '| ray', ray.__version__)"
 echo "$want" > "$STAMP"
 echo "setup: done"

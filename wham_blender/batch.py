@@ -530,8 +530,9 @@ def _ray_init(address: str, workers: int):
     try:
         import ray
     except ImportError:
-        raise InputError("--engine ray needs Ray: .venv/bin/python -m pip install -c scripts/constraints.txt "
-                              "ray==2.60.0 (or bash scripts/setup.sh)") from None
+        raise InputError("--engine ray needs Ray: python -m pip install -c "
+                         f"{Path(__file__).resolve().parents[1] / 'requirements' / 'constraints.txt'} ray==2.60.0 "
+                         "into the Python that runs the engine") from None
 
     if ray.is_initialized():      # a caller (a notebook, a test) already connected: use its cluster
         return ray, None

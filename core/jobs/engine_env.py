@@ -12,6 +12,7 @@ resumes (pip skips what is there), and changed pins make the environment STALE (
 """
 from __future__ import annotations
 
+import errno
 import hashlib
 import importlib.util
 import json
@@ -244,6 +245,34 @@ def take_lock(env: EngineEnv) -> None:
     raise BusyError(f"cannot take the install lock {env.lock}")
 
 
+DISK_FULL = "the disk is full (No space left on device); free some space and run Install Engine again (it resumes)"
+
+
+class _Log:
+    """The install log; a full disk must not stop the reading of pip's output (pip says so itself)."""
+
+    def __init__(self, path: Path):
+        try:
+            self._fh = open(path, "a", encoding="utf-8")
+        except OSError:
+            self._fh = None
+
+    def write(self, text: str) -> None:
+        if self._fh is not None:
+            try:
+                self._fh.write(text)
+                self._fh.flush()
+            except OSError:
+                self._fh = None
+
+    def close(self) -> None:
+        if self._fh is not None:
+            try:
+                self._fh.close()
+            except OSError:
+                pass
+
+
 _COLLECT = re.compile(r"^(?:Collecting|Processing|Requirement already satisfied:|Looking in links)\s*(\S*)")
 _INSTALLING = re.compile(r"^Installing collected packages: (.+)$")
 
@@ -252,7 +281,7 @@ def _pip_reason(lines: list[str], wheels_dir: str) -> str:
     """One line from pip's output: what went wrong and what to do."""
     text = "\n".join(lines)
     if "No space left on device" in text or "Errno 28" in text:
-        return "the disk is full (pip: No space left on device); free some space and run Install Engine again (it resumes)"
+        return DISK_FULL
     bad = re.search(r"(?:Wheel '([^']+)' located at (\S+) is invalid|BadZipFile|is not a valid wheel filename"
                     r"|has an invalid wheel)", text)
     if bad:
@@ -306,10 +335,16 @@ class EngineInstallJob(Job):
             except CaptureError:
                 pass  # the stamp is there but the environment does not import: install again
         env.stamp.unlink(missing_ok=True)
-        for stage, argv in install_steps(env, self.wheels_dir):
-            self._step(stage, argv)
-        env.versions_file.write_text(json.dumps(self.versions, indent=1))
-        env.stamp.write_text(pins_hash())
+        try:
+            for stage, argv in install_steps(env, self.wheels_dir):
+                self._step(stage, argv)
+            env.versions_file.write_text(json.dumps(self.versions, indent=1))
+            env.stamp.write_text(pins_hash())
+        except OSError as exc:
+            if exc.errno == errno.ENOSPC:
+                env.stamp.unlink(missing_ok=True)
+                raise CaptureError(DISK_FULL) from None
+            raise
         return self.versions
 
     def _step(self, stage: str, argv: list[str]) -> None:
@@ -322,7 +357,7 @@ class EngineInstallJob(Job):
             if p.cancelled:
                 raise CancelledError("cancelled by the user")
             self.env.root.mkdir(parents=True, exist_ok=True)
-            log = open(self.env.log, "a", encoding="utf-8")
+            log = _Log(self.env.log)
             log.write(f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} {stage}: {' '.join(argv)}\n")
             self.process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                             bufsize=1, env=child_env, cwd=str(self.env.root),

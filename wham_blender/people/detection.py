@@ -220,8 +220,8 @@ class BlazePose:
             from mediapipe.python.solutions import pose as mp_pose
         except ImportError as exc:
             raise MissingAssetError(
-                "MediaPipe is not installed: run `.venv/bin/pip install --no-deps "
-                "mediapipe==0.10.21` (see scripts/requirements.txt)") from exc
+                "MediaPipe is not installed in this Python: run Preferences → Add-ons → WHAM Capture → "
+                "Install Engine (a source checkout: bash scripts/setup.sh)") from exc
         # Only complexity 1 ships with the wheel; 0 and 2 would try to download a model.
         self._pose = mp_pose.Pose(static_image_mode=not tracking, model_complexity=1,
                                   smooth_landmarks=tracking, enable_segmentation=False)

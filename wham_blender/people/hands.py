@@ -170,8 +170,8 @@ class HandsPool:
         try:
             from mediapipe.python.solutions import hands as mp_hands
         except ImportError as exc:
-            raise MissingAssetError("MediaPipe is not installed: run `.venv/bin/pip install --no-deps "
-                                    "mediapipe==0.10.21` (see scripts/requirements.txt)") from exc
+            raise MissingAssetError("MediaPipe is not installed in this Python: run Preferences → Add-ons → "
+                                    "WHAM Capture → Install Engine (a source checkout: bash scripts/setup.sh)") from exc
         self._module, self.settings = mp_hands, settings
         self._free: list = []
         self._all: list = []

@@ -59,8 +59,8 @@ class OnnxPersonDetector:
         try:
             import onnxruntime as ort
         except ImportError as exc:
-            raise MissingAssetError("onnxruntime is not installed: run `.venv/bin/pip "
-                                           "install -c scripts/constraints.txt onnxruntime`") from exc
+            raise MissingAssetError("onnxruntime is not installed in this Python: run Preferences → Add-ons → "
+                                    "WHAM Capture → Install Engine (a source checkout: bash scripts/setup.sh)") from exc
         options = ort.SessionOptions()
         options.intra_op_num_threads = int(threads)
         try:
