@@ -32,7 +32,9 @@ def blender_side_checks(engine) -> tuple[list[SetupCheck], str | None]:
             where = "inside Blender's Python (worker thread)"
         checks.append(SetupCheck("engine", True, where))
     except WhamError as exc:
-        checks.append(SetupCheck("engine", False, str(exc), f"run {jobs.INSTALL_HINT}"))
+        fix = (f"run {jobs.INSTALL_HINT}" if "Install Engine" in str(exc) else
+               "fix the External Python path, or clear it to use Install Engine's environment")
+        checks.append(SetupCheck("engine", False, str(exc), fix))
     state = env.state()
     # the environment matters when the engine runs there or nowhere; a checkout's .venv needs none
     ok = state == "CURRENT" or (checks[0].ok and state == "NONE")
@@ -65,6 +67,8 @@ def external_checks(python: str, settings: CaptureSettings) -> list[SetupCheck]:
         return [SetupCheck("external Python", False, str(exc), "check the External Python path")]
     checks = []
     for line in proc.stdout.splitlines():
+        if not line.startswith(("ok ", "MISSING")):
+            continue   # the closing "setup complete" line is not a check
         ok = line.startswith("ok")
         body = line[3:] if ok else line.removeprefix("MISSING").strip()
         name, _, rest = body.partition(":")

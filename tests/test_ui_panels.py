@@ -183,3 +183,6 @@ def test_preferences_draw_and_list_the_setup_check(prefs):
     assert {"smpl_dir", "checkpoint", "device", "engine_mode", "python_path", "cache_dir"} <= set(stub.layout.names("prop"))
     assert "wham.check_setup" in stub.layout.names("operator")
     assert any(text.startswith("engine:") for text in stub.layout.names("label"))
+    # no engine environment in this user folder: the box offers Install Engine and the wheel folder
+    assert "wham.install_engine" in stub.layout.names("operator") and "engine_wheels_dir" in stub.layout.names("prop")
+    assert any(text.startswith("Engine not installed") for text in stub.layout.names("label"))
