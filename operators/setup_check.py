@@ -7,8 +7,9 @@ import tempfile
 
 from bpy.types import Operator
 
-from ..core import job as jobs
-from ..core.settings import engine_options
+from ..core.jobs import engine_env
+from ..core.jobs import job as jobs
+from ..core.jobs.settings import engine_options
 from ..preferences import get_preferences
 from ..wham_blender.errors import WhamError
 from ..wham_blender.pipeline import SetupCheck, check_setup
@@ -20,12 +21,25 @@ def blender_side_checks(engine) -> tuple[list[SetupCheck], str | None]:
     """Where the engine will run, and whether the cache folder is writable."""
     checks = []
     python = None
+    env = engine_env.engine_env()
     try:
         python = jobs.resolve_engine(engine)
-        where = f"external Python {python}" if python else "inside Blender's Python (worker thread)"
+        if python and python == engine.engine_python:
+            where = f"the engine's own environment, {python}"
+        elif python:
+            where = f"external Python {python}"
+        else:
+            where = "inside Blender's Python (worker thread)"
         checks.append(SetupCheck("engine", True, where))
     except WhamError as exc:
-        checks.append(SetupCheck("engine", False, str(exc), "see Preferences → Run Engine / External Python"))
+        fix = (f"run {jobs.INSTALL_HINT}" if "Install Engine" in str(exc) else
+               "fix the External Python path, or clear it to use Install Engine's environment")
+        checks.append(SetupCheck("engine", False, str(exc), fix))
+    state = env.state()
+    # the environment matters when the engine runs there or nowhere; a checkout's .venv needs none
+    ok = state == "CURRENT" or (checks[0].ok and state == "NONE")
+    checks.append(SetupCheck("engine environment", ok, engine_env.status_line(env),
+                             "" if ok else f"run {jobs.INSTALL_HINT}"))
     try:
         os.makedirs(engine.cache_dir, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=engine.cache_dir):
@@ -53,6 +67,8 @@ def external_checks(python: str, settings: CaptureSettings) -> list[SetupCheck]:
         return [SetupCheck("external Python", False, str(exc), "check the External Python path")]
     checks = []
     for line in proc.stdout.splitlines():
+        if not line.startswith(("ok ", "MISSING")):
+            continue   # the closing "setup complete" line is not a check
         ok = line.startswith("ok")
         body = line[3:] if ok else line.removeprefix("MISSING").strip()
         name, _, rest = body.partition(":")

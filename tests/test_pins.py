@@ -190,7 +190,7 @@ def test_a_bad_pins_file_is_one_line_before_any_work(captured, tmp_path, pins, m
 
 
 def keys_of(arm) -> dict:
-    from wham_capture.core.bake import object_fcurves
+    from wham_capture.core.scene.bake import object_fcurves
 
     out = {}
     for fc in object_fcurves(arm):
@@ -220,7 +220,7 @@ def test_keys_set_by_hand_are_pins_of_resolve_range(captured, pinned, tmp_path):
     base, _ = captured
     plain = pinned[4]
     support.fresh_scene(tmp_path / "cache")
-    from wham_capture.core.bake import object_fcurves
+    from wham_capture.core.scene.bake import object_fcurves
     scene, props = bpy.context.scene, bpy.context.scene.wham_capture
     props.results_file, props.clip_path, props.with_mesh = str(base), str(SAMPLE), False
     assert bpy.ops.wham.bake() == {'FINISHED'}
@@ -295,7 +295,7 @@ def test_root_bone_mode_pins_the_pelvis_where_the_root_was_moved(captured, tmp_p
 
     base, _ = captured
     support.fresh_scene(tmp_path / "cache")
-    from wham_capture.core.bake import object_fcurves
+    from wham_capture.core.scene.bake import object_fcurves
 
     scene, props = bpy.context.scene, bpy.context.scene.wham_capture
     props.results_file, props.clip_path, props.with_mesh, props.root_mode = str(base), str(SAMPLE), False, 'root_bone'

@@ -42,7 +42,7 @@ def influence(arm, frame):
 
 def body_keys(arm) -> dict:
     """The bone keys (constraint influences left out) {(path, index): (N, 2) co}."""
-    from wham_capture.core.bake import object_fcurves
+    from wham_capture.core.scene.bake import object_fcurves
 
     out = {}
     for fc in object_fcurves(arm):
@@ -101,7 +101,7 @@ def test_a_deleted_footprint_frees_its_foot_and_an_added_one_holds_it(baked):
     # frames on; with it the leg IK holds the ankle over the whole contact
     assert max(ik) < 2e-3, ik
     after = body_keys(arm)
-    from wham_capture.core.foot_lock import PATH_FALLOFF
+    from wham_capture.core.scene.foot_lock import PATH_FALLOFF
     near = lambda f: (f >= start - PATH_FALLOFF) & (f <= start + 3 + PATH_FALLOFF)  # noqa: E731
     moved = set()
     for key, co in baked_keys.items():

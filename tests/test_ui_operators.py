@@ -79,7 +79,7 @@ def test_a_new_clip_clears_the_old_clips_people_and_results(tmp_path, clip, prop
 
 
 def test_bake_creates_the_capture_and_marks_the_step_current(baked):
-    from wham_capture.core.settings import step_keys, step_state
+    from wham_capture.core.jobs.settings import step_keys, step_state
     from wham_capture.preferences import get_preferences
 
     arm = bpy.data.objects[baked.baked_armatures]
@@ -194,7 +194,7 @@ def test_engine_steps_need_a_clip():
 def test_external_engine_without_a_python_is_reported(clip, prefs, props):
     bpy.ops.wham.import_clip(filepath=str(clip))
     prefs.engine_mode = 'EXTERNAL'
-    _fails(bpy.ops.wham.track, "External Python")
+    _fails(bpy.ops.wham.track, "Install Engine")
 
 
 def test_cancel_with_nothing_running():

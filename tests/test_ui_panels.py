@@ -127,7 +127,7 @@ def test_each_step_says_whether_its_result_is_current_or_stale(tmp_path):
     bpy.ops.wham.import_clip(filepath=str(clip))
     assert "Result: current" in _draw("VIEW3D_PT_wham_clip").names("label")
     assert any("160×120" in t for t in _draw("VIEW3D_PT_wham_clip").names("label"))
-    from wham_capture.core.settings import mark_done, step_keys
+    from wham_capture.core.jobs.settings import mark_done, step_keys
     from wham_capture.preferences import get_preferences
 
     (tmp_path / "tracks.npz").write_bytes(b"x")
@@ -183,3 +183,6 @@ def test_preferences_draw_and_list_the_setup_check(prefs):
     assert {"smpl_dir", "checkpoint", "device", "engine_mode", "python_path", "cache_dir"} <= set(stub.layout.names("prop"))
     assert "wham.check_setup" in stub.layout.names("operator")
     assert any(text.startswith("engine:") for text in stub.layout.names("label"))
+    # no engine environment in this user folder: the box offers Install Engine and the wheel folder
+    assert "wham.install_engine" in stub.layout.names("operator") and "engine_wheels_dir" in stub.layout.names("prop")
+    assert any(text.startswith("Engine not installed") for text in stub.layout.names("label"))

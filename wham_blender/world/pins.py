@@ -19,7 +19,7 @@ normalised on reading) or ``"trans_world"`` → pelvis position.
 
 **Reach** (``reach_offsets``): where a foot is held on a footprint, the smallest shift of the pelvis
 that lets every held leg reach its target without stretching (hip within the leg's length of the
-ankle target), as used by Apply Contact Edits (core/foot_lock.py) to correct the world path over the
+ankle target), as used by Apply Contact Edits (core/scene/foot_lock.py) to correct the world path over the
 edited contacts before the leg IK plants the foot.
 """
 from __future__ import annotations

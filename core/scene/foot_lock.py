@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from ..wham_blender.errors import InputError
+from ...wham_blender.errors import InputError
 from . import bake
 
 ANKLES = {"left": ("left_ankle", "left_knee"), "right": ("right_ankle", "right_knee")}
@@ -123,7 +123,7 @@ def _ankles_over(arm, frames) -> dict[int, dict[str, np.ndarray]]:
 def _correct_path(arm, prints: list[Footprint]) -> int:
     """Shift the root over the edited footprints' frames so that each held leg reaches (module
     docstring); returns the number of frames whose keys changed."""
-    from ..wham_blender.world.pins import pin_curve, reach_offsets
+    from ...wham_blender.world.pins import pin_curve, reach_offsets
 
     if not prints:
         return 0

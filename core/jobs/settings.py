@@ -13,12 +13,12 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..wham_blender.errors import InputError, WhamError
-from ..wham_blender.io.cache import content_key
-from ..wham_blender.settings import CaptureSettings, models_in_folder
+from ...wham_blender.errors import InputError, WhamError
+from ...wham_blender.io.cache import content_key
+from ...wham_blender.settings import CaptureSettings, models_in_folder
 
 STEPS = ("clip", "track", "camera", "solve", "bake")
-ROOT_PACKAGE = __package__.rpartition(".")[0]
+ROOT_PACKAGE = __package__.rsplit(".", 2)[0]
 
 
 @dataclass(frozen=True)
@@ -33,6 +33,7 @@ class EngineOptions:
     open_model: str = ""          # trained open WHAM weights (MODEL.pt of `train`); "" = the shipped ones
     detector_dir: str = ""
     cache_dir: str = ""
+    engine_python: str = ""       # the Python of Install Engine's environment, when one is usable
 
 
 @dataclass(frozen=True)
@@ -59,11 +60,20 @@ def default_cache_dir() -> str:
         return str(path)
 
 
+def installed_engine_python() -> str:
+    """The Python of Install Engine's environment when it is usable (and on ``sys.path``), else ''."""
+    from . import engine_env
+
+    env = engine_env.engine_env()
+    return str(env.python) if engine_env.activate(env) else ""
+
+
 def engine_options(prefs) -> EngineOptions:
     """Copy the preferences (or the defaults when the add-on has none) into EngineOptions."""
+    installed = installed_engine_python()
     if prefs is None:
-        return EngineOptions(cache_dir=default_cache_dir())
-    return EngineOptions(engine_mode=prefs.engine_mode, python_path=_abspath(prefs.python_path),
+        return EngineOptions(cache_dir=default_cache_dir(), engine_python=installed)
+    return EngineOptions(engine_mode=prefs.engine_mode, python_path=_abspath(prefs.python_path), engine_python=installed,
                          device=prefs.device or "cpu", smpl_dir=_abspath(prefs.smpl_dir),
                          checkpoint=_abspath(prefs.checkpoint), detector_dir=_abspath(prefs.detector_dir),
                          open_model=_abspath(getattr(prefs, "open_model", "")),
@@ -77,7 +87,7 @@ def settings_from_props(props, prefs) -> StepSettings:
         InputError: a choice cannot work (no clip, 'Selected' people with none ticked,
             the WHAM checkpoint chosen but none configured).
     """
-    from .bake_file import BakeSettings
+    from ..capture.bake_file import BakeSettings
 
     engine = engine_options(prefs)
     clip = _abspath(props.clip_path)
@@ -119,8 +129,8 @@ def _camera_choice(props, engine) -> tuple[str, str]:
         return "import", _abspath(props.camera_file)
     if mode != 'SCENE':
         return mode.lower(), ""
-    from . import camera as camera_mod
-    from ..wham_blender.camera.chan import write_chan
+    from ..scene import camera as camera_mod
+    from ...wham_blender.camera.chan import write_chan
 
     scene = props.id_data
     cam = scene.camera
@@ -218,7 +228,7 @@ def step_keys(props, prefs, clip_path: str | None = None) -> dict[str, str]:
 def _scene_camera_key(props) -> str:
     if props.camera_mode != 'SCENE':
         return ""
-    from .camera import scene_camera_key
+    from ..scene.camera import scene_camera_key
 
     return scene_camera_key(props.id_data.camera)
 
@@ -256,15 +266,14 @@ def store_step_states(props, keys: dict[str, str]) -> None:
             setattr(props, f"state_{step}", state)
 
 
-def refresh_states(props) -> None:
-    """Recompute and store the step states of one ``Scene.wham_capture``."""
-    from ..preferences import get_preferences
+def refresh_states(props, prefs) -> None:
+    """Recompute and store the step states of one ``Scene.wham_capture`` (``prefs``: the add-on's
+    preferences, passed in: core never looks them up)."""
+    store_step_states(props, step_keys(props, prefs))
 
-    store_step_states(props, step_keys(props, get_preferences()))
 
-
-def refresh_scene_states(scene) -> None:
+def refresh_scene_states(scene, prefs) -> None:
     """Recompute the step states of ``scene`` (after an input changed, a file loaded, a bake undone)."""
     props = getattr(scene, "wham_capture", None)
     if props is not None:
-        refresh_states(props)
+        refresh_states(props, prefs)

@@ -32,19 +32,19 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
-from ..wham_blender.errors import BusyError, CancelledError, CaptureError, MissingAssetError, WhamError
-from ..wham_blender import progress as progress_mod
-from ..wham_blender.progress import Progress
+from ...wham_blender.errors import BusyError, CancelledError, CaptureError, MissingAssetError, WhamError
+from ...wham_blender import progress as progress_mod
+from ...wham_blender.progress import Progress
 
-EXTENSION_ROOT = Path(__file__).resolve().parent.parent
+EXTENSION_ROOT = Path(__file__).resolve().parents[2]
+
+
+INSTALL_HINT = "Preferences → Add-ons → WHAM Capture → Install Engine"
 
 
 def engine_setup_hint() -> str:
-    """How to give the engine its packages, true where the extension is (``pipeline.setup_fix``:
-    a source checkout's scripts/setup.sh, or the packages an installed extension's zip lacks), and
-    where Blender then finds it."""
-    fix, python = _engine("pipeline").setup_fix()
-    return f"{fix} and set Preferences → WHAM Capture → External Python to {python}"
+    """How to give the engine its packages, true for an installed extension and a checkout alike."""
+    return f"run {INSTALL_HINT} (it sets up the engine's own Python; nothing else to do)"
 
 
 def training_available(root: Path = EXTENSION_ROOT) -> bool:
@@ -347,14 +347,17 @@ def resolve_engine(engine) -> str | None:
     if engine.engine_mode == "INTERNAL":
         if missing:
             raise MissingAssetError(f"the engine needs {', '.join(missing)}, which Blender's Python cannot import: "
-                                    "set Preferences → WHAM Capture → Run Engine to External Python")
+                                    f"{engine_setup_hint()}, or set Run Engine to Automatic")
         return None
-    if engine.engine_mode == "AUTO" and not missing:
-        return sys.executable
-    python = engine.python_path
+    if engine.engine_mode == "AUTO":
+        if engine.engine_python:          # Install Engine's environment
+            return engine.engine_python
+        if not missing:
+            return sys.executable
+    python = engine.python_path or engine.engine_python
     if not python:
-        raise MissingAssetError(f"Blender's Python lacks {', '.join(missing) or 'nothing'} and no External Python is set: "
-                                + engine_setup_hint())
+        raise MissingAssetError(f"WHAM Capture's engine is not installed (Blender's Python lacks "
+                                f"{', '.join(missing) or 'nothing'}): {engine_setup_hint()}")
     if not os.path.isfile(python):
         raise MissingAssetError(f"External Python not found: {python} (Preferences → WHAM Capture → External Python)")
     return python
@@ -377,8 +380,8 @@ def engine_argv(python: str, stage: str, clip: str, inputs: dict, output: str, s
 
     The flags come from the engine's one flag table (``settings.to_argv``), so the subprocess
     rebuilds exactly the same settings."""
-    from ..wham_blender.cli import INPUT_FLAGS
-    from ..wham_blender.settings import STAGE_NAMES, to_argv
+    from ...wham_blender.cli import INPUT_FLAGS
+    from ...wham_blender.settings import STAGE_NAMES, to_argv
 
     argv = [python, "-m", "wham_blender", stage, clip, "-o", output]
     for name, path in inputs.items():
@@ -408,7 +411,7 @@ def train_job(python: str, bvh_dir: str, output: str, init: str = "", device: st
 # --- the engine steps as jobs ---------------------------------------------------------------
 
 def _engine(module: str):
-    return importlib.import_module(f"{__package__.rpartition('.')[0]}.wham_blender.{module}")
+    return importlib.import_module(f"{__package__.rsplit('.', 2)[0]}.wham_blender.{module}")
 
 
 @dataclass(frozen=True)
@@ -423,7 +426,7 @@ def _thumbnails(clip: str, tracks, thumbs_dir: str) -> dict:
     """People crops for the list, made off the main thread ({} without OpenCV or a folder)."""
     if not thumbs_dir:
         return {}
-    from .preview import track_thumbnails
+    from ..scene.preview import track_thumbnails
 
     return track_thumbnails(clip, tracks, thumbs_dir)
 
@@ -497,7 +500,7 @@ def resolve_job(results_file: str, frames: str, settings, output: str, python: s
     results_mod = _engine("io.results")
 
     if python:
-        from ..wham_blender.settings import STAGE_NAMES, to_argv
+        from ...wham_blender.settings import STAGE_NAMES, to_argv
 
         argv = [python, "-m", "wham_blender", "resolve", results_file, "--frames", frames, "-o", output]
         argv += (["--clip", clip] if clip else []) + (["--pins", pins] if pins else [])

@@ -8,7 +8,7 @@ What a bake adds per person (all in the capture collection or its own markers):
 - in a child collection ``… footprints``: one footprint empty per contact interval at the foot's
   mean ground location, with custom
   properties ``foot``, ``frame_start``, ``frame_end``; its child ``… ankle`` empty is where the
-  ankle was during the contact (the foot-lock target, see core/foot_lock.py);
+  ankle was during the contact (the foot-lock target, see core/scene/foot_lock.py);
 - a curve object tracing the pelvis through the world, one spline per tracked stretch.
 
 The ground is found from foot contacts: in every frame where the network says a heel or toe
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from ..wham_blender.body import skeleton
+from ...wham_blender.body import skeleton
 from . import coords
 
 CONTACT_THRESHOLD = 0.5

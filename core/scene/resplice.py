@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..wham_blender.body import skeleton
+from ...wham_blender.body import skeleton
 from . import armature, bake, coords, markers
 
 PIN_DEGREES = 0.05     # a bone key further than this from the bake's is the animator's
@@ -56,7 +56,7 @@ def splice_person_keys(arm, person, results, ground: float, frame_start: int, a:
 
 
 def _forget_corrections(arm, lo: int, hi: int) -> None:
-    """The foot lock's root shifts (core/foot_lock.py) on the re-solved frames are in the new keys now
+    """The foot lock's root shifts (core/scene/foot_lock.py) on the re-solved frames are in the new keys now
     (they differ from the bake, so they went in as pins): take those rows out of the record the next
     Apply Contact Edits undoes, so it does not undo them a second time."""
     from .foot_lock import CORRECTION_KEY, PATH_KEY
@@ -133,7 +133,7 @@ def _angle_deg(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
 def find_pins(arm, person, ground: float, frame_start: int, a: int, b: int, fps: float) -> dict:
     """The animator's keys on ``arm`` inside video frames [a, b] as pins for ``pipeline.resolve``:
     {video frame: {joint name: [w, x, y, z], 'trans_world': [x, y, z]}} in results axes (module docstring)."""
-    from ..wham_blender.world.pins import TRANS_KEY
+    from ...wham_blender.world.pins import TRANS_KEY
 
     root_bone = arm.get("wham_root_mode") == "root_bone"
     names = skeleton.JOINT_NAMES
