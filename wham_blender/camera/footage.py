@@ -291,7 +291,9 @@ class _KeyframeTracker:
         self.key_frame = 0
         self.records: list[tuple] = []
         self.key_ids = np.zeros(0, np.int64)   # each tracked corner's index in its keyframe
-        self.epoch = -1                        # keyframes taken so far − 1
+        self.track_keys = np.zeros(0, np.int64)  # ... and its background track (camera/translation.py)
+        self.n_track_keys = 0
+        self.prev_cur = None
         self.tracks = BackgroundTracks()
         self.focal_links: dict[int, tuple] = {}   # keyframe -> widest-turning link (angle, pk, pc)
 
@@ -337,8 +339,7 @@ class _KeyframeTracker:
                                         ).reshape(-1, 2)
         self.key_pts, self.cur_pts = pts.astype(np.float32), pts.astype(np.float32).copy()
         self.key_ids = np.arange(len(pts))
-        self.epoch += 1
-        self._keep_tracks()
+        self._link_tracks(pts)
         self.n_key_corners = max(len(pts), 1)
         self.key_R, self.key_gray = R_world.copy(), gray
         self.key_frame = self.frame
@@ -360,15 +361,34 @@ class _KeyframeTracker:
         yi = np.clip(np.round(p1[:, 1]).astype(int), 0, h - 1)
         ok &= ~ignore[yi, xi]
         self.key_pts, self.cur_pts, self.key_ids = self.key_pts[ok], p1[ok].astype(np.float32), self.key_ids[ok]
-        self._keep_tracks()
+        self.track_keys = self.track_keys[ok]
+        self._keep_tracks(np.ones(len(self.key_ids), bool))
 
-    def _keep_tracks(self) -> None:
+    def _link_tracks(self, pts: np.ndarray) -> None:
+        """Background tracks across keyframes: a new corner within a pixel of a corner tracked into
+        this frame continues that corner's track (so the path's scale carries from one keyframe's
+        corners to the next), the others start new tracks."""
+        keys = self.n_track_keys + np.arange(len(pts))
+        self.n_track_keys += len(pts)
+        fresh = np.ones(len(pts), bool)
+        if len(pts) and len(self.track_keys) and self.prev_cur is not None:
+            d = np.linalg.norm(pts[:, None, :] - self.prev_cur[None, :, :], axis=-1)
+            nearest = d.argmin(1)
+            close = d[np.arange(len(pts)), nearest] < 1.0
+            keys[close] = self.track_keys[nearest[close]]
+            fresh = ~close
+        self.track_keys = keys
+        self._keep_tracks(fresh)
+
+    def _keep_tracks(self, new: np.ndarray) -> None:
         """Where this frame sees the first ``record_tracks`` corners of the keyframe (all of the
-        background's tracked corners, parallax included: the translation solve is robust itself)."""
+        background's tracked corners, parallax included: the translation solve is robust itself);
+        ``new``: the corners not recorded in this frame yet."""
         n = self.s.record_tracks
+        self.prev_cur = self.cur_pts
         if n > 0:
-            keep = self.key_ids < n
-            self.tracks.add(self.frame, self.epoch, self.key_ids[keep], self.cur_pts[keep], self.K)
+            keep = (self.key_ids < n) & new
+            self.tracks.add(self.frame, self.track_keys[keep], self.cur_pts[keep], self.K)
 
     def _solve(self) -> tuple[np.ndarray | None, int]:
         """Rotation keyframe → current frame from the tracked corners, and the inlier count."""

@@ -22,19 +22,19 @@ import numpy as np
 
 
 class BackgroundTracks:
-    """Observations of background corners: frame, corner key (keyframe epoch, index), pixel
-    position in the tracked (possibly downscaled) frame, whose intrinsics are ``K``."""
+    """Observations of background corners: frame, track key (one per corner followed across the
+    footage), pixel position in the tracked (possibly downscaled) frame, whose intrinsics are ``K``."""
 
     def __init__(self):
         self._frames, self._keys, self._px = [], [], []
         self.K = None
 
-    def add(self, frame: int, epoch: int, ids: np.ndarray, pts: np.ndarray, K: np.ndarray) -> None:
-        if len(ids) == 0:
+    def add(self, frame: int, keys: np.ndarray, pts: np.ndarray, K: np.ndarray) -> None:
+        if len(keys) == 0:
             return
         self.K = np.asarray(K, np.float64)
-        self._frames.append(np.full(len(ids), frame, np.int32))
-        self._keys.append((np.int64(epoch) << 20) + np.asarray(ids, np.int64))
+        self._frames.append(np.full(len(keys), frame, np.int32))
+        self._keys.append(np.asarray(keys, np.int64))
         self._px.append(np.asarray(pts, np.float32))
 
     def arrays(self, K: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
