@@ -176,7 +176,10 @@ def test_footage_method_finds_the_travel_of_a_travelling_camera(travelling_room)
     # measured here: 2.9 % of the 1.7 m reach at worst, and the rotations refined with the path
     # err by at most 0.18° (2.6° before: a rotation fitted without the travel absorbs parallax)
     assert _scaled_path_error(motion.path_shape, position) < 0.05
-    assert rotation_errors_deg(motion.cam_R, truth)[1].max() < 0.4
+    assert rotation_errors_deg(motion.path_cam_R, truth)[1].max() < 0.4
+    assert motion.info["translation"]["rotations_refined"]["kept"]
+    # the rotations as the camera only turns stay beside them, for when the people do not confirm it
+    assert rotation_errors_deg(motion.cam_R, truth)[1].max() > 1.0
 
 
 def test_footage_method_keeps_a_turning_camera_still(panning_room):

@@ -118,6 +118,11 @@ def run_camera(video_path, tracks=None, settings: CaptureSettings = CaptureSetti
                                                    progress=progress, settings=footage_settings, video_info=video)
         motion = gyro.camera_from_gyro(log, video, video.fps, orientation=settings.gyro_orientation or None,
                                        offset=settings.gyro_offset, footage_motion=from_footage, intrinsics=K)
+        if settings.camera_travel:   # the gyro turns the camera; the footage's background says where it went
+            if from_footage is None:
+                from_footage = footage.estimate_camera(str(video_path), intrinsics=K, tracks=tracks, method="footage",
+                                                       progress=progress, settings=footage_settings, video_info=video)
+            motion = footage.with_travel(motion, from_footage)
     else:
         motion = footage.estimate_camera(str(video_path), intrinsics=K, tracks=tracks, method=mode,
                                          progress=progress, settings=footage_settings, video_info=video)
@@ -225,6 +230,7 @@ def _track_and_camera(video_path, settings: CaptureSettings, progress, video, so
     tracks, and the hands are found in the solve stage."""
     from .camera import footage
     from .people.keypoints import is_valid_detection
+    from .people.tracking import mask_box
     from .world.focal import record_focal
 
     mode, K, footage_settings, focal_source = _camera_choice(video_path, settings, video)
@@ -256,7 +262,7 @@ def _track_and_camera(video_path, settings: CaptureSettings, progress, video, so
 
     def on_frame(index, rgb, people, ids, others):
         # the camera masks the followed people and everyone else seen at box level
-        live_boxes[index] = [tuple(map(float, b)) for b in [*(p.box for p in people), *others]]
+        live_boxes[index] = [tuple(map(float, b)) for b in [*(mask_box(p) for p in people), *others]]
         workers[0].put((index, rgb))
         if live is not None:
             workers[1].put((index, rgb, [(int(t), p.landmarks_2d, p.box) for p, t in zip(people, ids)
@@ -315,10 +321,8 @@ def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSet
     sink = progress_mod.ensure(progress)
     ids = select_track_ids(tracks, settings.person)
     info = tracks.video
-    cam_R = np.einsum("tij,jk->tik", np.asarray(camera.cam_R, dtype=np.float64), FLIP_YZ)
     solver = "wham" if settings.checkpoint else (settings.solver or ("open_wham" if settings.open_model
                                                                       else default_solver()))
-    persons: dict[int, PersonResult] = {}
     wham = features = None
     if solver == "wham":  # load the checkpoint and body model once per capture
         from .solvers.wham_solver import build_wham
@@ -330,15 +334,28 @@ def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSet
 
             features = extract_features(str(video_path), tracks.select(ids), settings.official_models(), progress,
                                         cache_dir=settings.cache_dir or None)
-    for n, tid in enumerate(ids):
-        sink.update("solve", n, len(ids), f"person {tid} ({solver})")
-        track = tracks.tracks[tid]
-        if wham is not None:
-            persons[tid] = _solve_wham(track, camera, cam_R, info, settings, wham,
-                                       None if features is None else features[tid])
-        else:
-            persons[tid] = _solve_one(solver, track, camera, cam_R, tracks.fps, info, settings)
-    camera, persons = _camera_in_metres(camera, persons, cam_R, tracks, settings, solver)
+    def solve_people(cam) -> tuple[dict, np.ndarray]:
+        R = np.einsum("tij,jk->tik", np.asarray(cam.cam_R, dtype=np.float64), FLIP_YZ)
+        out = {}
+        for n, tid in enumerate(ids):
+            sink.update("solve", n, len(ids), f"person {tid} ({solver})")
+            track = tracks.tracks[tid]
+            if wham is not None:
+                out[tid] = _solve_wham(track, cam, R, info, settings, wham, None if features is None else features[tid])
+            else:
+                out[tid] = _solve_one(solver, track, cam, R, tracks.fps, info, settings)
+        return out, R
+
+    # issue 27: a camera that may travel is solved along its travel first; the people's feet then
+    # confirm it and give it metres, or the capture goes back to the camera as it only turns
+    travelling = _travelling_camera(camera, settings)
+    persons, cam_R = solve_people(travelling or camera)
+    if travelling is not None:
+        camera, confirmed = _camera_in_metres(travelling, camera, persons, cam_R, tracks)
+        if not confirmed or solver == "baseline":   # the baseline's world path follows its cameras' centres
+            persons, cam_R = solve_people(camera)
+    else:
+        camera = _translation_noted(camera, "imported" if camera.cam_position is not None else "none")
     if settings.hands:
         from .solvers.hands import attach_hands
 
@@ -372,35 +389,45 @@ def _people_info(tracks, ids) -> dict:
     return {**seen, "solved": [int(i) for i in ids]}
 
 
-def _camera_in_metres(camera, persons: dict, cam_R: np.ndarray, tracks, settings: CaptureSettings, solver: str):
-    """(camera, persons) with the camera's path in metres (issue 27): a path known only up to a
-    scale (``path_shape``: the footage's background, a COLMAP model) is scaled by the people's
-    planted feet (world/travel.py) and the baseline's people are solved again along it (its world
-    path follows its cameras); ``meta.info.camera.translation.source`` says how it was found."""
+def _translation_noted(camera, source: str, **found):
+    """The camera with ``meta.info.camera.translation.source`` (and what else was found) set."""
     from dataclasses import replace
 
     info = dict(getattr(camera, "info", {}) or {})
-    found = dict(info.get("translation") or {})
-    if camera.cam_position is not None:   # an imported camera: its centres are in metres
-        found["source"] = "imported"
-        return replace(camera, info={**info, "translation": found}), persons
-    shape = getattr(camera, "path_shape", None)
-    if shape is None or not persons or not settings.camera_travel:
-        found["source"] = "none"
-        return replace(camera, info={**info, "translation": found}), persons
+    return replace(camera, info={**info, "translation": {**dict(info.get("translation") or {}), **found,
+                                                         "source": source}})
+
+
+def _travelling_camera(camera, settings: CaptureSettings):
+    """The camera along its travelling alternative — the path's rotations and focal length, the
+    path itself still without metres — or None (no alternative, an imported camera, travel off)."""
+    from dataclasses import replace
+
+    if camera.cam_position is not None or getattr(camera, "path_shape", None) is None or not settings.camera_travel:
+        return None
+    from .camera.motion import angvel_from_rotations
+
+    R = camera.cam_R if camera.path_cam_R is None else np.asarray(camera.path_cam_R, np.float64)
+    K = camera.intrinsics if camera.path_intrinsics is None else np.asarray(camera.path_intrinsics, np.float64)
+    info = dict(camera.info)
+    if not np.allclose(K, camera.intrinsics):   # the travel confirmed an estimate the rotation test could not
+        info.update(focal_px=round(float(K[0, 0]), 2), focal_estimate_used=True, focal_source="estimated")
+    return replace(camera, cam_R=R, cam_angvel=angvel_from_rotations(R, camera.fps), intrinsics=K, info=info)
+
+
+def _camera_in_metres(travelling, turning, persons: dict, cam_R: np.ndarray, tracks):
+    """(camera, confirmed): ``travelling`` with its path in metres when the people's planted feet
+    confirm it (world/travel.py), else ``turning`` (the camera as it only turns)."""
+    from dataclasses import replace
+
     from .world.travel import metric_scale
 
-    scale, scale_info = metric_scale(persons, cam_R, np.asarray(shape, np.float64) @ FLIP_YZ.T, float(tracks.fps))
-    found.update(scale_info)
+    shape = np.asarray(travelling.path_shape, np.float64)
+    scale, found = metric_scale(persons, cam_R, shape @ FLIP_YZ.T, float(tracks.fps))
     if scale is None:
-        found["source"] = "none"
-        return replace(camera, info={**info, "translation": found}), persons
-    found["source"] = ("colmap" if camera.source == "colmap" else "footage") + "+people"
-    camera = replace(camera, cam_position=scale * np.asarray(shape, np.float64), info={**info, "translation": found})
-    if solver == "baseline":
-        persons = {tid: _solve_one(solver, tracks.tracks[tid], camera, cam_R, tracks.fps, tracks.video, settings)
-                   for tid in persons}
-    return camera, persons
+        return _translation_noted(turning, "none", **found), False
+    source = ("colmap" if travelling.source == "colmap" else "footage") + "+people"
+    return _translation_noted(replace(travelling, cam_position=scale * shape), source, **found), True
 
 
 def _world_cam_position(camera) -> np.ndarray | None:

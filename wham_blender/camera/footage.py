@@ -211,29 +211,46 @@ def track_rotations(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, K: 
             info["advice_focal"] = (f"the footage fits a focal length near {f_est:.0f} px better than the "
                                     f"{K[0, 0]:.0f} px used; give the real focal length, or set "
                                     f"estimate_focal, for accurate rotation")
-    shape = None
-    if settings.record_tracks > 0:   # the camera's own path, up to a scale the people fix later
+    # The camera as it turns (above) stands; a travelling alternative — its path up to a scale,
+    # the rotations refined with it and the focal length it was found with — goes beside it, and
+    # the capture takes it once the people confirm the travel and give it metres (pipeline).
+    shape = path_R = path_K = None
+    if settings.record_tracks > 0:
         if settings.estimate_focal:
             K_tracked = K_default.copy()
             K_tracked[:2] *= scale_px
-            path, R_travel, f_travel = _travel_with_focal(tracker, settings, K_tracked, f_small, info)
-            if R_travel is not None:
-                cam_R, K = R_travel, _K_with_focal(K_default, f_travel / scale_px)
-                info["focal_estimate_used"] = f_travel != K_default[0, 0] * scale_px
-                info["focal_chosen_by"] = "the background's tracks with the camera's travel"
+            path, f_travel = _travel_with_focal(tracker, settings, K_tracked, f_small, info)
+            if f_travel is not None:
+                path_K = _K_with_focal(K_default, f_travel / scale_px)
+                info["travel_focal"] = "estimated" if f_travel != K_tracked[0, 0] else "default"
         else:   # the tracker's rotations already take the relative pose where parallax shows
             path = path_from_background(tracker.tracks, cam_R, tracker.K)
+            path_K = K
         info["translation"] = path.info
         if not path.still:
-            shape, cam_R = path.centres, path.cam_R
+            shape, path_R = path.centres, path.cam_R
     return CameraMotion(cam_R=cam_R, cam_angvel=angvel_from_rotations(cam_R, fps), source="footage",
-                        intrinsics=K, fps=float(fps), info=info, path_shape=shape)
+                        intrinsics=K, fps=float(fps), info=info, path_shape=shape, path_cam_R=path_R,
+                        path_intrinsics=None if shape is None else path_K, background=tracker.tracks)
+
+
+def with_travel(motion: CameraMotion, seen: CameraMotion) -> CameraMotion:
+    """``motion`` (e.g. from a gyro log: its rotations are kept as they are) with the travel its
+    rotations give along the background tracks of ``seen`` (the footage method on the same frames)."""
+    tracks = getattr(seen, "background", None)
+    if tracks is None or len(tracks) == 0 or seen.n_frames != motion.n_frames:
+        return motion
+    path = path_from_background(tracks, motion.cam_R, joint_steps=0)
+    motion.info["translation"] = path.info
+    if not path.still:
+        motion.path_shape = path.centres
+    return motion
 
 
 def _travel_with_focal(tracker, settings: FootageSettings, K_default: np.ndarray, f_estimate: float | None,
                        info: dict):
-    """(path, rotations, focal) of the camera's travel while the focal length is being estimated;
-    rotations and focal are None when the camera is seen to travel with neither focal length.
+    """(path, focal) of the camera's travel while the focal length is being estimated; focal is
+    None when the camera is seen to travel with neither focal length.
 
     A camera that travels fits pure rotations about equally badly at any focal length, so the
     rotation test cannot judge the estimate; the background's tracks with the camera's travel
@@ -260,8 +277,8 @@ def _travel_with_focal(tracker, settings: FootageSettings, K_default: np.ndarray
     elif default is not None and not default[0].still:
         pick = "default"
     else:
-        return (default or est)[0], None, None
-    return paths[pick][0], paths[pick][1], focals[pick]
+        return (default or est)[0], None
+    return paths[pick][0], focals[pick]
 
 
 class _KeyframeTracker:

@@ -9,7 +9,8 @@ from ..errors import InputError, MissingAssetError
 
 
 def person_boxes_by_frame(tracks) -> dict[int, list[tuple[float, float, float, float]]]:
-    """``{frame: [(x0, y0, x1, y1), ...]}`` from ``tracking.Tracks`` (bbox cx, cy, s; side 200·s).
+    """``{frame: [(x0, y0, x1, y1), ...]}`` from ``tracking.Tracks``: the boxes the camera masked
+    while tracking ran (``Tracks.masked``), else each track's box (bbox cx, cy, s; side 200·s).
 
     A dict in that form is passed through; None gives no boxes.
     """
@@ -18,6 +19,12 @@ def person_boxes_by_frame(tracks) -> dict[int, list[tuple[float, float, float, f
     if isinstance(tracks, dict) and all(isinstance(k, (int, np.integer)) for k in tracks):
         if not tracks or isinstance(next(iter(tracks.values())), (list, tuple, np.ndarray)):
             return {int(k): [tuple(map(float, b)) for b in v] for k, v in tracks.items()}
+    masked = getattr(tracks, "masked", None)
+    if masked is not None and len(masked):   # the boxes tracking masked while it ran: the live camera's
+        out: dict[int, list] = {}
+        for f, x0, y0, x1, y1 in np.asarray(masked, np.float64):
+            out.setdefault(int(f), []).append((x0, y0, x1, y1))
+        return out
     per_track = getattr(tracks, "tracks", None)
     if per_track is None:
         raise InputError("tracks must be a tracking.Tracks or a {frame: [(x0, y0, x1, y1), ...]} dict")

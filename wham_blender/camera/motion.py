@@ -49,8 +49,13 @@ class CameraMotion:
     # (T, 3) the camera's path up to one scale (the footage's background, a COLMAP reconstruction):
     # the capture fixes its metres from the people (world/travel.py) and fills cam_position
     path_shape: np.ndarray | None = None
+    path_cam_R: np.ndarray | None = None   # (T, 3, 3) the rotations refined with that path (used with it)
+    path_intrinsics: np.ndarray | None = None   # (3, 3) the focal length that path was found with
     info: dict = field(default_factory=dict)  # diagnostics (JSON-serialisable)
     timestamps: np.ndarray | None = None      # (T,) seconds of each frame, when known
+    # the footage's background tracks (translation.BackgroundTracks), in memory only: another
+    # rotation source (a gyro log) can solve the travel along them (footage.with_travel)
+    background: object = field(default=None, repr=False, compare=False)
 
     @property
     def n_frames(self) -> int:
@@ -68,6 +73,10 @@ class CameraMotion:
             arrays["cam_position"] = np.asarray(self.cam_position, np.float64)
         if self.path_shape is not None:
             arrays["path_shape"] = np.asarray(self.path_shape, np.float64)
+        if self.path_cam_R is not None:
+            arrays["path_cam_R"] = np.asarray(self.path_cam_R, np.float64)
+        if self.path_intrinsics is not None:
+            arrays["path_intrinsics"] = np.asarray(self.path_intrinsics, np.float64)
         if self.timestamps is not None:
             arrays["timestamps"] = np.asarray(self.timestamps, np.float64)
         write_npz(path, arrays)
@@ -87,7 +96,8 @@ class CameraMotion:
         motion = cls(cam_R=data["cam_R"], cam_angvel=data["cam_angvel"], source=meta["source"],
                      intrinsics=data["intrinsics"], fps=float(meta["fps"]), info=meta.get("info", {}),
                      cam_position=data.get("cam_position"), timestamps=data.get("timestamps"),
-                     path_shape=data.get("path_shape"))
+                     path_shape=data.get("path_shape"), path_cam_R=data.get("path_cam_R"),
+                     path_intrinsics=data.get("path_intrinsics"))
         _check_motion(motion, path)
         return motion
 
@@ -152,5 +162,7 @@ def _check_motion(motion: CameraMotion, where) -> None:
         raise InputError(f"{where}: cam_position must be ({T}, 3), got {np.shape(motion.cam_position)}")
     if motion.path_shape is not None and np.shape(motion.path_shape) != (T, 3):
         raise InputError(f"{where}: path_shape must be ({T}, 3), got {np.shape(motion.path_shape)}")
+    if motion.path_cam_R is not None and np.shape(motion.path_cam_R) != (T, 3, 3):
+        raise InputError(f"{where}: path_cam_R must be ({T}, 3, 3), got {np.shape(motion.path_cam_R)}")
     if motion.source not in SOURCES:
         raise InputError(f"{where}: source {motion.source!r} is not one of {', '.join(SOURCES)}")

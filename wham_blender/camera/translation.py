@@ -64,18 +64,26 @@ class PathShape:
 
 def path_from_background(tracks: BackgroundTracks, cam_R: np.ndarray, K: np.ndarray | None = None,
                          smooth: float = 0.3, min_reach: float = 0.02, rounds: int = 4, joint_steps: int = 8,
-                         damping: float = 0.003, robust_px: float = 1.0) -> PathShape:
+                         damping: float = 0.001, joint_accept: float = 0.35, robust_px: float = 1.0,
+                         min_fit: float = 0.75) -> PathShape:
     """Camera centres (T, 3) from the background corners and the rotations ``cam_R`` (T, 3, 3),
     world-to-camera (see the module docstring); ``K``: intrinsics of the tracked frame (default:
     the tracker's). ``still`` when the solved reach is below ``min_reach`` of the mean background
-    depth; otherwise ``joint_steps`` Gauss–Newton steps refine rotations, centres and depths
-    together (a rotation fitted without the travel absorbs part of the parallax: on the
-    travelling room of tests/test_camera_blender.py the largest rotation error falls from 2.6° to
-    0.2° and the path error from 32 % to 3 % of its reach), and ``cam_R`` holds those rotations.
+    depth, or when fewer than ``min_fit`` of the tracks fit one rigid scene with the travel (moving
+    things not masked, texture too far away to show parallax: measured 0.85–0.96 on the
+    travelling renders of bench/motion_quality.py, 0.60–0.68 on the real street clip, whose
+    handheld camera stands and turns). A travelling camera's rotations are then refined with the
+    path and the depths (``joint_steps`` Gauss–Newton steps; ``damping`` holds each frame's turn
+    like that many of its own views): a tracker's rotation fitted without the travel absorbs part
+    of the parallax. The refinement is kept only when it explains the tracks far better (robust
+    cost at most ``joint_accept`` of before): on the travelling room of tests/test_camera_blender.py
+    it falls to 0.13 of before (the largest rotation error 2.6° → 0.2°, the path error 32 % → 3 %
+    of its reach); on the travelling renders to 0.52–0.68, where the refined paths were worse
+    (dolly W-MPJPE100 368 → 599 mm), so they keep the tracker's rotations. ``cam_R`` holds the
+    rotations the path goes with.
 
     ``smooth``: weight of C's second difference against one corner's residual (radians × mean
-    depth); ``damping``: holds each step's rotation change near zero; ``robust_px``: the Cauchy
-    scale of the residuals, in pixels of the tracked frame."""
+    depth); ``robust_px``: the Cauchy scale of the residuals, in pixels of the tracked frame."""
     R = np.array(cam_R, np.float64)
     T = len(R)
     frames, point, u = tracks.arrays(K)
@@ -95,22 +103,33 @@ def path_from_background(tracks: BackgroundTracks, cam_R: np.ndarray, K: np.ndar
         C, depth = _solve_centres(obs, R, weight, smooth)
         angle, weight = reweighted(R, C, depth)
     reach = float(np.linalg.norm(C - C[0], axis=1).max())
-    still = reach < min_reach
-    if not still:
+    fit = float(np.mean(angle < 2 * scale))   # within two robust scales of the rigid scene
+    still = reach < min_reach or fit < min_fit
+    refined = None
+    if not still and joint_steps > 0:
+        cost = lambda a: float(np.mean(np.log1p((a / scale) ** 2)))  # noqa: E731
+        R2, C2, d2, a2, w2 = R, C, depth, angle, weight
         for _ in range(joint_steps):
-            R, C, depth = _refine_jointly(obs, R, C, depth, weight, smooth, damping)
-            angle, weight = reweighted(R, C, depth)
-        reach = float(np.linalg.norm(C - C[0], axis=1).max())
+            R2, C2, d2 = _refine_jointly(obs, R2, C2, d2, w2, smooth, damping)
+            a2, w2 = reweighted(R2, C2, d2)
+        refined = {"cost_before": round(cost(angle), 5), "cost_after": round(cost(a2), 5)}
+        if cost(a2) <= joint_accept * cost(angle):
+            R, C, depth, angle, weight = R2, C2, d2, a2, w2
+            reach = float(np.linalg.norm(C - C[0], axis=1).max())
     still_angle = obs.angles(R, np.zeros_like(C), depth)
-    inlier = weight > 0.5
+    inlier = angle < 2 * scale
     travel = float(np.linalg.norm(np.diff(C, axis=0), axis=1).sum())
     rms = lambda a: round(float(np.degrees(np.sqrt(np.mean(a[inlier] ** 2)))), 4)  # noqa: E731
     info = {"observations": obs.n, "points": obs.n_points, "travel_per_depth": round(travel, 4),
             "reach_per_depth": round(reach, 4), "rms_deg_moving": rms(angle), "rms_deg_still": rms(still_angle),
             "inlier_share": round(float(inlier.mean()), 3),
             "robust_cost": round(float(np.mean(np.log1p((angle / scale) ** 2))), 5)}
+    if refined is not None:
+        info["rotations_refined"] = {**refined, "kept": bool(refined["cost_after"] <= joint_accept * refined["cost_before"])}
     if still:
-        info["reason"] = f"the background shows no travel (reach {reach:.3f} of its depth < {min_reach})"
+        info["reason"] = (f"the background shows no travel (reach {reach:.3f} of its depth < {min_reach})"
+                          if reach < min_reach else
+                          f"only {100 * fit:.0f} % of the background's tracks fit one rigid scene (< {100 * min_fit:.0f} %)")
         return PathShape(np.zeros((T, 3)), True, info, np.array(cam_R, np.float64))
     return PathShape(C, False, info, R)
 
@@ -287,9 +306,10 @@ def _refine_jointly(obs: _Observations, R: np.ndarray, C: np.ndarray, depth: np.
     data.append(np.full(M, ridge))
     rhs.append(ridge * (1.0 - depth))
     n_rows += M
-    r_idx.append(n_rows + np.arange(n_c))
+    views = np.bincount(f, minlength=T)[1:].astype(np.float64)   # each frame's rotation is held like
+    r_idx.append(n_rows + np.arange(n_c))                          # damping² × its own views' worth
     c_idx.append(n_c + M + np.arange(n_c))
-    data.append(np.full(n_c, damping))
+    data.append(np.repeat(damping * np.sqrt(np.maximum(views, 1.0)), 3))
     rhs.append(np.zeros(n_c))
     n_rows += n_c
     n_unknown = 2 * n_c + M

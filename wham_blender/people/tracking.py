@@ -28,14 +28,15 @@ import numpy as np
 from .. import progress as progress_mod
 from .detection import DetectionSettings, FrameDetector, box_iou
 from ..errors import CaptureError, InputError
-from .keypoints import is_valid_detection, track_boxes
+from .keypoints import BBOX_PIXELS_PER_SCALE, CONF_THRESHOLD, is_valid_detection, keypoint_boxes, track_boxes
 from ..io.atomic import write_npz
 from ..io.cache import cache_file, read_cache
 from ..io.npzfile import read_npz
 from ..io.video import VideoInfo, file_sha256, iter_frames, probe_video
 
 TRACKS_FORMAT = "wham-capture-tracks/1"
-CACHE_VERSION = 3  # 2: tracks files keep their metadata in one JSON entry; 3: bounded following, seen people
+CACHE_VERSION = 4  # 2: tracks files keep their metadata in one JSON entry; 3: bounded following, seen people;
+                   # 4: the camera's masks as tracking made them (Tracks.masked)
 
 
 @dataclass(frozen=True)
@@ -166,6 +167,10 @@ class Tracks:
     # everyone seen, followed or not, at box level: (K, 6) float32 rows (seen id, frame, x0, y0, x1, y1)
     # on the search frames (``SeenPeople``); ``settings["people"]`` has the counts and the bounds
     seen: np.ndarray = field(default_factory=lambda: np.zeros((0, 6), np.float32), repr=False, compare=False)
+    # what the footage camera masks, as it masked it during tracking: (N, 5) float32 rows (frame, x0,
+    # y0, x1, y1) of the followed people's and everyone else's boxes of every frame; a capture from
+    # cached tracks then gets the camera a first capture got (camera/masks.person_boxes_by_frame)
+    masked: np.ndarray = field(default_factory=lambda: np.zeros((0, 5), np.float32), repr=False, compare=False)
 
     @property
     def fps(self) -> float:
@@ -197,7 +202,8 @@ class Tracks:
         if missing:
             raise InputError(f"no track with id {missing}; tracks are {sorted(self.tracks)}")
         return Tracks(self.video, {i: self.tracks[i] for i in ids}, dict(self.settings),
-                      {i: self.origins[i] for i in ids if i in self.origins}, dict(self.live), self.seen)
+                      {i: self.origins[i] for i in ids if i in self.origins}, dict(self.live), self.seen,
+                      self.masked)
 
     def save(self, path) -> None:
         """Write an ``.npz`` (no pickles): metadata as one JSON entry, arrays per ``track_<id>/``."""
@@ -207,6 +213,8 @@ class Tracks:
                   "track_ids": np.array(sorted(self.tracks), np.int64)}
         if len(self.seen):
             arrays["seen"] = np.asarray(self.seen, np.float32)
+        if len(self.masked):
+            arrays["masked"] = np.asarray(self.masked, np.float32)
         for tid, track in self.tracks.items():
             for name in ("frame_ids", "keypoints", "bbox", "landmarks_world", "landmarks_2d"):
                 value = getattr(track, name)
@@ -230,9 +238,11 @@ class Tracks:
             video = VideoInfo(**meta["video"], timestamps=data["video_timestamps"])
             tracks = {int(t): _load_track(data, int(t)) for t in data["track_ids"]}
             seen = np.asarray(data["seen"], np.float32).reshape(-1, 6) if "seen" in data else np.zeros((0, 6), np.float32)
+            masked = (np.asarray(data["masked"], np.float32).reshape(-1, 5) if "masked" in data
+                      else np.zeros((0, 5), np.float32))
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"cannot read tracks file {path}: {exc}") from exc
-        return cls(video, tracks, meta.get("settings", {}), seen=seen)
+        return cls(video, tracks, meta.get("settings", {}), seen=seen, masked=masked)
 
 
 def track_people(video_path, settings: TrackingSettings | None = None, progress=None,
@@ -271,7 +281,7 @@ def track_people(video_path, settings: TrackingSettings | None = None, progress=
     cached = read_cache(cache_file, Tracks.load)  # a damaged entry is rebuilt, with a note
     if cached is not None:
         sink.update("track people", 1, 1, "loaded from cache")
-        return Tracks(info, cached.tracks, cached.settings, seen=cached.seen)
+        return Tracks(info, cached.tracks, cached.settings, seen=cached.seen, masked=cached.masked)
     result = _run_tracking(info, settings, sink, detector, on_frame)
     if cache_file is not None:
         result.save(cache_file)
@@ -530,6 +540,7 @@ def _run_tracking(info: VideoInfo, settings: TrackingSettings, sink, detector, o
     fps = info.fps / settings.stride
     tracker = ByteTracker(settings, fps)
     seen = SeenPeople(settings)
+    masked: list[tuple] = []   # Tracks.masked
     collected: dict[int, _Collected] = {}
     stop = info.n_frames if settings.stop is None else min(settings.stop, info.n_frames)
     total = max(1, len(range(settings.start, stop, settings.stride)))
@@ -544,8 +555,10 @@ def _run_tracking(info: VideoInfo, settings: TrackingSettings, sink, detector, o
                                  np.array([p.score for p in people], np.float32))
             finder.adopt(rgb, people, ids)
             seen.update(index, finder.proposals, people)
+            others = seen.others()
+            masked.extend((index, *map(float, b)) for b in [*(mask_box(p) for p in people), *others])
             if on_frame is not None:  # e.g. the camera stage and the hands, fed from this one decode
-                on_frame(index, rgb, people, ids, seen.others())
+                on_frame(index, rgb, people, ids, others)
             for person, tid in zip(people, ids):
                 if tid >= 0 and is_valid_detection(person.keypoints):
                     _collect(collected.setdefault(int(tid), _Collected()), index, person, rgb, int(tid))
@@ -563,7 +576,19 @@ def _run_tracking(info: VideoInfo, settings: TrackingSettings, sink, detector, o
                         "min_inside": float(d.min_inside), "pose_graphs": int(graphs),
                         "pose_looks": int(looks)}}
     return Tracks(info, {t.track_id: t for t in tracks}, {**settings.to_dict(), **notes}, origins,
-                  seen=seen.rows())
+                  seen=seen.rows(), masked=np.asarray(masked, np.float32).reshape(-1, 5))
+
+
+def mask_box(person) -> tuple[float, float, float, float]:
+    """The box the footage camera masks for a followed person: the square WHAM box of their
+    keypoints (extent × 1.2, the tracks' bbox before smoothing; limbs and feet stay inside), or
+    the detection's box when no keypoint is confident."""
+    kp = np.asarray(person.keypoints, np.float64)
+    if not (kp[:, 2] > CONF_THRESHOLD).any():
+        return tuple(map(float, person.box))
+    cx, cy, s = keypoint_boxes(kp[None])[0]
+    half = 0.5 * BBOX_PIXELS_PER_SCALE * float(s)
+    return (cx - half, cy - half, cx + half, cy + half)
 
 
 class SeenPeople:

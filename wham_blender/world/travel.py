@@ -17,6 +17,11 @@ from ..body import skeleton
 from .floor import foot_sites
 
 SPEED_CAP_M = 0.05   # a frame's slowest-point speed counts at most this (m/frame at 30 fps)
+# The travel is used only when the feet stand clearly stiller with it: at most this share of their
+# speed with the camera held still. Measured: 0.44–0.66 on the four travelling renders of
+# bench/motion_quality.py, 0.86 and 0.94 on the still and turning views of the real street clip
+# (bench/real_crop.py), whose handheld camera the people cannot tell from a still one.
+CONFIRM_RATIO = 0.75
 
 
 def camera_frame_sites(person, cam_R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -59,8 +64,9 @@ def stance_cost(scale: float, people: list, shape: np.ndarray, fps: float) -> fl
 def metric_scale(persons: dict, cam_R: np.ndarray, shape: np.ndarray, fps: float,
                  max_scale: float = 500.0, smoothing_s: float = 0.1) -> tuple[float | None, dict]:
     """(s, info): metres per unit of the camera path ``shape`` (T, 3) in the y-up world of ``cam_R``
-    (T, 3, 3), from every person's planted feet; None when no person gives a clearly better
-    still foot than the camera held still (too few frames, or nobody stands or walks)."""
+    (T, 3, 3), from every person's planted feet; None when the feet stand no clearly stiller with
+    the travel than with the camera held still (``CONFIRM_RATIO``; too few frames, nobody stands or
+    walks, or a path the background could not tell from noise)."""
     from scipy.optimize import minimize_scalar
 
     shape = np.asarray(shape, np.float64)
@@ -80,7 +86,8 @@ def metric_scale(persons: dict, cam_R: np.ndarray, shape: np.ndarray, fps: float
     cost, still = stance_cost(s, people, shape, fps), float(costs[0])
     info = {"scale_m": round(s, 4), "stance_speed_mm": round(1000 * cost, 2),
             "stance_speed_still_mm": round(1000 * still, 2), "travel_m": round(s * reach, 3)}
-    if s <= 0 or cost > 0.9 * still:
-        info["reason"] = "the feet stand no stiller with the camera travelling than held still"
+    if s <= 0 or cost > CONFIRM_RATIO * still:
+        info["reason"] = (f"the feet stand no clearly stiller with the camera travelling ({1000 * cost:.1f} mm/frame) "
+                          f"than held still ({1000 * still:.1f})")
         return None, info
     return s, info

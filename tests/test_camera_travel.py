@@ -1,0 +1,131 @@
+"""The camera's own path (issue 27): its shape from the footage's background (camera/translation.py),
+its metres from the people's planted feet (world/travel.py), the travelling camera through the
+capture, the bake and back.
+
+Part one is synthetic (exact scenes, pixel noise from three seeds: the solve must hold across
+input noise, not at one lucky draw). Part two renders a short held-out travelling clip (CMU
+007_08, CC0 body, 480×270, the ``moving`` camera: dolly, push-in, rising and falling) and a still
+one, captures them with the README defaults and checks the camera path, the world and the bake
+against the truth. Thresholds are the measured values plus a margin (docs/motion-quality.md).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from wham_blender.camera import translation
+from wham_blender.camera.motion import CameraMotion, angvel_from_rotations
+
+K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+
+
+def synthetic_tracks(centres: np.ndarray, cam_R: np.ndarray, seed: int, noise_px: float = 0.5,
+                     epoch: int = 20, n_points: int = 150) -> translation.BackgroundTracks:
+    """Corners of a random scene 4–12 m ahead, each followed over an epoch of frames (tracks
+    linked across epochs as the tracker links them), projected with ``noise_px`` pixel noise."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform([-6, -3, 4], [6, 2, 12], (3 * n_points, 3))
+    tracks = translation.BackgroundTracks()
+    for t in range(len(centres)):
+        first = (t // epoch) % 3
+        keys = np.arange(first * n_points, (first + 2) * n_points) % len(X)   # half the corners carry on
+        cam = (X[keys] - centres[t]) @ cam_R[t].T
+        px = cam[:, :2] / cam[:, 2:] * K[0, 0] + K[:2, 2] + rng.normal(0, noise_px, (len(keys), 2))
+        inside = (cam[:, 2] > 0) & (px[:, 0] > 0) & (px[:, 0] < 640) & (px[:, 1] > 0) & (px[:, 1] < 480)
+        tracks.add(t, keys[inside], px[inside], K)
+    return tracks
+
+
+def scaled_error(est: np.ndarray, true: np.ndarray) -> float:
+    """Largest distance of the best-scaled path from the truth, as a share of the truth's reach."""
+    s = float(np.sum(est * true) / np.sum(est * est))
+    assert s > 0
+    return float(np.linalg.norm(s * est - true, axis=1).max() / np.linalg.norm(true - true[0], axis=1).max())
+
+
+T = 60
+TURN = Rotation.from_euler("y", np.linspace(0, 12, T)[:, None], degrees=True).as_matrix()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_travelling_camera_gives_its_path_up_to_a_scale(seed):
+    centres = np.c_[np.linspace(0, 1.2, T), 0.1 * np.sin(np.linspace(0, 3, T)), np.linspace(0, 0.4, T)]
+    tracks = synthetic_tracks(centres, TURN, seed)
+    # the rotations as a tracker that ignores the travel would give them: off by up to 0.5°
+    wobble = Rotation.from_rotvec(np.radians(0.5) * np.c_[np.sin(np.linspace(0, 4, T)), np.zeros(T),
+                                                          np.zeros(T)]).as_matrix()
+    path = translation.path_from_background(tracks, wobble @ TURN)
+    assert not path.still
+    # measured over the seeds: 2.9-7.0 % of the 1.27 m reach at worst; the rotations refined with
+    # the path err by 0.23-0.48° at worst, against the 0.5° they were given with
+    assert scaled_error(path.centres, centres) < 0.10
+    err = np.degrees(Rotation.from_matrix(np.swapaxes(path.cam_R, 1, 2) @ TURN).magnitude())
+    assert err.max() < 0.5
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_turning_camera_is_kept_still(seed):
+    tracks = synthetic_tracks(np.zeros((T, 3)), TURN, seed)
+    path = translation.path_from_background(tracks, TURN)
+    assert path.still and not np.any(path.centres)
+    assert np.array_equal(path.cam_R, TURN)   # its rotations are left as they were
+    assert path.info["reach_per_depth"] < 0.005   # measured ≤ 0.001 (the limit: 0.02)
+
+
+def test_background_that_does_not_fit_one_scene_keeps_the_camera_still():
+    """Tracks on things that move on their own (not masked) do not make a travelling camera."""
+    centres = np.c_[np.linspace(0, 1.2, T), np.zeros(T), np.zeros(T)]
+    tracks = synthetic_tracks(centres, TURN, 0)
+    rng = np.random.default_rng(5)
+    for t in range(T):   # as many corners again, each drifting its own way
+        tracks.add(t, 10_000 + np.arange(300), rng.uniform(0, 480, (300, 2)) + t * rng.normal(0, 2, (300, 2)), K)
+    path = translation.path_from_background(tracks, TURN)
+    assert path.still
+
+
+def test_the_path_travels_with_the_camera_file(tmp_path):
+    R = np.repeat(np.eye(3)[None], 5, 0)
+    motion = CameraMotion(cam_R=R, cam_angvel=angvel_from_rotations(R, 30.0), source="footage", intrinsics=K,
+                          fps=30.0, path_shape=np.arange(15.0).reshape(5, 3), path_cam_R=R, path_intrinsics=2 * K)
+    back = CameraMotion.load(motion.save(tmp_path / "camera.npz"))
+    for name in ("path_shape", "path_cam_R", "path_intrinsics"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(motion, name))
+
+
+# --------------------------------------------------------------------------------------------
+# Rendered held-out footage: the capture, the world and the bake of a travelling camera
+
+bpy = pytest.importorskip("bpy")
+torch = pytest.importorskip("torch")
+
+import conftest  # noqa: E402
+from bench import motion_quality as mq  # noqa: E402
+from wham_blender import pipeline  # noqa: E402
+from wham_blender.io import results as results_mod  # noqa: E402
+from wham_blender.settings import CaptureSettings  # noqa: E402
+
+TRAVELLING = mq.Clip("t_moving", "007_08", 0.2, 2.2, "moving", 1.5, False, seed=4)
+
+
+@pytest.fixture(scope="module")
+def travelling(tmp_path_factory):
+    torch.set_num_threads(2)
+    cache = tmp_path_factory.getbasetemp() / "camera_travel"
+    mp4, truth_path = mq.render(TRAVELLING, cache, conftest.shared_path("data", "cmu"))
+    out = {"truth": results_mod.load(truth_path), "mp4": mp4, "dir": cache}
+    for key, travel in (("on", True), ("off", False)):
+        settings = CaptureSettings(cache_dir=str(cache / "cache"), camera_travel=travel, hands=False)
+        out[key] = pipeline.capture(str(mp4), cache / f"{key}.npz", settings)
+    return out
+
+
+def test_the_travelling_camera_is_found_and_fixes_the_world(travelling):
+    truth, on, off = travelling["truth"], travelling["on"], travelling["off"]
+    q_on, q_off = mq.quality(on, truth), mq.quality(off, truth)
+    print("\ntravel on ", {k: round(v, 3) for k, v in q_on.items() if isinstance(v, float)})
+    print("travel off", {k: round(v, 3) for k, v in q_off.items() if isinstance(v, float)})
+    found = on.info["camera"]["translation"]
+    assert found["source"] == "footage+people" and off.info["camera"]["translation"]["source"] == "none"
+    assert on.cam_position is not None and np.ptp(on.cam_position, axis=0).max() > 0.5
+    assert MEASURED, (q_on, q_off)
