@@ -186,4 +186,4 @@ def test_footage_method_keeps_a_turning_camera_still(panning_room):
     video, _, _, K = panning_room
     motion = estimate_camera(video, intrinsics=K, method="footage")
     assert motion.path_shape is None
-    assert motion.info["translation"]["reach_per_depth"] < 0.02
+    assert motion.info["translation"]["travel_gain"] < 1.5

@@ -70,7 +70,7 @@ def test_a_turning_camera_is_kept_still(seed):
     path = translation.path_from_background(tracks, TURN)
     assert path.still and not np.any(path.centres)
     assert np.array_equal(path.cam_R, TURN)   # its rotations are left as they were
-    assert path.info["reach_per_depth"] < 0.005   # measured ≤ 0.001 (the limit: 0.02)
+    assert path.info["travel_gain"] < 1.5   # measured 1.0 (the travel explains nothing a turn does not)
 
 
 def test_background_that_does_not_fit_one_scene_keeps_the_camera_still():
@@ -114,7 +114,7 @@ def travelling(tmp_path_factory):
     cache = tmp_path_factory.getbasetemp() / "camera_travel"
     mp4, truth_path = mq.render(TRAVELLING, cache, conftest.shared_path("data", "cmu"))
     out = {"truth": results_mod.load(truth_path), "mp4": mp4, "dir": cache}
-    for key, travel in (("on", True), ("off", False)):
+    for key, travel in (("on", True), ("off", False), ("again", True)):
         settings = CaptureSettings(cache_dir=str(cache / "cache"), camera_travel=travel, hands=False)
         out[key] = pipeline.capture(str(mp4), cache / f"{key}.npz", settings)
     return out
@@ -128,4 +128,79 @@ def test_the_travelling_camera_is_found_and_fixes_the_world(travelling):
     found = on.info["camera"]["translation"]
     assert found["source"] == "footage+people" and off.info["camera"]["translation"]["source"] == "none"
     assert on.cam_position is not None and np.ptp(on.cam_position, axis=0).max() > 0.5
-    assert MEASURED, (q_on, q_off)
+    # measured with the travel / without: camera path 5.8 / 29 % of its travel, RTE 2.6 / 8.3 %,
+    # W-MPJPE100 144 / 665, WA-MPJPE100 79 / 214 mm, foot skating 4.6 / 9.3 mm/frame, the walk's
+    # slope 0.07 / 1.5°; the focal length 376 px (estimated; the render's is 400). The floor's
+    # tilt (9.5 / 2.9°) misses the 1° goal: docs/motion-quality.md.
+    assert q_on["cam_path%"] < 8.0 and q_off["cam_path%"] > 3 * q_on["cam_path%"]
+    assert q_on["RTE"] < 3.5 < q_off["RTE"]
+    assert q_on["W-MPJPE100"] < 200.0 and q_on["WA-MPJPE100"] < 100.0
+    assert q_on["slope_deg"] < 0.5 and q_on["FS"] < 7.0 < q_off["FS"] + 2.0
+    assert abs(on.intrinsics[0, 0] / truth.intrinsics[0, 0] - 1) < 0.1
+
+
+def test_a_capture_from_cached_tracks_gets_the_first_capture_s_camera(travelling):
+    """The first capture runs the camera during tracking (one decode) and masks what tracking sees
+    as it goes; a later one reads the cached tracks: both mask the same boxes (Tracks.masked), so
+    they give the same camera, travel and world, bit for bit."""
+    first, again = travelling["on"], travelling["again"]
+    np.testing.assert_array_equal(first.cam_R, again.cam_R)
+    np.testing.assert_array_equal(first.cam_position, again.cam_position)
+    for tid, person in first.persons.items():
+        np.testing.assert_array_equal(person.trans_world, again.persons[tid].trans_world)
+
+
+COCO_FROM_SMPL = {5: 16, 6: 17, 7: 18, 8: 19, 9: 20, 10: 21, 11: 1, 12: 2, 13: 4, 14: 5, 15: 7, 16: 8}
+
+
+def test_the_baked_camera_travels_and_stays_registered_with_the_body(travelling, tmp_path):
+    """issue 27, deliverable 3: the animated camera in the .blend and the GLB follows the path,
+    and the baked joints seen through it land on the person's 2D keypoints."""
+    from bpy_extras.object_utils import world_to_camera_view
+
+    conftest.load_extension()
+    from wham_capture.core.capture import bake_file
+    from wham_capture.core.scene import coords
+    from wham_capture.wham_blender.body import skeleton
+
+    results = travelling["on"]
+    blend, glb = tmp_path / "travel.blend", tmp_path / "travel.glb"
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    cap = bake_file.bake_results(str(travelling["dir"] / "on.npz"), bake_file.BakeSettings(with_mesh=False))
+    scene = bpy.context.scene
+    cam, arm = bpy.data.objects[cap.camera_name], bpy.data.objects[cap.armature_names[0]]
+    person = results.persons[cap.person_ids[0]] if hasattr(cap, "person_ids") else next(iter(results.persons.values()))
+    want_centres = coords.points_to_blender(np.asarray(results.cam_position, np.float64)
+                                            - np.array([0.0, cap.ground_height, 0.0]))
+    errors, moved = [], []
+    for frame in range(0, results.n_frames, 5):
+        scene.frame_set(cap.frame_range[0] + frame)
+        moved.append(np.array(cam.matrix_world.translation))
+        np.testing.assert_allclose(moved[-1], want_centres[frame], atol=1e-4)
+        row = int(np.searchsorted(person.frame_ids, frame))
+        if row >= len(person.frame_ids) or person.frame_ids[row] != frame:
+            continue
+        for coco, joint in COCO_FROM_SMPL.items():
+            kp = person.keypoints_2d[row, coco]
+            if kp[2] < 0.5:
+                continue
+            ndc = world_to_camera_view(scene, cam, arm.matrix_world @ arm.pose.bones[skeleton.JOINT_NAMES[joint]].head)
+            errors.append(np.hypot(ndc.x * results.width - kp[0], (1 - ndc.y) * results.height - kp[1]))
+    assert np.ptp(np.array(moved), axis=0).max() > 0.5          # the camera travels in the scene
+    box = float(np.median(person.bbox[:, 2])) * 200.0
+    # measured: 6.0 px median, 13 px at the 90th percentile, of a 143 px person box
+    assert np.median(errors) < 0.06 * box and np.percentile(errors, 90) < 0.12 * box
+    # the GLB carries the camera's travel: its node's translation is animated over the clip
+    from wham_capture.core.export import export
+
+    export.export_glb(str(glb), cap)
+    import json
+    import struct
+
+    data = glb.read_bytes()
+    length = struct.unpack_from("<I", data, 12)[0]
+    gltf = json.loads(data[20:20 + length])
+    cams = {i for i, n in enumerate(gltf["nodes"]) if "camera" in n or any(
+        "camera" in gltf["nodes"][c] for c in n.get("children", []))}
+    paths = {(ch["target"]["node"], ch["target"]["path"]) for a in gltf.get("animations", []) for ch in a["channels"]}
+    assert any(node in cams and path == "translation" for node, path in paths), sorted(paths)[:10]

@@ -63,16 +63,18 @@ class PathShape:
 
 
 def path_from_background(tracks: BackgroundTracks, cam_R: np.ndarray, K: np.ndarray | None = None,
-                         smooth: float = 0.3, min_reach: float = 0.02, rounds: int = 4, joint_steps: int = 8,
+                         smooth: float = 0.3, min_gain: float = 3.0, rounds: int = 4, joint_steps: int = 8,
                          damping: float = 0.001, joint_accept: float = 0.35, robust_px: float = 1.0,
                          min_fit: float = 0.75) -> PathShape:
     """Camera centres (T, 3) from the background corners and the rotations ``cam_R`` (T, 3, 3),
     world-to-camera (see the module docstring); ``K``: intrinsics of the tracked frame (default:
-    the tracker's). ``still`` when the solved reach is below ``min_reach`` of the mean background
-    depth, or when fewer than ``min_fit`` of the tracks fit one rigid scene with the travel (moving
-    things not masked, texture too far away to show parallax: measured 0.85–0.96 on the
-    travelling renders of bench/motion_quality.py, 0.60–0.68 on the real street clip, whose
-    handheld camera stands and turns). A travelling camera's rotations are then refined with the
+    the tracker's). ``still`` when the travel explains the tracks less than ``min_gain`` times
+    better than the camera held still (RMS angle of the tracks that fit: 1.0× on the turning
+    renders and the synthetic turning camera, 16–70× on the travelling renders), or when fewer
+    than ``min_fit`` of the tracks fit one rigid scene with the travel (moving things not masked,
+    texture too far away to show parallax: measured 0.78–0.97 on the travelling renders of
+    bench/motion_quality.py, 0.60–0.68 on the real street clip, whose handheld camera stands and
+    turns). A travelling camera's rotations are then refined with the
     path and the depths (``joint_steps`` Gauss–Newton steps; ``damping`` holds each frame's turn
     like that many of its own views): a tracker's rotation fitted without the travel absorbs part
     of the parallax. The refinement is kept only when it explains the tracks far better (robust
@@ -103,8 +105,11 @@ def path_from_background(tracks: BackgroundTracks, cam_R: np.ndarray, K: np.ndar
         C, depth = _solve_centres(obs, R, weight, smooth)
         angle, weight = reweighted(R, C, depth)
     reach = float(np.linalg.norm(C - C[0], axis=1).max())
-    fit = float(np.mean(angle < 2 * scale))   # within two robust scales of the rigid scene
-    still = reach < min_reach or fit < min_fit
+    fit_mask = angle < 2 * scale               # within two robust scales of the rigid scene
+    fit = float(np.mean(fit_mask))
+    rms_of = lambda a: float(np.sqrt(np.mean(a[fit_mask] ** 2))) if fit_mask.any() else 0.0  # noqa: E731
+    gain = rms_of(obs.angles(R, np.zeros_like(C), depth)) / max(rms_of(angle), 1e-12)
+    still = fit < min_fit or gain < min_gain or reach <= 0.0
     refined = None
     if not still and joint_steps > 0:
         cost = lambda a: float(np.mean(np.log1p((a / scale) ** 2)))  # noqa: E731
@@ -123,13 +128,15 @@ def path_from_background(tracks: BackgroundTracks, cam_R: np.ndarray, K: np.ndar
     info = {"observations": obs.n, "points": obs.n_points, "travel_per_depth": round(travel, 4),
             "reach_per_depth": round(reach, 4), "rms_deg_moving": rms(angle), "rms_deg_still": rms(still_angle),
             "inlier_share": round(float(inlier.mean()), 3),
-            "robust_cost": round(float(np.mean(np.log1p((angle / scale) ** 2))), 5)}
+            "robust_cost": round(float(np.mean(np.log1p((angle / scale) ** 2))), 5),
+            "travel_gain": round(gain, 2)}
     if refined is not None:
         info["rotations_refined"] = {**refined, "kept": bool(refined["cost_after"] <= joint_accept * refined["cost_before"])}
     if still:
-        info["reason"] = (f"the background shows no travel (reach {reach:.3f} of its depth < {min_reach})"
-                          if reach < min_reach else
-                          f"only {100 * fit:.0f} % of the background's tracks fit one rigid scene (< {100 * min_fit:.0f} %)")
+        info["reason"] = (f"only {100 * fit:.0f} % of the background's tracks fit one rigid scene (< {100 * min_fit:.0f} %)"
+                          if fit < min_fit else
+                          f"the camera's travel explains the background's tracks only {gain:.1f}× better than holding "
+                          f"it still (< {min_gain:g}×)")
         return PathShape(np.zeros((T, 3)), True, info, np.array(cam_R, np.float64))
     return PathShape(C, False, info, R)
 

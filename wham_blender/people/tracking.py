@@ -28,7 +28,7 @@ import numpy as np
 from .. import progress as progress_mod
 from .detection import DetectionSettings, FrameDetector, box_iou
 from ..errors import CaptureError, InputError
-from .keypoints import BBOX_PIXELS_PER_SCALE, CONF_THRESHOLD, is_valid_detection, keypoint_boxes, track_boxes
+from .keypoints import is_valid_detection, track_boxes
 from ..io.atomic import write_npz
 from ..io.cache import cache_file, read_cache
 from ..io.npzfile import read_npz
@@ -580,15 +580,11 @@ def _run_tracking(info: VideoInfo, settings: TrackingSettings, sink, detector, o
 
 
 def mask_box(person) -> tuple[float, float, float, float]:
-    """The box the footage camera masks for a followed person: the square WHAM box of their
-    keypoints (extent × 1.2, the tracks' bbox before smoothing; limbs and feet stay inside), or
-    the detection's box when no keypoint is confident."""
-    kp = np.asarray(person.keypoints, np.float64)
-    if not (kp[:, 2] > CONF_THRESHOLD).any():
-        return tuple(map(float, person.box))
-    cx, cy, s = keypoint_boxes(kp[None])[0]
-    half = 0.5 * BBOX_PIXELS_PER_SCALE * float(s)
-    return (cx - half, cy - half, cx + half, cy + half)
+    """The box the footage camera masks for a followed person: the detection's own box (tight
+    around the body; the camera enlarges it by ``FootageSettings.person_margin``). The tracks'
+    square WHAM boxes (extent × 1.2 on the longer side) covered 44–77 % of the real street clip's
+    frames and left the camera too little background to turn by."""
+    return tuple(map(float, person.box))
 
 
 class SeenPeople:

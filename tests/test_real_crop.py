@@ -1,0 +1,36 @@
+"""Camera invariance on real footage (issue 27): the street clip of ../shared/data/real/ seen by a
+still and by a turning virtual camera at the same place (bench/real_crop.py) must give one world
+path for the walker, up to the rigid transform between the two worlds.
+
+With the focal length given (the warp's 1800 px) the two paths lie 0.28 m RMS apart over a 3.3 m
+walk (goal 0.3). With no focal given the two views self-calibrate different focal lengths
+(1065 px default vs 3193 px estimated: the estimate's acceptance flips between them), and the
+paths lie 1.35 m apart — a miss of the goal recorded in docs/motion-quality.md, not asserted here.
+Neither view's camera is taken to travel: too few of the street's background tracks fit one rigid
+scene (the crowd), so the handheld camera is held still in both.
+"""
+from __future__ import annotations
+
+import pytest
+
+pytest.importorskip("cv2")
+torch = pytest.importorskip("torch")
+
+from bench import real_crop  # noqa: E402
+from conftest import shared_path  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    shared_path("data", "real", "street.avi")
+    torch.set_num_threads(2)
+    return real_crop.capture_pair(tmp_path_factory.mktemp("real_crop"), focal_px=real_crop.FOCAL_PX)
+
+
+def test_a_still_and_a_turning_view_give_one_world_path(pair):
+    assert pair["frames"] > 180 and pair["span_m"] > 2.0
+    assert pair["rms_m"] < 0.35          # measured 0.28 m (goal 0.3)
+
+
+def test_the_handheld_street_camera_is_held_still(pair):
+    assert pair["source"] == {"still": "none", "turning": "none"}
