@@ -4,21 +4,30 @@ After the floor stage the world is gravity-aligned with the floor at y = 0 and t
 known (rotation per frame, centre). Every frame of the track is then optimised together
 (Adam, ``iterations`` steps) over
 
-- a correction of every joint's local rotation (axis-angle, right-multiplied),
+- a correction of the local rotation (axis-angle, right-multiplied) of the root and the legs
+  (``FREE_JOINTS``; every joint with ``upper_body``) — the spine, arms and head ride on the pelvis,
 - a correction of the root translation,
 - one bone-length scale per person (log-parametrised, recorded in ``info['refine']['scale']``),
 
-minimising (cf. WHAM's temporal SMPLify and SLAHMR/HuMoR's contact terms, spec
-refinement-notes.md §2, §5):
+minimising the weighted sum (``term_weights``) of small named terms, each a function of its own
+(cf. WHAM's temporal SMPLify and SLAHMR/HuMoR's contact terms, spec refinement-notes.md §2, §5):
 
-- confidence-weighted robust 2D reprojection (Geman–McClure, scale ``reproj_sigma`` of the box
-  side) of the COCO-17 keypoints and of MediaPipe's heels and foot-index points (the heel/toe
-  sites), through each frame's camera;
-- the direction heel → foot-index of MediaPipe's world landmarks (ankle and toe rotations);
-- temporal smoothness (second differences of the world joints);
-- planted heel/toe points (contacts with hysteresis from the solver's motion) that stay still and
-  lie on the floor; no heel/toe point below the floor in any frame;
-- priors holding the solver's own pose and path.
+- ``reprojection_term``: confidence-weighted robust 2D error (Geman–McClure, scale ``reproj_sigma``
+  of the box side) of the COCO-17 keypoints ("reproj") and of MediaPipe's heels and foot-index
+  points ("sites"), through each frame's camera;
+- ``foot_direction_term``: the direction heel → foot-index of MediaPipe's world landmarks;
+- ``smoothness_term``: second differences of the world joints;
+- ``contact_still_term`` / ``contact_floor_term``: planted heel/toe points (from the solver's
+  motion) stay still and lie on the floor; ``penetration_term``: none below it;
+- ``pose_prior_term`` / ``path_prior_term`` / ``scale_prior_term``: the solver's own pose (its
+  root orientation held ``root_prior_factor`` × harder), path and bone lengths.
+
+What the defaults still do wrong (issue 28, measured, docs/motion-quality.md): the prior is
+spread over 24 joints and the root orientation is held no harder than a finger, so the
+planted-feet terms turn the root and legs in a clip's first frames, which W-MPJPE100 aligns on
+(e2e render 93 → 220 mm); refining the upper body against 2D with the default proportions costs
+PA-MPJPE 1–3 mm. ``upper_body=False, pose_prior_weight=5/24, root_prior_factor=1000`` fixes most
+of it on the bench renders but leaves one synthetic noise seed's jitter at 1.35× the truth's.
 
 Contacts are re-estimated from the refined motion (speed and height, with hysteresis).
 """
@@ -41,8 +50,9 @@ COCO_BODY_JOINTS = (16, 17, 18, 19, 20, 21, 1, 2, 4, 5, 7, 8)   # COCO 5..16 →
 @dataclass(frozen=True)
 class RefineSettings:
     iterations: int = 100             # Adam steps, or L-BFGS function evaluations
-    upper_body: bool = True           # refine the spine, arm and head too (off: they ride on the pelvis, ~15 % faster, jitterier)
-    optimizer: str = "adam"           # "adam" or "lbfgs"
+    upper_body: bool = True           # refine the spine, arms and head too (off: they ride on the pelvis; off
+                                      # improves PA-MPJPE by 1-3 mm on the bench renders, issue 28 measurements)
+    optimizer: str = "adam"           # the one optimiser (the hand-written Adam below)
     lr: float = 0.025                 # Adam
     reproj_weight: float = 1.0
     reproj_sigma: float = 0.04        # of the person's box side
@@ -53,8 +63,9 @@ class RefineSettings:
     contact_still_weight: float = 3.0e3
     contact_floor_weight: float = 1.0e3
     penetration_weight: float = 3.0e3
-    pose_prior_weight: float = 0.5    # on the rotation corrections (rad²)
-    root_prior_factor: float = 1.0    # × pose_prior_weight for the root orientation
+    pose_prior_weight: float = 0.5 / 24.0  # per corrected joint and frame, on the rotation correction (rad²)
+    root_prior_factor: float = 1.0    # × pose_prior_weight for the root orientation (×1000 with pose 5/24 and
+                                      # upper_body off: the tuned candidate of issue 28, not yet the default)
     trans_prior_weight: float = 2.0   # on the root correction (m²)
     scale_prior_weight: float = 2.0   # on log scale
     fix_scale: bool = False           # the actor's height is given (--height): the bone lengths stay as solved
@@ -65,6 +76,8 @@ class RefineSettings:
     contact_off_height: float = 0.08  # ... or higher than this
     contact_root_smoothing: float = 6.0  # ... and of the root path under them (0 = the feet's own path)
     contact_smoothing: float = 2.0    # initial contacts: Gaussian σ of the foot paths, frames at 30 fps
+    heel_lift: float = 0.0            # m; > 0: a planted foot's heel/toe point this much above the other one
+                                      # is not held (push-off; off by default: it costs plant2cm, see the docs)
     contact_dilate: int = 1           # frames added to each end of an initial contact
     plant_body_share: float = 0.8     # initial contacts: a foot slower than this share of the body's speed
     threads: int = 1                  # one thread: two are 1.6× faster in wall time at the capture's tail
@@ -160,6 +173,19 @@ class _Adam:
         return loss
 
 
+def heel_lift_mask(sites: np.ndarray, lift: float) -> np.ndarray:
+    """(F, 4) 1 where a heel/toe point is no higher than ``lift`` above the other point of its foot
+    (smoothed heights): a planted foot whose heel has lifted (push-off) keeps only its toe planted."""
+    from scipy.ndimage import gaussian_filter1d
+
+    sites = np.asarray(sites, np.float64)
+    h = gaussian_filter1d(sites[..., 1], 1.0, axis=0, mode="nearest").reshape(len(sites), 2, 2)
+    return ((h - h.min(2, keepdims=True)).reshape(len(sites), 4) < lift).astype(np.float32)
+
+
+# ------------------------------------------------------------------------------------ kinematics
+
+
 def _levels(parents) -> list:
     """[(joint ids, positions of their parents in the concatenation of earlier levels), ...] by tree depth."""
     depth = [0] * len(parents)
@@ -187,6 +213,133 @@ def _rodrigues(v):
     return eye + s * Kx + (1 - c) * (Kx @ Kx)
 
 
+class _Body:
+    """The one forward-kinematics routine of the refinement: skeleton.PARENTS level by level (all
+    joints of one tree depth at once), the same chain as :func:`wham_blender.body.skeleton.forward_kinematics`
+    (checked against it in the tests), with a right-multiplied axis-angle correction on the ``free``
+    joints' local rotations, a root translation correction and one bone-length scale."""
+
+    def __init__(self, R0, x0, offsets, site_off, free):
+        import torch
+
+        self.R0, self.x0, self.offsets, self.site_off = R0, x0, offsets, site_off
+        n = R0.shape[1]
+        self.free = np.asarray(free)
+        fixed = np.array([j for j in range(n) if j not in set(self.free.tolist())], int)
+        self.R0_free, self.R0_fixed = R0[:, torch.as_tensor(self.free)], R0[:, torch.as_tensor(fixed)]
+        self.local_inverse = torch.as_tensor(np.argsort(np.concatenate([self.free, fixed])))
+        self.levels = _levels(skeleton.PARENTS)
+        self.inverse = torch.as_tensor(np.argsort(np.concatenate([lv for lv, _ in self.levels])))
+        self.site_parents = [skeleton.SITE_PARENTS[name] for name in skeleton.CONTACT_NAMES]
+
+    def __call__(self, d_rot, d_x, log_s):
+        """(local rotations, global rotations, joint positions, heel/toe sites, scale) of the corrected body."""
+        import torch
+
+        local = torch.cat([self.R0_free @ _rodrigues(d_rot), self.R0_fixed], 1)[:, self.local_inverse]
+        scale = torch.exp(log_s)
+        off = self.offsets * scale
+        G, P = [local[:, :1]], [(self.x0 + d_x)[:, None]]
+        for lv, par in self.levels[1:]:
+            Gall, Pall = torch.cat(G, 1), torch.cat(P, 1)
+            Gp = Gall[:, par]
+            G.append(Gp @ local[:, lv])
+            P.append(Pall[:, par] + (Gp @ off[lv][..., None])[..., 0])
+        glob = torch.cat(G, 1)[:, self.inverse]
+        pos = torch.cat(P, 1)[:, self.inverse]
+        sp = self.site_parents
+        sites = pos[:, sp] + (glob[:, sp] @ (self.site_off * scale)[..., None])[..., 0]
+        return local, glob, pos, sites, scale
+
+
+def _project(p, Rc, C, K):
+    """(F, N, 3) world points → (F, N, 2) pixels through each frame's camera (rotation Rc, centre C)."""
+    import torch
+
+    cam = torch.einsum("fij,fnj->fni", Rc, p - C[:, None])
+    z = cam[..., 2:3].clamp(min=0.05)
+    return (cam[..., :2] / z) * torch.stack([K[0, 0], K[1, 1]]) + torch.stack([K[0, 2], K[1, 2]])
+
+
+# ------------------------------------------------------------------------------------ the terms
+# Each term is a plain function of the corrected body (or of the corrections) and the
+# observations; refine_person sums them with the weights of RefineSettings (term_weights).
+
+
+def _weighted_mean(values, weights):
+    return (weights * values).sum() / weights.sum().clamp(min=1)
+
+
+def reprojection_term(uv, obs, weight, size, sigma: float):
+    """Confidence-weighted Geman–McClure 2D error, ``sigma`` a share of the person's box side."""
+    r2 = (((uv - obs) / size) ** 2).sum(-1)
+    return _weighted_mean(r2 / (r2 + sigma ** 2), weight)
+
+
+def foot_direction_term(Rc, sites, foot_dir, foot_w):
+    """1 − cos of the angle between the heel → toe directions (camera frame) and MediaPipe's."""
+    v = torch_einsum("fij,fnj->fni", Rc, sites[:, 1::2] - sites[:, 0::2])
+    fd = v / v.norm(dim=-1, keepdim=True).clamp(min=1e-6)
+    return _weighted_mean(1 - (fd * foot_dir).sum(-1), foot_w)
+
+
+def smoothness_term(pos):
+    """Mean squared acceleration of the world joints (m / frame²)."""
+    if len(pos) < 3:
+        return pos.sum() * 0
+    acc = pos[2:] - 2 * pos[1:-1] + pos[:-2]
+    return (acc ** 2).sum(-1).mean()
+
+
+def contact_still_term(sites, contact):
+    """Mean squared step of the heel/toe points planted in two consecutive frames."""
+    both = contact[1:] * contact[:-1]
+    return _weighted_mean(((sites[1:] - sites[:-1]) ** 2).sum(-1), both)
+
+
+def contact_floor_term(sites, contact):
+    """Mean squared height of the planted heel/toe points above (or below) the floor y = 0."""
+    return _weighted_mean(sites[..., 1] ** 2, contact)
+
+
+def penetration_term(sites):
+    """Mean squared depth of any heel/toe point below the floor."""
+    import torch
+
+    return (torch.relu(-sites[..., 1]) ** 2).mean()
+
+
+def pose_prior_term(d_rot, joint_weight):
+    """Per frame, the weighted sum over the corrected joints of the squared correction angle (rad²)."""
+    return ((d_rot ** 2).sum(-1) * joint_weight).sum(-1).mean()
+
+
+def path_prior_term(d_x):
+    """Mean squared root translation correction (m²)."""
+    return (d_x ** 2).sum(-1).mean()
+
+
+def scale_prior_term(log_s):
+    return (log_s ** 2).sum()
+
+
+def torch_einsum(*args):
+    import torch
+
+    return torch.einsum(*args)
+
+
+def term_weights(s: RefineSettings) -> dict:
+    """Each term's weight (the name refine_person reports its value under)."""
+    return {"reproj": s.reproj_weight, "sites": s.site_reproj_weight, "foot_dir": s.foot_dir_weight,
+            "smooth": s.smooth_weight, "still": s.contact_still_weight, "floor": s.contact_floor_weight,
+            "penetration": s.penetration_weight, "pose": 1.0, "path": s.trans_prior_weight,
+            "scale": s.scale_prior_weight}
+
+
+FREE_JOINTS = (0, 1, 2, 4, 5, 7, 8, 10, 11)   # root, hips, knees, ankles, feet (``upper_body`` off)
+
+
 def refine_person(person, track, cam_R, centres, K, fps: float, settings: RefineSettings = RefineSettings(),
                   progress=None):
     """The refined PersonResult (see the module docstring); ``info['refine']`` says what was done."""
@@ -196,9 +349,11 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
     from .floor import person_kinematics
 
     sink = progress_mod.ensure(progress)
+    s = settings
+    if s.optimizer != "adam":
+        raise ValueError(f"refine: optimizer {s.optimizer!r}: only 'adam' is supported")
     # timed after torch's import (a one-time cost of the process, ~3.5 s here, shared with the open solver)
     t_start, cpu_start = time.monotonic(), time.process_time()   # torch's threads count too
-    s = settings
     threads = torch.get_num_threads()
     torch.set_num_threads(max(1, s.threads))
     try:
@@ -208,164 +363,67 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
         height = person_height(rest)
         _, _, sites0 = person_kinematics(person)
         contact = initial_contacts(sites0, fps, s, np.asarray(person.trans_world, np.float64))
+        if s.heel_lift > 0:
+            contact = contact * heel_lift_mask(sites0, s.heel_lift)
         dt = torch.float32
         T = lambda a: torch.as_tensor(np.asarray(a, np.float64), dtype=dt)  # noqa: E731
-        R0 = T(person.pose_world)                         # (F, 24, 3, 3) local, root in world
-        x0 = T(person.trans_world)
-        Rc, C, Km = T(np.asarray(cam_R)[ids]), T(np.asarray(centres)[ids]), T(K)
-        offsets = T(skeleton.bone_offsets(rest))
         sk_scale = height / skeleton.DEFAULT_HEIGHT
-        site_off = np.zeros((4, 3))
-        default = skeleton.default_rest_joints()
-        dsites = skeleton.default_sites()
-        for k, name in enumerate(skeleton.CONTACT_NAMES):
-            j = skeleton.SITE_PARENTS[name]
-            site_off[k] = (dsites[k] - default[j]) * sk_scale
-        site_off = T(site_off)
+        default, dsites = skeleton.default_rest_joints(), skeleton.default_sites()
+        site_off = np.array([(dsites[k] - default[skeleton.SITE_PARENTS[name]]) * sk_scale
+                             for k, name in enumerate(skeleton.CONTACT_NAMES)])
+        free = np.arange(24) if s.upper_body else np.array(FREE_JOINTS)
+        body = _Body(T(person.pose_world), T(person.trans_world), T(skeleton.bone_offsets(rest)), T(site_off), free)
+        Rc, C, Km = T(np.asarray(cam_R)[ids]), T(np.asarray(centres)[ids]), T(K)
         head_off = T(head_points(height))
-        # observations
-        kp, kp_w, site_kp, site_w, foot_dir, foot_w, box = _observations(person, track, ids, s)
-        kp, kp_w, site_kp, site_w, box = T(kp), T(kp_w), T(site_kp), T(site_w), T(box)
-        foot_dir, foot_w = T(foot_dir), T(foot_w)
+        kp, kp_w, site_kp, site_w, foot_dir, foot_w, box = (T(a) for a in _observations(person, track, ids, s))
         c = T(contact)
-        obs_uv = torch.cat([kp, site_kp], 1)
-        joint_prior = torch.ones(24, dtype=dt)
-        joint_prior[0] = s.root_prior_factor   # the solver's heading and lean are held harder
         size = (box * 200.0)[:, None, None]
-        d_rot = torch.zeros(F, 24, 3, dtype=dt, requires_grad=True)
+        joint_weight = torch.full((len(free),), s.pose_prior_weight, dtype=dt)
+        joint_weight[0] = s.pose_prior_weight * s.root_prior_factor   # the solver's heading and lean are held harder
+        d_rot = torch.zeros(F, len(free), 3, dtype=dt, requires_grad=True)
         d_x = torch.zeros(F, 3, dtype=dt, requires_grad=True)
         log_s = torch.zeros(1, dtype=dt, requires_grad=not s.fix_scale)
         params = [d_rot, d_x] + ([] if s.fix_scale else [log_s])
-        opt = _Adam(params, lr=s.lr)
-        parents = skeleton.PARENTS
+        weights = term_weights(s)
 
-        site_parents = [skeleton.SITE_PARENTS[n] for n in skeleton.CONTACT_NAMES]
-        levels = _levels(parents)
-        inverse = torch.as_tensor(np.argsort(np.concatenate([lv for lv, _ in levels])))
-
-        def forward():
-            local = R0 @ _rodrigues(d_rot)
-            scale = torch.exp(log_s)
-            off = offsets * scale
-            G, P = [local[:, :1]], [(x0 + d_x)[:, None]]       # level 0: the root
-            for lv, par in levels[1:]:                          # joints of one tree depth at once
-                Gall, Pall = torch.cat(G, 1), torch.cat(P, 1)
-                Gp = Gall[:, par]
-                G.append(Gp @ local[:, lv])
-                P.append(Pall[:, par] + (Gp @ off[lv][..., None])[..., 0])
-            glob = torch.cat(G, 1)[:, inverse]
-            pos = torch.cat(P, 1)[:, inverse]
-            sites = pos[:, site_parents] + (glob[:, site_parents] @ (site_off * scale)[..., None])[..., 0]
-            return local, glob, pos, sites, scale
-
-        # Fast path (``upper_body`` off): only the root and the legs turn; the spine, arms and head
-        # ride rigidly on the pelvis (their 2D points still steer the root), so each step runs
-        # four levels of forward kinematics instead of nine.
-        free = np.array([0, 1, 2, 4, 5, 7, 8, 10, 11])
-        upper = np.array([j for j in range(24) if j not in free])
-        G0, P0 = skeleton.forward_kinematics(np.asarray(person.pose_world, np.float64), rest,
-                                             np.asarray(person.trans_world, np.float64))
-        root0_t = np.swapaxes(G0[:, 0], 1, 2)
-        rel_u = T(np.einsum("fij,fuj->fui", root0_t, P0[:, upper] - P0[:, :1]))
-        q_u = T(root0_t[:, None] @ G0[:, upper])
-        fast_levels = [(np.array([1, 2]), [0, 0]), (np.array([4, 5]), [1, 2]), (np.array([7, 8]), [3, 4]),
-                       (np.array([10, 11]), [5, 6])]   # parents' positions in the running concatenation
-        fast_order = np.concatenate([[0], *[lv for lv, _ in fast_levels], upper])
-        fast_inverse = torch.as_tensor(np.argsort(fast_order))
-        free_t, upper_t = torch.as_tensor(free), torch.as_tensor(upper)
-        local_inverse = torch.as_tensor(np.argsort(np.concatenate([free, upper])))
-        R0_free, R0_upper = R0[:, free_t], R0[:, upper_t]
-
-        def forward_fast():
-            # the upper body's corrections stay zero (their gradient is zero, Adam leaves them)
-            local_free = R0_free @ _rodrigues(d_rot[:, free_t])    # root, hips, knees, ankles, feet
-            local = torch.cat([local_free, R0_upper], 1)[:, local_inverse]
-            scale = torch.exp(log_s)
-            off = offsets * scale
-            root_R, root_x = local_free[:, 0], x0 + d_x
-            G, P = [root_R[:, None]], [root_x[:, None]]
-            for k, (lv, par) in enumerate(fast_levels):
-                Gall, Pall = torch.cat(G, 1), torch.cat(P, 1)
-                Gp = Gall[:, par]
-                G.append(Gp @ local_free[:, 1 + 2 * k:3 + 2 * k])
-                P.append(Pall[:, par] + (Gp @ off[lv][..., None])[..., 0])
-            G.append(root_R[:, None] @ q_u)
-            P.append(root_x[:, None] + torch.einsum("fij,fuj->fui", root_R, rel_u * scale))
-            glob = torch.cat(G, 1)[:, fast_inverse]
-            pos = torch.cat(P, 1)[:, fast_inverse]
-            sites = pos[:, site_parents] + (glob[:, site_parents] @ (site_off * scale)[..., None])[..., 0]
-            return local, glob, pos, sites, scale
-
-        if not s.upper_body:
-            forward = forward_fast  # noqa: F811
-
-        def project(p):  # (F, N, 3) world → (F, N, 2) pixels
-            cam = torch.einsum("fij,fnj->fni", Rc, p - C[:, None])
-            z = cam[..., 2:3].clamp(min=0.05)
-            return (cam[..., :2] / z) * torch.stack([Km[0, 0], Km[1, 1]]) + torch.stack([Km[0, 2], Km[1, 2]]), cam
-
-        def gmof(r2, sigma2):
-            return r2 / (r2 + sigma2)
-
-        losses = {}
-
-        def loss_fn():
-            local, glob, pos, sites, scale = forward()
+        def terms():
+            local, glob, pos, sites, scale = body(d_rot, d_x, log_s)
             face = pos[:, 15:16] + torch.einsum("fij,nj->fni", glob[:, 15], head_off * scale)
-            coco = torch.cat([face, pos[:, list(COCO_BODY_JOINTS)]], 1)
-            uv, _ = project(torch.cat([coco, sites], 1))
-            r = gmof((((uv - obs_uv) / size) ** 2).sum(-1), s.reproj_sigma ** 2)
-            l_rep = (kp_w * r[:, :17]).sum() / kp_w.sum().clamp(min=1)
-            l_site = (site_w * r[:, 17:]).sum() / site_w.sum().clamp(min=1)
-            # foot direction heel → toe in the camera frame vs MediaPipe's
-            v = torch.einsum("fij,fnj->fni", Rc, sites[:, 1::2] - sites[:, 0::2])
-            fd = v / v.norm(dim=-1, keepdim=True).clamp(min=1e-6)
-            l_dir = (foot_w * (1 - (fd * foot_dir).sum(-1))).sum() / foot_w.sum().clamp(min=1)
-            acc = pos[2:] - 2 * pos[1:-1] + pos[:-2] if F > 2 else pos[:0]
-            l_smooth = (acc ** 2).sum(-1).mean() if F > 2 else pos.sum() * 0
-            vel = sites[1:] - sites[:-1]
-            both = c[1:] * c[:-1]
-            l_still = (both * (vel ** 2).sum(-1)).sum() / both.sum().clamp(min=1)
-            l_floor = (c * sites[..., 1] ** 2).sum() / c.sum().clamp(min=1)
-            l_pen = (torch.relu(-sites[..., 1]) ** 2).mean()
-            l_pose = ((d_rot ** 2).sum(-1) * joint_prior).mean()
-            l_trans = (d_x ** 2).sum(-1).mean()
-            l_scale = (log_s ** 2).sum()
-            total = (s.reproj_weight * l_rep + s.site_reproj_weight * l_site + s.foot_dir_weight * l_dir
-                     + s.smooth_weight * l_smooth + s.contact_still_weight * l_still
-                     + s.contact_floor_weight * l_floor + s.penetration_weight * l_pen
-                     + s.pose_prior_weight * l_pose + s.trans_prior_weight * l_trans + s.scale_prior_weight * l_scale)
-            losses.update(reproj=l_rep, sites=l_site, foot_dir=l_dir, smooth=l_smooth, still=l_still,
-                          floor=l_floor, penetration=l_pen)
-            return total
+            uv = _project(torch.cat([face, pos[:, list(COCO_BODY_JOINTS)], sites], 1), Rc, C, Km)
+            return {"reproj": reprojection_term(uv[:, :17], kp, kp_w, size, s.reproj_sigma),
+                    "sites": reprojection_term(uv[:, 17:], site_kp, site_w, size, s.reproj_sigma),
+                    "foot_dir": foot_direction_term(Rc, sites, foot_dir, foot_w),
+                    "smooth": smoothness_term(pos),
+                    "still": contact_still_term(sites, c),
+                    "floor": contact_floor_term(sites, c),
+                    "penetration": penetration_term(sites),
+                    "pose": pose_prior_term(d_rot, joint_weight),
+                    "path": path_prior_term(d_x),
+                    "scale": scale_prior_term(log_s)}
 
+        def report(values):
+            return {k: round(float(v.detach()), 6) for k, v in values.items()}
+
+        opt = _Adam(params, lr=s.lr)
         first = None
-        evals = [0]
+        for step in range(s.iterations):
+            def closure():
+                nonlocal first
+                opt.zero_grad()
+                values = terms()
+                if first is None:
+                    first = report(values)
+                loss = sum(weights[k] * v for k, v in values.items() if weights[k])
+                loss.backward()
+                return loss
 
-        def closure():
-            nonlocal first
-            opt.zero_grad()
-            loss = loss_fn()
-            if first is None:
-                first = {k: float(v.detach()) for k, v in losses.items()}
-            loss.backward()
-            evals[0] += 1
-            if evals[0] % 20 == 0:
-                sink.update("refine", min(evals[0], s.iterations), s.iterations, f"person {person.track_id}")
-            return loss
-
-        if s.optimizer == "lbfgs":
-            opt = torch.optim.LBFGS(params, lr=1.0, max_iter=s.iterations, max_eval=s.iterations,
-                                    history_size=20, line_search_fn="strong_wolfe", tolerance_grad=1e-9,
-                                    tolerance_change=1e-12)
             opt.step(closure)
-        else:
-            for _ in range(s.iterations):
-                opt.step(closure)
+            if (step + 1) % 20 == 0:
+                sink.update("refine", step + 1, s.iterations, f"person {person.track_id}")
         with torch.no_grad():
-            loss_fn()
-            local, glob, pos, sites, scale = forward()
-        last = {k: float(v) for k, v in losses.items()}
+            last = report(terms())
+            local, glob, pos, sites, scale = body(d_rot, d_x, log_s)
+        first = first or last
         pose_world = local.numpy().astype(np.float64)
         trans_world = pos[:, 0].numpy().astype(np.float64)
         joints_world = pos.numpy().astype(np.float64)
@@ -380,9 +438,9 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
     new_contact = hysteresis_contacts(sites_np, fps, s)
     elapsed, cpu = time.monotonic() - t_start, time.process_time() - cpu_start
     info = dict(person.info)
-    info["refine"] = {"scale": round(scale, 4), "height_m": round(height * scale, 3), "iterations": evals[0], "optimizer": s.optimizer,
-                      "loss_start": {k: round(v, 6) for k, v in first.items()},
-                      "loss_end": {k: round(v, 6) for k, v in last.items()},
+    info["refine"] = {"scale": round(scale, 4), "height_m": round(height * scale, 3), "iterations": s.iterations,
+                      "optimizer": s.optimizer, "weights": {k: float(v) for k, v in weights.items()},
+                      "loss_start": first, "loss_end": last,
                       "contact_share": round(float(new_contact.mean()), 3),
                       "ms_per_frame": round(1000.0 * elapsed / max(F, 1), 2),
                       "cpu_ms_per_frame": round(1000.0 * cpu / max(F, 1), 2)}
