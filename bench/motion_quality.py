@@ -15,7 +15,9 @@ captures each with every open solver, refinement off and on, and prints one tabl
   so jitter does not count as travel), 100 = as far as the truth;
 - ``contactF1``: the results' contacts (> 0.5 per heel/toe point) against the truth's planted points;
 - ``droop_err``, ``neck_head_err``, ``spine_err`` (degrees, :func:`posture_errors`): the head's droop
-  against the truth's, and the neck → head and pelvis → neck directions against the truth's.
+  against the truth's, and the neck → head and pelvis → neck directions against the truth's;
+- ``height_err%``, ``bone_err%`` (:func:`proportion_errors`): the person's stature (signed) and bone
+  lengths (median absolute) against the truth's rest skeleton.
 
 Run (about 2 minutes per clip per solver on two cores; renders are cached in ``--cache``)::
 
@@ -79,7 +81,8 @@ def render(clip: Clip, cache: Path, cmu: Path = SHARED_CMU) -> tuple[Path, Path]
 
 
 COLUMNS = ("tilt_deg", "plant2cm", "FS", "jitter", "jitter_true", "RTE", "W-MPJPE100", "WA-MPJPE100", "PA-MPJPE",
-           "path%", "contactF1", "droop_err", "neck_head_err", "spine_err", "slope_deg", "cam_path%")
+           "path%", "contactF1", "droop_err", "neck_head_err", "spine_err", "height_err%", "bone_err%", "slope_deg",
+           "cam_path%")
 GOALS = {"tilt_deg": 1.0, "plant2cm": 0.90, "FS": 4.0, "jitter_ratio": 1.3, "RTE": 3.0, "W-MPJPE100": 150.0,
          "PA-MPJPE": 60.0, "slope_deg": 1.0, "cam_path%": 10.0}
 
@@ -159,6 +162,7 @@ def quality(solved, truth, track_id: int | None = None, floor_at_zero: bool = Tr
            "jitter_true": float(metrics.jitter(tj, truth.fps).mean())}
     row.update({k: v for k, v in fm.motion_errors(pred, true).items() if k in COLUMNS or k == "MPJPE"})
     row.update(posture_errors(pred, true, ip, it, up))
+    row.update(proportion_errors(pred, true))
     row["slope_deg"] = path_slope_deg(np.asarray(pred.trans_world)[ip])
     row["cam_path%"] = camera_path_error(solved.cam_position, truth.cam_position, M)
     row["path%"] = 100.0 * path_length(np.asarray(pred.trans_world)[ip] @ M.T, solved.fps) / max(
@@ -193,6 +197,24 @@ def posture_errors(pred, true, ip, it, up) -> dict:
     return {"droop_err": float(np.median(tilt(pw, up)) - np.median(tilt(tw, np.array([0.0, 1.0, 0.0])))),
             "neck_head_err": float(np.median(between(pc[:, 15] - pc[:, 12], tc[:, 15] - tc[:, 12]))),
             "spine_err": float(np.median(between(pc[:, 12] - pc[:, 0], tc[:, 12] - tc[:, 0])))}
+
+
+def proportion_errors(pred, true) -> dict:
+    """The person's skeleton against the truth's (issue 28), from their ``rest_joints``:
+
+    - ``height_err%``: stature (:func:`wham_blender.world.floor.person_height`, the head-to-ankle span
+      over the default skeleton's fraction) against the truth's, signed %;
+    - ``bone_err%``: median over :data:`wham_blender.body.skeleton.SEGMENTS` (thigh, shin, upper arm,
+      forearm, hip and shoulder breadth, torso, shoulder centre → head) of the absolute length error, %."""
+    from wham_blender.body import skeleton
+    from wham_blender.world.floor import person_height
+
+    rest = lambda p: skeleton.default_rest_joints() if p.rest_joints is None else np.asarray(p.rest_joints, np.float64)  # noqa: E731
+    rp, rt = rest(pred), rest(true)
+    lp, lt = skeleton.segment_lengths(rp), skeleton.segment_lengths(rt)
+    return {"height_err%": 100.0 * (person_height(rp) / person_height(rt) - 1.0),
+            "bone_err%": float(np.median([100.0 * abs(lp[k] / lt[k] - 1.0) for k in lt])),
+            "bone_errs%": {k: round(100.0 * (lp[k] / lt[k] - 1.0), 1) for k in lt}}
 
 
 def capture_variants(mp4: Path, truth_path: Path, clip: Clip, solver: str, work: Path, progress=None,

@@ -134,3 +134,31 @@ def forward_kinematics(local_rotations: np.ndarray, rest_joints: np.ndarray,
         rot[..., j, :, :] = rot[..., p, :, :] @ local_rotations[..., j, :, :]
         pos[..., j, :] = pos[..., p, :] + np.einsum("...ij,...j->...i", rot[..., p, :, :], offsets[..., j, :])
     return rot, pos
+
+
+# Body segments whose lengths the solvers estimate and the benches score (issue 28): name →
+# (from, to), each a joint index or a pair of joints whose midpoint is meant; left/right pairs
+# share one length.
+SEGMENTS = {
+    "thigh": ((1, 4), (2, 5)),
+    "shin": ((4, 7), (5, 8)),
+    "upper_arm": ((16, 18), (17, 19)),
+    "forearm": ((18, 20), (19, 21)),
+    "hip_breadth": ((1, 2),),
+    "shoulder_breadth": ((16, 17),),
+    "torso": (((1, 2), (16, 17)),),        # hip centre → shoulder centre
+    "neck_head": (((16, 17), 15),),        # shoulder centre → head joint
+}
+
+
+def _point(joints: np.ndarray, ref) -> np.ndarray:
+    if isinstance(ref, tuple):
+        return 0.5 * (joints[..., ref[0], :] + joints[..., ref[1], :])
+    return joints[..., ref, :]
+
+
+def segment_lengths(joints: np.ndarray) -> dict[str, np.ndarray]:
+    """Lengths of :data:`SEGMENTS` (left and right averaged) of (..., 24, 3) joint positions."""
+    joints = np.asarray(joints, dtype=np.float64)
+    return {name: np.mean([np.linalg.norm(_point(joints, b) - _point(joints, a), axis=-1) for a, b in pairs], axis=0)
+            for name, pairs in SEGMENTS.items()}
