@@ -426,7 +426,7 @@ def _solve_one(solver: str, track, camera, cam_R, fps: float, info,
     height = settings.height_of(track.track_id)
     baseline = BaselineSettings() if height is None else BaselineSettings(height=height)
     person = solve_baseline(track, cam_R, camera.intrinsics, fps, baseline, cam_position=_world_cam_position(camera))
-    person.info["height_source"] = "default" if height is None else "given"
+    person.info.setdefault("height_source", "default" if height is None else "given")  # the solver says "estimated"
     return person
 
 

@@ -162,3 +162,70 @@ def segment_lengths(joints: np.ndarray) -> dict[str, np.ndarray]:
     joints = np.asarray(joints, dtype=np.float64)
     return {name: np.mean([np.linalg.norm(_point(joints, b) - _point(joints, a), axis=-1) for a, b in pairs], axis=0)
             for name, pairs in SEGMENTS.items()}
+
+
+# Lengths of SEGMENTS in the default skeleton as fractions of its height; the vertical part of the
+# stature (ankle → head joint) is shin + thigh + torso + the neck_head rise.
+_ANKLE_HEIGHT, _HEAD_HEIGHT = 0.039, 0.890
+
+
+def default_segment_lengths(height: float = DEFAULT_HEIGHT) -> dict[str, float]:
+    """:func:`segment_lengths` of the default skeleton of ``height``."""
+    return {k: float(v) for k, v in segment_lengths(default_rest_joints(height)).items()}
+
+
+def stature_of_segments(lengths: dict[str, float]) -> float:
+    """Stature (metres) of the skeleton :func:`rest_joints_from_segments` builds from ``lengths``:
+    its head-joint-to-ankle span over the default's fraction (0.890 − 0.039), which is what
+    ``world.floor.person_height`` reads back from the rest joints."""
+    d = default_segment_lengths(1.0)
+    rise = _FRACTIONS["head"][1] - _FRACTIONS["left_shoulder"][1]          # neck_head's vertical part
+    shin_rise = _FRACTIONS["left_knee"][1] - _FRACTIONS["left_ankle"][1]
+    torso_rise = _FRACTIONS["left_shoulder"][1] - _FRACTIONS["left_hip"][1]
+    span = (lengths["shin"] * shin_rise / d["shin"] + lengths["thigh"] + lengths["torso"] * torso_rise / d["torso"]
+            + lengths["neck_head"] * rise / d["neck_head"])
+    return float(span / (_HEAD_HEIGHT - _ANKLE_HEIGHT))
+
+
+def rest_joints_from_segments(lengths: dict[str, float]) -> tuple[np.ndarray, float]:
+    """A rest skeleton (pelvis at the origin) with the given :data:`SEGMENTS` lengths (issue 28).
+
+    Each segment of the default skeleton is stretched to its length along its own direction (the
+    spine joints, collars and shoulders along the torso, the neck and head joint along the neck);
+    what no segment covers (hands, feet, the ankle's height over the floor, the face points) keeps
+    the default proportions of the skeleton's stature, :func:`stature_of_segments`.
+
+    Returns:
+        (rest joints (24, 3), stature in metres as ``world.floor.person_height`` measures it).
+    """
+    h = stature_of_segments(lengths)
+    d = default_segment_lengths(h)
+    r = {k: float(lengths[k]) / d[k] for k in d}
+    P = default_rest_joints(h, floor_origin=True)
+    out = P.copy()
+    hip_y = 0.5 * (P[1, 1] + P[2, 1])
+    sh = 0.5 * (P[16] + P[17])
+    # torso: spine joints, collars and shoulders rise from the hip centre by the torso ratio
+    for j in (0, 3, 6, 9, 13, 14, 16, 17):
+        out[j, 1] = hip_y + (P[j, 1] - hip_y) * r["torso"]
+        out[j, 2] = P[j, 2] * r["torso"]
+    sh_new = 0.5 * (out[16] + out[17])
+    for j in (12, 15):   # neck and head joint: stretched about the shoulder centre
+        out[j] = sh_new + (P[j] - sh) * r["neck_head"]
+    # breadths
+    for j in (13, 14, 16, 17):
+        out[j, 0] = P[j, 0] * r["shoulder_breadth"]
+    for j in (1, 2):
+        out[j, 0] = P[j, 0] * r["hip_breadth"]
+    # arms: along x from the shoulders
+    for s, e, w, hand in ((16, 18, 20, 22), (17, 19, 21, 23)):
+        out[e] = out[s] + (P[e] - P[s]) * r["upper_arm"]
+        out[w] = out[e] + (P[w] - P[e]) * r["forearm"]
+        out[hand] = out[w] + (P[hand] - P[w])
+    # legs: down from the hips
+    for hip, knee, ankle, foot in ((1, 4, 7, 10), (2, 5, 8, 11)):
+        out[knee] = out[hip] + (P[knee] - P[hip]) * r["thigh"]
+        out[ankle] = out[knee] + (P[ankle] - P[knee]) * r["shin"]
+        out[foot] = out[ankle] + (P[foot] - P[ankle])
+    stature = (out[15, 1] - 0.5 * (out[7, 1] + out[8, 1])) / (_HEAD_HEIGHT - _ANKLE_HEIGHT)
+    return out - out[0], float(stature)

@@ -66,7 +66,16 @@ class BaselineSettings:
     """Choices of the baseline solver (times in seconds so they hold at any frame rate).
 
     Attributes:
-        height: stature of the default skeleton, metres (sets the scale, hence the depth).
+        height: the actor's stature, metres (sets the scale, hence the depth); None = estimated
+            from the clip (:func:`estimate_proportions`; the default 1.70 m without ``proportions``).
+        proportions: solve the person's bone lengths from the whole clip's world landmarks
+            (:func:`estimate_proportions`); off = the default skeleton's fixed proportions.
+        stature_prior_m, stature_prior_sigma, stature_landmark_sigma: the stature without
+            ``height`` is a log-normal prior (1.70 m, σ 4 %) fused with the landmarks' own metric
+            span (σ 7 %: MediaPipe cannot see scale; it measured the bench renders' 1.71 m body
+            6 % short).
+        proportion_prior_sigma, proportion_landmark_sigma: each segment's share of the stature is
+            the landmarks' (σ 5 %) pulled towards the default skeleton's (σ 15 %).
         pose_smoothing_s: Gaussian σ of the joint-rotation smoothing (0 = off).
         trans_window_s: Savitzky–Golay window (quadratic) of the camera → pelvis direction,
             smoothed in the world frame (0 = off).
@@ -89,7 +98,13 @@ class BaselineSettings:
             keeps the per-frame velocity corrections from adding jitter.
     """
 
-    height: float = skeleton.DEFAULT_HEIGHT
+    height: float | None = None
+    proportions: bool = True
+    stature_prior_m: float = skeleton.DEFAULT_HEIGHT
+    stature_prior_sigma: float = 0.04
+    stature_landmark_sigma: float = 0.07
+    proportion_prior_sigma: float = 0.15
+    proportion_landmark_sigma: float = 0.05
     pose_smoothing_s: float = 0.04
     trans_window_s: float = 0.3
     depth_window_s: float = 1.0
@@ -107,8 +122,14 @@ class BaselineSettings:
 
     def validated(self) -> "BaselineSettings":
         """Return self, or raise InputError naming the bad setting."""
-        if not 0.5 < self.height < 2.5:
+        if self.height is not None and not 0.5 < self.height < 2.5:
             raise InputError(f"baseline height must be 0.5–2.5 m, got {self.height}")
+        if not 0.5 < self.stature_prior_m < 2.5:
+            raise InputError(f"baseline stature_prior_m must be 0.5–2.5 m, got {self.stature_prior_m}")
+        for name in ("stature_prior_sigma", "stature_landmark_sigma", "proportion_prior_sigma",
+                     "proportion_landmark_sigma"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"baseline {name} must be positive, got {getattr(self, name)}")
         for name in ("pose_smoothing_s", "trans_window_s", "depth_window_s", "contact_window_s", "contact_root_window_s",
                      "anchor_seconds", "path_smoothing_s", "limb_weight"):
             if not getattr(self, name) >= 0:
@@ -233,6 +254,102 @@ def joint_targets_from_blazepose(landmarks: np.ndarray, rest_joints: np.ndarray,
         hints[ankle] = [(rest_vec, heel_to_ankle, 1.0)]
         hints[knee] = [(rest_vec, heel_to_ankle, 0.3)]
     return joints, hints
+
+
+# The head joint's distance from the shoulder centre per unit of the ear midpoint's, in the default
+# skeleton's rest pose (the ears ride 0.036 H above and 0.004 H behind the head joint).
+def _neck_head_per_ear_span() -> float:
+    rest = skeleton.default_rest_joints(1.0)
+    sh = 0.5 * (rest[16] + rest[17])
+    ears = rest[15] + 0.5 * (np.asarray(HEAD_POINT_FRACTIONS["left_ear"]) + HEAD_POINT_FRACTIONS["right_ear"])
+    return float(np.linalg.norm(rest[15] - sh) / np.linalg.norm(ears - sh))
+
+
+def landmark_segment_lengths(landmarks: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Per-frame lengths of :data:`skeleton.SEGMENTS` measured on BlazePose world landmarks, and
+    their weights (the product of the landmarks' visibilities).
+
+    Hips, knees, ankles, shoulders, elbows and wrists are the landmarks themselves; the head joint
+    has no landmark, so ``neck_head`` is the shoulder centre → ear midpoint distance times the
+    default skeleton's ratio of the two.
+
+    Args:
+        landmarks: (F, 33, 4) world landmarks + visibility (or (F, 33, 3): all visible).
+    Returns:
+        ({segment: (F,) metres}, {segment: (F,) weights}).
+    """
+    lm = np.asarray(landmarks, dtype=np.float64)
+    vis = lm[..., 3] if lm.shape[-1] > 3 else np.ones(lm.shape[:2])
+    p = lm[..., :3]
+    joint_of = {1: "left_hip", 2: "right_hip", 4: "left_knee", 5: "right_knee", 7: "left_ankle", 8: "right_ankle",
+                16: "left_shoulder", 17: "right_shoulder", 18: "left_elbow", 19: "right_elbow",
+                20: "left_wrist", 21: "right_wrist"}
+    pos = np.zeros(p.shape[:1] + (24, 3))
+    w = np.ones(p.shape[:1] + (24,))
+    for j, name in joint_of.items():
+        pos[:, j], w[:, j] = p[:, BP[name]], vis[:, BP[name]]
+    ears = 0.5 * (p[:, BP["left_ear"]] + p[:, BP["right_ear"]])
+    sh = 0.5 * (pos[:, 16] + pos[:, 17])
+    pos[:, 15] = sh + (ears - sh) * _neck_head_per_ear_span()
+    w[:, 15] = np.minimum(vis[:, BP["left_ear"]], vis[:, BP["right_ear"]])
+    lengths = skeleton.segment_lengths(pos)
+    weights = {}
+    for name, pairs in skeleton.SEGMENTS.items():
+        idx = [k for pair in pairs for ref in pair for k in (ref if isinstance(ref, tuple) else (ref,))]
+        weights[name] = np.prod(np.clip(w[:, idx], 0.0, 1.0), axis=1)
+    return lengths, weights
+
+
+def _weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
+    order = np.argsort(values)
+    v, c = values[order], np.cumsum(weights[order])
+    if c[-1] <= 0:
+        return float(np.median(values))
+    return float(v[np.searchsorted(c, 0.5 * c[-1])])
+
+
+def estimate_proportions(landmarks: np.ndarray, settings: "BaselineSettings" = None,
+                         height: float | None = None) -> tuple[np.ndarray, float, dict]:
+    """The person's rest skeleton from a whole clip's world landmarks (issue 28).
+
+    Each segment's length is the visibility-weighted median over the frames
+    (:func:`landmark_segment_lengths`).  MediaPipe's metric scale is a learned guess (a monocular
+    crop does not show size), so the stature is a log-normal prior (``stature_prior_m``, σ
+    ``stature_prior_sigma``) fused with the landmarks' span (σ ``stature_landmark_sigma``), or
+    ``height`` when given; the segments keep the landmarks' proportions, each pulled in log space
+    towards the default skeleton's share of that stature (σ ``proportion_landmark_sigma`` against
+    ``proportion_prior_sigma``), and are rescaled so the skeleton's stature is the chosen one.
+
+    Args:
+        landmarks: (F, 33, 4) world landmarks of the frames that have them.
+        height: the given stature (``--height``), or None.
+    Returns:
+        (rest joints (24, 3) pelvis at the origin, stature (m), info for ``person.info``).
+    """
+    s = settings or BaselineSettings()
+    lengths, weights = landmark_segment_lengths(landmarks)
+    observed = {k: _weighted_median(lengths[k], weights[k]) for k in lengths}
+    spread = {k: float(np.subtract(*np.percentile(lengths[k], [75, 25])) / max(observed[k], 1e-6)) for k in lengths}
+    landmark_stature = skeleton.stature_of_segments(observed)
+    if height is None:
+        wl = s.stature_prior_sigma ** 2 / (s.stature_prior_sigma ** 2 + s.stature_landmark_sigma ** 2)
+        stature = float(np.exp(wl * np.log(landmark_stature) + (1 - wl) * np.log(s.stature_prior_m)))
+    else:
+        stature = float(height)
+    prior = skeleton.default_segment_lengths(stature)
+    wp = s.proportion_prior_sigma ** 2 / (s.proportion_prior_sigma ** 2 + s.proportion_landmark_sigma ** 2)
+    solved = {k: float(np.exp(wp * np.log(observed[k] * stature / landmark_stature) + (1 - wp) * np.log(prior[k])))
+              for k in observed}
+    for _ in range(3):   # the pull towards the prior moves the stature a little: scale it back
+        rest, got = skeleton.rest_joints_from_segments(solved)
+        solved = {k: v * stature / got for k, v in solved.items()}
+    rest, got = skeleton.rest_joints_from_segments(solved)
+    info = {"source": "given" if height is not None else "estimated", "stature_m": round(got, 4),
+            "landmark_stature_m": round(landmark_stature, 4),
+            "segments_m": {k: round(v, 4) for k, v in solved.items()},
+            "landmark_segments_m": {k: round(v, 4) for k, v in observed.items()},
+            "landmark_spread": {k: round(v, 3) for k, v in spread.items()}}
+    return rest, got, info
 
 
 # Points of the hand and face that BlazePose tracks but the skeleton has no joint for, as
@@ -554,7 +671,6 @@ def solve_baseline(track, cam_R, intrinsics, fps: float, settings: BaselineSetti
     dense = np.arange(frame_ids[0], frame_ids[-1] + 1, step)
     centre_d = centre_all[dense]
     cam_R_t = cam_R_all[frame_ids]
-    rest = skeleton.default_rest_joints(settings.height)
     sink.update("baseline", 0, 4, "inverse kinematics")
 
     # 1. Body pose: IK in the camera frame; smoothing with the root in the world frame (so a
@@ -566,7 +682,14 @@ def solve_baseline(track, cam_R, intrinsics, fps: float, settings: BaselineSetti
     if not has_pose.any():
         raise InputError("no frame of the track has BlazePose world landmarks; the baseline "
                          "needs them (track the clip with the MediaPipe front end)")
-    targets, hints = joint_targets_from_blazepose(lm[has_pose], rest, settings.height)
+    # The person's skeleton: bone lengths from the whole clip (or the default proportions).
+    if settings.proportions:
+        rest, height, skeleton_info = estimate_proportions(landmarks[has_pose], settings, settings.height)
+    else:
+        height = settings.stature_prior_m if settings.height is None else float(settings.height)
+        rest = skeleton.default_rest_joints(height)
+        skeleton_info = {"source": "default" if settings.height is None else "given", "stature_m": height}
+    targets, hints = joint_targets_from_blazepose(lm[has_pose], rest, height)
     local = fill_missing_rotations(local_from_global(solve_global_rotations(targets, rest, hints)),
                                    np.flatnonzero(has_pose), n)
     world_rows = local.copy()
@@ -580,7 +703,7 @@ def solve_baseline(track, cam_R, intrinsics, fps: float, settings: BaselineSetti
     #    limbs' swing, which would bias the depth).
     pose_rows = local if settings.translation_from_raw_pose else _pose_cam(pose_world_d[rows], cam_R_t)
     glob_cam, joints_cam = skeleton.forward_kinematics(pose_rows, rest, np.zeros((n, 3)))
-    coco_rel = coco_from_joints(joints_cam, glob_cam, settings.height)
+    coco_rel = coco_from_joints(joints_cam, glob_cam, height)
     trans_raw, solved = solve_camera_translation(coco_rel, keypoints, K, settings.min_keypoints,
                                                  settings.limb_weight)
     offset = np.einsum("fji,fj->fi", cam_R_t, trans_raw)  # camera → pelvis, world axes
@@ -591,7 +714,8 @@ def solve_baseline(track, cam_R, intrinsics, fps: float, settings: BaselineSetti
 
     # 3. World path: contacts, velocity reset, fusion with the camera-consistent path.
     glob_w, joints_w = skeleton.forward_kinematics(pose_world_d, rest, anchor_d)
-    feet_rel = sites_from_joints(joints_w, glob_w, rest, settings.height) - anchor_d[:, None, :]
+    # heel/toe sites keep the default skeleton's offsets from the ankles and feet, at this stature
+    feet_rel = sites_from_joints(joints_w, glob_w, skeleton.default_rest_joints(height), height) - anchor_d[:, None, :]
     contact_d = estimate_contacts(feet_rel, anchor_d, fps, settings)
     root_vel = np.zeros_like(anchor_d)
     root_vel[1:] = np.diff(anchor_d, axis=0)
@@ -615,7 +739,8 @@ def solve_baseline(track, cam_R, intrinsics, fps: float, settings: BaselineSetti
         trans_cam=f32(trans_cam), trans_world=f32(trans_world), contact=f32(contact),
         model=MODEL_NAME, weights_sha256="", keypoints_2d=f32(keypoints), bbox=bbox,
         rest_joints=f32(rest), joints_world=f32(joints_world),
-        info={"skeleton": "default", "height": float(settings.height),
+        info={"skeleton": "solved" if settings.proportions else "default", "height": float(height),
+              "height_source": skeleton_info["source"], "proportions": skeleton_info,
               "settings": asdict(settings), "translation_solved_frames": int(solved.sum()),
               "pose_solved_frames": int(has_pose.sum())},
     )
