@@ -51,7 +51,7 @@ CONTACT_THRESHOLD = 0.5        # WHAM's velocity-reset threshold (spec §4.3)
 
 # BlazePose landmark indices (MediaPipe Pose, 33 landmarks).
 BP = {
-    "nose": 0, "left_eye": 2, "right_eye": 5, "left_ear": 7, "right_ear": 8,
+    "nose": 0, "left_eye": 2, "right_eye": 5, "left_ear": 7, "right_ear": 8, "mouth_left": 9, "mouth_right": 10,
     "left_shoulder": 11, "right_shoulder": 12, "left_elbow": 13, "right_elbow": 14,
     "left_wrist": 15, "right_wrist": 16, "left_pinky": 17, "right_pinky": 18,
     "left_index": 19, "right_index": 20, "left_hip": 23, "right_hip": 24,
@@ -81,7 +81,9 @@ class BaselineSettings:
             smoothed in the world frame (0 = off).
         depth_window_s: the same for the camera → pelvis distance (noisier than the direction).
         ray_correction: treat the landmarks as seen along the ray through the hips (crop-based
-            estimators see the person centred); off = axes exactly the camera's.
+            estimators see the person centred); off = axes exactly the camera's.  Off by default
+            since issue 28: on the bench renders MediaPipe's world landmarks are already in the
+            camera's axes (the correction cost 0–11 mm MPJPE and 1–3° of spine direction).
         min_keypoints: confident COCO joints needed to solve a frame's translation.
         limb_weight: weight of limb keypoints against torso/face ones in that solve.
         translation_from_raw_pose: place the unsmoothed pose (it matches each frame's
@@ -108,7 +110,7 @@ class BaselineSettings:
     pose_smoothing_s: float = 0.04
     trans_window_s: float = 0.3
     depth_window_s: float = 1.0
-    ray_correction: bool = True
+    ray_correction: bool = False
     min_keypoints: int = 4
     limb_weight: float = 1.0
     translation_from_raw_pose: bool = True
@@ -227,20 +229,27 @@ def joint_targets_from_blazepose(landmarks: np.ndarray, rest_joints: np.ndarray,
         # On the shoulder line, lowered like the rest collar sits below the shoulder.
         joints[:, collar] = (sh_mid + (rest[collar, 0] / rest[shoulder, 0]) * (p[f"{side}_shoulder"] - sh_mid)
                              + (rest[collar, 1] - rest[shoulder, 1]) * torso_up)
-    heads = {k: np.asarray(v) * height for k, v in HEAD_POINT_FRACTIONS.items()}
+    heads = _face_layout(height)
     ear_mid = 0.5 * (p["left_ear"] + p["right_ear"])
     rest_ear_mid = 0.5 * (heads["left_ear"] + heads["right_ear"])
-    # Head joint: the ear midpoint lowered by the rest offset of the ears along the neck line.
-    up = _unit(ear_mid - joints[:, 12])
-    joints[:, 15] = ear_mid - up * np.linalg.norm(rest_ear_mid)
     eye_line = p["left_eye"] - p["right_eye"]
     ear_line = p["left_ear"] - p["right_ear"]
-    nose_dir = p["nose"] - ear_mid
+    # Head pitch, yaw and roll from every face point BlazePose gives: the eye and ear lines, and
+    # the nose, eye midpoint and mouth midpoint as seen from the ear midpoint.
+    face = [(heads["left_eye"] - heads["right_eye"], eye_line, 1.0),
+            (heads["left_ear"] - heads["right_ear"], ear_line, 1.0),
+            (heads["nose"] - rest_ear_mid, p["nose"] - ear_mid, 1.0),
+            (0.5 * (heads["left_eye"] + heads["right_eye"]) - rest_ear_mid,
+             0.5 * (p["left_eye"] + p["right_eye"]) - ear_mid, 1.0),
+            (heads["mouth"] - rest_ear_mid, 0.5 * (lm[:, BP["mouth_left"]] + lm[:, BP["mouth_right"]]) - ear_mid, 1.0)]
+    # Head joint: the ear midpoint lowered by the rest offset of the ears along the neck line (the
+    # neck bone points from the shoulders' neck to the ears; placing it in the face's own frame
+    # instead hung the head 4–9° further forward on the bench renders).
+    up = _unit(ear_mid - joints[:, 12])
+    joints[:, 15] = ear_mid - up * np.linalg.norm(rest_ear_mid)
     hints = {
         12: [(heads["left_eye"] - heads["right_eye"], eye_line, 0.5)],
-        15: [(heads["left_eye"] - heads["right_eye"], eye_line, 1.0),
-             (heads["left_ear"] - heads["right_ear"], ear_line, 1.0),
-             (heads["nose"] - rest_ear_mid, nose_dir, 1.0)],
+        15: face,
     }
     for side, elbow, wrist in (("left", 18, 20), ("right", 19, 21)):
         knuckles = p[f"{side}_index"] - p[f"{side}_pinky"]
@@ -350,6 +359,25 @@ def estimate_proportions(landmarks: np.ndarray, settings: "BaselineSettings" = N
             "landmark_segments_m": {k: round(v, 4) for k, v in observed.items()},
             "landmark_spread": {k: round(v, 3) for k, v in spread.items()}}
     return rest, got, info
+
+
+# BlazePose's face points sit higher on the head than the anthropometric layout of
+# HEAD_POINT_FRACTIONS: against the bench renders' truth the head fitted to that layout was
+# pitched up by a median 11° (three of four clips 11–18°), so the face points' rest directions
+# from the ear midpoint are turned by FACE_PITCH_DEG about the ear line for the fit.
+FACE_PITCH_DEG = -10.0
+
+
+def _face_layout(height: float) -> dict[str, np.ndarray]:
+    """Rest positions (head joint frame, metres) of the face points the head is fitted to."""
+    heads = {k: np.asarray(v, dtype=np.float64) * height for k, v in HEAD_POINT_FRACTIONS.items()}
+    heads["mouth"] = np.asarray(_MOUTH) * [0.0, 1.0, 1.0] * height
+    ear_mid = 0.5 * (heads["left_ear"] + heads["right_ear"])
+    a = np.radians(FACE_PITCH_DEG)
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(a), -np.sin(a)], [0.0, np.sin(a), np.cos(a)]])
+    for k in ("nose", "left_eye", "right_eye", "mouth"):
+        heads[k] = ear_mid + rx @ (heads[k] - ear_mid)
+    return heads
 
 
 # Points of the hand and face that BlazePose tracks but the skeleton has no joint for, as
