@@ -1,9 +1,14 @@
-"""Baseline solver on tracks synthesised from retargeted (held-out) CMU motion.
+"""Baseline solver on synthetic tracks of CMU motion (subject 002; 007 is held out for the benches).
 
-The synthetic track is what a perfect-but-noisy front end would give: COCO keypoints are the
-skeleton's COCO points projected with a virtual camera (plus pixel noise), BlazePose world
-landmarks are the skeleton's landmark points rotated into the camera's axes, centred on the hips
-and seen along the ray through the hips (plus noise).
+Accuracy (pose, head, neck, spine, stature, bone lengths; issue 28) is measured on tracks made from
+the **CMU truth itself**: BlazePose landmarks and COCO keypoints are the CMU rig's own joints (its
+legs are longer and its arms much shorter than the default skeleton's proportions, its stature
+1.89 m), with face points from adult averages in the CMU head's frame, not the solver's head
+layout — so a proportion or posture error of the solver shows.  :func:`synthesize_cmu`.
+
+The mechanical tests (contract, gaps, strides, progress, contacts) use :func:`synthesize`: the
+default skeleton retargeted to the motion and the solver's own landmark inverse, seen along the ray
+through the hips.
 """
 from __future__ import annotations
 
@@ -13,6 +18,8 @@ from scipy.spatial.transform import Rotation
 
 from conftest import shared_path
 from wham_blender.solvers import baseline
+from wham_blender.training import metrics
+from wham_blender.world.floor import person_height
 from wham_blender.body import kinematics
 from wham_blender.training import retarget as cr
 from wham_blender.io import results
@@ -62,9 +69,109 @@ def synthesize(motion, cam_R, px_noise=2.0, lm_noise=0.015, seed=0, offset=(0.3,
     return track, truth
 
 
+WALK = ("data", "cmu", "002", "002_01.bvh")   # walk, 2.8 s
+
+
 @pytest.fixture(scope="module")
 def motion():
-    return cr.load_cmu_motion(shared_path("data", "cmu", "007", "007_01.bvh"))  # held out
+    return cr.load_cmu_motion(shared_path(*WALK))
+
+
+# ------------------------------------------------------------------------------------------
+# Tracks from the CMU truth (another skeleton than the solver's)
+# ------------------------------------------------------------------------------------------
+# Face points in the CMU head's frame (x = the eye line, y = up, z = forward), metres from the eye
+# midpoint: adult averages, independent of the solver's HEAD_POINT_FRACTIONS.
+CMU_FACE = {"nose": (0.0, -0.035, 0.025), "left_ear": (0.072, -0.025, -0.085), "right_ear": (-0.072, -0.025, -0.085),
+            "mouth_left": (0.025, -0.075, 0.010), "mouth_right": (-0.025, -0.075, 0.010)}
+COCO_FROM_BLAZEPOSE = [0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28]
+
+
+def _unit(v):
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+@pytest.fixture(scope="module")
+def cmu_walk():
+    """CMU truth of the walk at 30 fps, floor at y = 0: (joints (F, 24, 3) in SMPL order, hint points)."""
+    clip = cr.read_bvh(shared_path(*WALK))
+    joints, hints = cr.cmu_positions(clip)
+    joints = cr.resample_linear(joints, clip.fps, 30.0)
+    hints = {k: cr.resample_linear(v, clip.fps, 30.0) for k, v in hints.items()}
+    floor = min(joints[..., 1].min(), min(v[..., 1].min() for v in hints.values()))
+    return joints - [0.0, floor, 0.0], {k: v - [0.0, floor, 0.0] for k, v in hints.items()}
+
+
+def cmu_landmarks(joints, hints):
+    """(F, 33, 3) BlazePose landmarks of CMU joints and hint points (world frame)."""
+    out = np.zeros((len(joints), 33, 3))
+    eye_l, eye_r = hints["left_eye"], hints["right_eye"]
+    x = _unit(eye_l - eye_r)
+    z = _unit(np.cross(x, _unit(joints[:, 15] - joints[:, 12])))
+    head = np.stack([x, np.cross(z, x), z], axis=-1)     # columns: the head's axes
+    for name, off in CMU_FACE.items():
+        out[:, baseline.BP[name]] = 0.5 * (eye_l + eye_r) + head @ np.asarray(off)
+    for i, src in ((1, eye_l), (2, eye_l), (3, eye_l), (4, eye_r), (5, eye_r), (6, eye_r)):
+        out[:, i] = src
+    for s, side in enumerate(("left", "right")):
+        for name in ("hip", "knee", "ankle", "shoulder", "elbow", "wrist"):
+            out[:, baseline.BP[f"{side}_{name}"]] = joints[:, skeleton.JOINT_NAMES.index(f"{side}_{name}")]
+        out[:, baseline.BP[f"{side}_index"]] = hints[f"{side}_index"]
+        out[:, baseline.BP[f"{side}_pinky"]] = hints[f"{side}_pinky"]
+        out[:, 21 + s] = 0.5 * (hints[f"{side}_index"] + joints[:, 20 + s])      # thumb
+        ankle, toe = joints[:, 7 + s], hints[f"{side}_big_toe"]
+        heel = ankle - 0.05 * _unit((toe - ankle) * [1.0, 0.0, 1.0])
+        heel[:, 1] = np.maximum(ankle[:, 1] - 0.07, 0.0)
+        out[:, baseline.BP[f"{side}_heel"]] = heel
+        out[:, baseline.BP[f"{side}_foot_index"]] = toe
+    return out
+
+
+def synthesize_cmu(cmu, cam_R, px_noise=2.0, lm_noise=0.015, seed=0, depth=8.0):
+    """Track + truth of the CMU truth filmed by a camera at the world origin, the walk ``depth`` m away.
+
+    COCO keypoints: the landmarks' COCO points projected (plus pixel noise); world landmarks:
+    hip-centred, in the camera's axes (MediaPipe's, plus noise)."""
+    joints, hints = cmu
+    rng = np.random.default_rng(seed)
+    n = len(joints)
+    offset = np.array([-0.5 * (joints[0, 0, 0] + joints[-1, 0, 0]), -1.5, -depth - 0.5 * (joints[0, 0, 2] + joints[-1, 0, 2])])
+    to_cam = lambda p: np.einsum("fij,fkj->fki", cam_R, p)  # noqa: E731
+    lm_c = to_cam(cmu_landmarks(joints, hints) + offset)
+    pix = np.einsum("ij,fkj->fki", K, lm_c[:, COCO_FROM_BLAZEPOSE])
+    pix = pix[..., :2] / pix[..., 2:] + rng.normal(0.0, px_noise, (n, 17, 2))
+    keypoints = np.concatenate([pix, np.full((n, 17, 1), 0.9)], axis=-1)
+    rel = lm_c - 0.5 * (lm_c[:, 23] + lm_c[:, 24])[:, None] + rng.normal(0.0, lm_noise, lm_c.shape)
+    world = np.concatenate([rel, np.full((n, 33, 1), 0.95)], axis=-1)
+    lm_px = np.einsum("ij,fkj->fki", K, lm_c)
+    lm_2d = np.concatenate([lm_px[..., :2] / lm_px[..., 2:], np.full((n, 33, 1), 0.9)], axis=-1)
+    track = Track(track_id=3, frame_ids=np.arange(n, dtype=np.int64), keypoints=keypoints.astype(np.float32),
+                  bbox=np.tile(np.float32([640, 360, 2.0]), (n, 1)), landmarks_world=world.astype(np.float32),
+                  landmarks_2d=lm_2d.astype(np.float32))
+    lengths = {k: float(np.median(v)) for k, v in skeleton.segment_lengths(joints).items()}
+    truth = {"joints_world": joints + offset, "joints_cam": to_cam(joints + offset), "segments": lengths,
+             "stature": skeleton.stature_of_segments(lengths)}
+    return track, truth
+
+
+def _angle(a, b):
+    cos = (a * b).sum(-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def posture_and_proportions(res, truth):
+    """The bench's columns (bench/motion_quality.py) for a synthetic solve against the CMU truth."""
+    pc, tc = cam_joints(res), truth["joints_cam"]
+    pw, tw = res.joints_world, truth["joints_world"]
+    up = np.array([0.0, 1.0, 0.0])
+    lengths = skeleton.segment_lengths(res.rest_joints)
+    bone = {k: 100.0 * (lengths[k] / truth["segments"][k] - 1.0) for k in lengths}
+    return {"PA": float(metrics.pa_mpjpe(pc, tc).mean()),
+            "droop": float(np.median(_angle(pw[:, 15] - pw[:, 12], up)) - np.median(_angle(tw[:, 15] - tw[:, 12], up))),
+            "neck_head": float(np.median(_angle(pc[:, 15] - pc[:, 12], tc[:, 15] - tc[:, 12]))),
+            "spine": float(np.median(_angle(pc[:, 12] - pc[:, 0], tc[:, 12] - tc[:, 0]))),
+            "height": 100.0 * (person_height(res.rest_joints) / truth["stature"] - 1.0),
+            "bone": float(np.median(np.abs(list(bone.values())))), "bones": bone}
 
 
 def cam_joints(res):
@@ -75,38 +182,79 @@ def rel_error(pred, true):
     return np.linalg.norm((pred - pred[:, :1]) - (true - true[:, :1]), axis=-1).mean()
 
 
-def test_clean_track_is_recovered(motion):
-    cam_R = camera_path(motion.n_frames)
-    track, truth = synthesize(motion, cam_R, px_noise=0.0, lm_noise=0.0)
+def test_clean_track_is_recovered(cmu_walk):
+    cam_R = camera_path(len(cmu_walk[0]))
+    track, truth = synthesize_cmu(cmu_walk, cam_R, px_noise=0.0, lm_noise=0.0)
     res = baseline.solve_baseline(track, cam_R, K, 30.0)
     assert res.model == "baseline" and res.track_id == 3
     pred = cam_joints(res)
-    assert rel_error(pred, truth["joints_cam"]) < 0.02          # root-relative pose
-    assert np.linalg.norm(res.trans_cam - truth["joints_cam"][:, 0], axis=1).mean() < 0.05
-    assert np.linalg.norm(res.joints_world - truth["joints_world"], axis=-1).mean() < 0.05
+    # another skeleton's joints: the solved one has its own spine, collars and feet, and its
+    # stature is 8 % short (below): measured 0.057 m root-relative (0.044 with the height given),
+    # PA-MPJPE 25.4 mm (45.9 with the default proportions)
+    assert rel_error(pred, truth["joints_cam"]) < 0.065
+    assert posture_and_proportions(res, truth)["PA"] < 29.0
+    # the stature comes mostly from its prior (1.70 m against the truth's 1.89), so the depth is
+    # 8 % short: measured 0.67 m at 8–10 m (0.044 m with the height given)
+    assert np.linalg.norm(res.trans_cam - truth["joints_cam"][:, 0], axis=1).mean() < 0.75
     assert np.allclose(res.trans_world, res.joints_world[:, 0], atol=1e-5)  # pelvis joint
 
 
-def test_noisy_track_with_panning_camera(motion):
-    cam_R = camera_path(motion.n_frames, pan_deg=20.0)
-    track, truth = synthesize(motion, cam_R)
+def test_noisy_track_with_panning_camera(cmu_walk, motion):
+    n = len(cmu_walk[0])
+    cam_R = camera_path(n, pan_deg=20.0)
+    track, truth = synthesize_cmu(cmu_walk, cam_R)
     res = baseline.solve_baseline(track, cam_R, K, 30.0)
-    assert rel_error(cam_joints(res), truth["joints_cam"]) < 0.04
-    assert np.linalg.norm(res.joints_world - truth["joints_world"], axis=-1).mean() < 0.08
-    # The camera's pan is removed from the world root orientation.
+    assert rel_error(cam_joints(res), truth["joints_cam"]) < 0.08          # measured 0.072
+    # The camera's pan is removed from the world root orientation.  The reference is the
+    # retargeted motion's root (the default skeleton's pelvis frame fitted to the same CMU truth,
+    # so the two pelvis definitions differ: measured 19.4° in both frames); a pan left in the
+    # root would add up to 20° to one of them only.
+    root = motion.local_rot[:n, 0]
     world_err = np.degrees(np.linalg.norm(Rotation.from_matrix(
-        np.swapaxes(res.pose_world[:, 0], 1, 2) @ truth["root_world"]).as_rotvec(), axis=1))
+        np.swapaxes(res.pose_world[:, 0], 1, 2) @ root).as_rotvec(), axis=1))
     cam_err = np.degrees(np.linalg.norm(Rotation.from_matrix(
-        np.swapaxes(res.pose_cam[:, 0], 1, 2) @ (cam_R @ truth["root_world"])).as_rotvec(), axis=1))
-    # BlazePose has no spine landmarks, so the truth's spine bend (about 13° in this clip) shows
-    # up as pelvis tilt; a camera pan left in the root would add up to 20°.
-    assert np.median(world_err) < 15.0 and np.median(cam_err) < 15.0
+        np.swapaxes(res.pose_cam[:, 0], 1, 2) @ (cam_R @ root)).as_rotvec(), axis=1))
+    assert np.median(world_err) < 23.0 and np.median(cam_err) < 23.0
     assert abs(np.median(world_err) - np.median(cam_err)) < 2.0
     # Smoothing: the solved motion is less jittery than a solve without it.
     raw = baseline.solve_baseline(track, cam_R, K, 30.0, baseline.BaselineSettings(
         pose_smoothing_s=0.0, trans_window_s=0.0))
     accel = lambda j: np.linalg.norm(np.diff(j, 2, axis=0), axis=-1).mean()  # noqa: E731
     assert accel(res.joints_world) < 0.5 * accel(raw.joints_world)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_head_neck_and_spine_follow_the_truth(cmu_walk, seed):
+    """Issue 28: the head's droop, the neck → head and pelvis → neck directions against the CMU
+    truth's own joints (the two skeletons place their neck and head joints differently)."""
+    cam_R = camera_path(len(cmu_walk[0]), pan_deg=20.0)
+    track, truth = synthesize_cmu(cmu_walk, cam_R, seed=seed)
+    m = posture_and_proportions(baseline.solve_baseline(track, cam_R, K, 30.0), truth)
+    print({k: v for k, v in m.items() if k != "bones"})
+    assert abs(m["droop"]) < 5.5          # measured −3.9° / −4.2° (seeds 0 / 1; −5.4° without noise)
+    assert m["neck_head"] < 9.0           # measured 7.5° / 6.7°
+    assert m["spine"] < 7.5               # measured 6.1° / 5.8°
+
+
+def test_bone_lengths_and_stature_from_the_clip(cmu_walk):
+    """Issue 28: the CMU rig (1.89 m by the skeleton's head-to-ankle span; long legs, short arms)."""
+    cam_R = camera_path(len(cmu_walk[0]), pan_deg=20.0)
+    track, truth = synthesize_cmu(cmu_walk, cam_R)
+    solved = posture_and_proportions(baseline.solve_baseline(track, cam_R, K, 30.0), truth)
+    default = posture_and_proportions(baseline.solve_baseline(
+        track, cam_R, K, 30.0, baseline.BaselineSettings(proportions=False)), truth)
+    given_res = baseline.solve_baseline(track, cam_R, K, 30.0, baseline.BaselineSettings(height=truth["stature"]))
+    given = posture_and_proportions(given_res, truth)
+    print("solved", solved, "\ndefault", default, "\ngiven", given)
+    # With the stature given, every bone is the truth's within 5 % (measured median 1.1 %, worst
+    # 3.7 %: the upper arm) and the stature within 1 % (0.0 %).
+    assert abs(given["height"]) < 1.0 and given["bone"] < 2.0 and max(map(abs, given["bones"].values())) < 5.5
+    assert given_res.info["height_source"] == "given" and given_res.info["proportions"]["source"] == "given"
+    # Without it the stature is its prior fused with the landmarks' span (σ 4 % against 7 %): a
+    # 1.89 m body comes out 1.75 m (−7.8 %), and the bones share that scale (median 6.8 %) ...
+    assert -9.0 < solved["height"] < -6.5 and solved["bone"] < 8.0
+    # ... while the default skeleton misses its proportions: −10.3 % and a median 12.4 %, shins −16 %
+    assert solved["bone"] < default["bone"] - 4.0 and solved["PA"] < default["PA"] - 15.0   # 27.5 against 46.5 mm
 
 
 def test_velocity_reset_reduces_foot_sliding(motion):
@@ -144,8 +292,10 @@ def test_result_follows_the_contract_and_round_trips(motion, tmp_path):
                           cam_R=cam_R_video.astype(np.float32), cam_angvel=np.zeros((n_video, 6), np.float32),
                           camera_source="static", persons={res.track_id: res})
     loaded = results.load(out.save(tmp_path / "r.npz")).persons[3]
-    assert loaded.model == "baseline" and loaded.info["skeleton"] == "default"
-    assert np.allclose(loaded.rest_joints, skeleton.default_rest_joints(), atol=1e-6)
+    assert loaded.model == "baseline" and loaded.info["skeleton"] == "solved"
+    assert loaded.info["proportions"]["source"] == "estimated" and set(loaded.info["proportions"]["segments_m"]) == set(skeleton.SEGMENTS)
+    rebuilt, _ = skeleton.rest_joints_from_segments(loaded.info["proportions"]["segments_m"])  # the solved skeleton
+    assert np.allclose(loaded.rest_joints, rebuilt, atol=1e-3)
     assert loaded.contact.shape == (len(ids), 4) and np.all((loaded.contact >= 0) & (loaded.contact <= 1))
     # pose_cam and pose_world differ only in the root, by the camera rotation.
     assert np.allclose(loaded.pose_cam[:, 1:], loaded.pose_world[:, 1:])

@@ -81,9 +81,9 @@ class BaselineSettings:
             smoothed in the world frame (0 = off).
         depth_window_s: the same for the camera → pelvis distance (noisier than the direction).
         ray_correction: treat the landmarks as seen along the ray through the hips (crop-based
-            estimators see the person centred); off = axes exactly the camera's.  Off by default
-            since issue 28: on the bench renders MediaPipe's world landmarks are already in the
-            camera's axes (the correction cost 0–11 mm MPJPE and 1–3° of spine direction).
+            estimators see the person centred); off = axes exactly the camera's.  (Issue 28: off,
+            the bench renders' camera-frame MPJPE drops 0–11 mm and the spine direction 1–3°, but
+            the world path suffers — static0 W-MPJPE100 86 → 316 mm — so it stays on.)
         min_keypoints: confident COCO joints needed to solve a frame's translation.
         limb_weight: weight of limb keypoints against torso/face ones in that solve.
         translation_from_raw_pose: place the unsmoothed pose (it matches each frame's
@@ -110,7 +110,7 @@ class BaselineSettings:
     pose_smoothing_s: float = 0.04
     trans_window_s: float = 0.3
     depth_window_s: float = 1.0
-    ray_correction: bool = False
+    ray_correction: bool = True
     min_keypoints: int = 4
     limb_weight: float = 1.0
     translation_from_raw_pose: bool = True
@@ -665,7 +665,7 @@ def _check_cam_position(cam_position, n_video: int) -> np.ndarray:
 
 
 def solve_baseline(track, cam_R, intrinsics, fps: float, settings: BaselineSettings = BaselineSettings(),
-                   progress=None, cam_position=None) -> PersonResult:
+                   progress=None, cam_position=None, proportions_from=None) -> PersonResult:
     """Solve one track with the per-frame baseline.
 
     Args:
@@ -679,6 +679,8 @@ def solve_baseline(track, cam_R, intrinsics, fps: float, settings: BaselineSetti
         settings: :class:`BaselineSettings`.
         progress: optional Progress sink (stage ``"baseline"``).
         cam_position: optional (T, 3) camera centres in the world (default: at the origin).
+        proportions_from: optional (M, 33, 4) world landmarks to solve the bone lengths from
+            instead of the track's (a part of a track solved alone keeps the whole track's skeleton).
     Returns:
         PersonResult following wham_blender/results.py, ``model="baseline"``.
     Raises:
@@ -712,7 +714,9 @@ def solve_baseline(track, cam_R, intrinsics, fps: float, settings: BaselineSetti
                          "needs them (track the clip with the MediaPipe front end)")
     # The person's skeleton: bone lengths from the whole clip (or the default proportions).
     if settings.proportions:
-        rest, height, skeleton_info = estimate_proportions(landmarks[has_pose], settings, settings.height)
+        source = landmarks[has_pose] if proportions_from is None else np.asarray(proportions_from, np.float64)
+        source = source[np.any(source[..., :3] != 0, axis=(1, 2))]
+        rest, height, skeleton_info = estimate_proportions(source, settings, settings.height)
     else:
         height = settings.stature_prior_m if settings.height is None else float(settings.height)
         rest = skeleton.default_rest_joints(height)
@@ -778,11 +782,13 @@ def first_frame_pose(track, cam_R, intrinsics, fps: float, settings: BaselineSet
                      seconds: float = 1.0) -> np.ndarray:
     """The baseline's camera-frame pose (24, 3, 3) of the track's first frame, from its first second.
 
-    The pose depends only on IK and a Gaussian smoothing of a few frames (σ = pose_smoothing_s), so
-    the first second gives the same first frame as solving the whole track, at a fraction of the
+    The pose depends only on IK (on the skeleton solved from the whole track's landmarks) and a
+    Gaussian smoothing of a few frames (σ = pose_smoothing_s), so the first second gives the same
+    first frame as solving the whole track, at a fraction of the
     cost (WHAM's keypoint-only path uses it to seed the network's first frame)."""
     n = max(2, int(np.ceil(seconds * fps)))
     head = replace(track, frame_ids=track.frame_ids[:n], keypoints=track.keypoints[:n], bbox=track.bbox[:n],
                    landmarks_world=None if track.landmarks_world is None else track.landmarks_world[:n],
                    landmarks_2d=None if track.landmarks_2d is None else track.landmarks_2d[:n])
-    return solve_baseline(head, cam_R, intrinsics, fps, settings).pose_cam[0]
+    whole = None if track.landmarks_world is None else np.asarray(track.landmarks_world)
+    return solve_baseline(head, cam_R, intrinsics, fps, settings, proportions_from=whole).pose_cam[0]
