@@ -32,7 +32,9 @@ LIMITS = {
     # W-MPJPE100: 93 mm without the world stage's refinement, 215-220 mm with it (it aligns each
     # 100-frame chunk on its first two frames, whose pose the refinement changes by 4-7°; see
     # docs/motion-quality.md) — the limit holds the measured value with a margin.
-    "MPJPE": 150.0, "PA-MPJPE": 110.0, "WA-MPJPE100": 130.0, "W-MPJPE100": 245.0, "RTE": 6.0,
+    # MPJPE, PA-MPJPE, WA-MPJPE100: measured 81.7 / 52.0 / 65.6 mm with the per-person bone
+    # lengths of issue 28 (95.3 / 64.8 / 75.6 before), limits at measured + a margin.
+    "MPJPE": 95.0, "PA-MPJPE": 60.0, "WA-MPJPE100": 75.0, "W-MPJPE100": 245.0, "RTE": 6.0,
 }
 
 

@@ -43,7 +43,7 @@ def test_a_given_height_is_the_solved_skeletons(sample_runs):
     default, short = (r.persons[min(r.persons)] for r in sample_runs)
     assert abs(stature(short) - 1.55) < 0.01 * 1.55                        # within 1 %
     assert short.info["height_source"] == "given" and short.info["refine"]["scale"] == 1.0
-    assert default.info["height_source"] == "default"
+    assert default.info["height_source"] == "estimated"          # issue 28: solved from the clip
     print("statures: default", stature(default), "given 1.55:", stature(short))
 
 

@@ -309,12 +309,17 @@ def landmark_segment_lengths(landmarks: np.ndarray) -> tuple[dict[str, np.ndarra
     return lengths, weights
 
 
-def _weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
+def _weighted_quantile(values: np.ndarray, weights: np.ndarray, q: float = 0.5) -> float:
     order = np.argsort(values)
     v, c = values[order], np.cumsum(weights[order])
     if c[-1] <= 0:
-        return float(np.median(values))
-    return float(v[np.searchsorted(c, 0.5 * c[-1])])
+        return float(np.quantile(values, q))
+    return float(v[min(np.searchsorted(c, q * c[-1]), len(v) - 1)])
+
+
+# The torso (hip centre → shoulder centre) is no rigid bone: the spine's bend shortens it, so its
+# rest length is read near the top of its range rather than at the median.
+_SEGMENT_QUANTILE = {"torso": 0.9}
 
 
 def estimate_proportions(landmarks: np.ndarray, settings: "BaselineSettings" = None,
@@ -322,7 +327,8 @@ def estimate_proportions(landmarks: np.ndarray, settings: "BaselineSettings" = N
     """The person's rest skeleton from a whole clip's world landmarks (issue 28).
 
     Each segment's length is the visibility-weighted median over the frames
-    (:func:`landmark_segment_lengths`).  MediaPipe's metric scale is a learned guess (a monocular
+    (:func:`landmark_segment_lengths`; the torso, which the spine's bend shortens, its 90th
+    percentile).  MediaPipe's metric scale is a learned guess (a monocular
     crop does not show size), so the stature is a log-normal prior (``stature_prior_m``, σ
     ``stature_prior_sigma``) fused with the landmarks' span (σ ``stature_landmark_sigma``), or
     ``height`` when given; the segments keep the landmarks' proportions, each pulled in log space
@@ -337,7 +343,7 @@ def estimate_proportions(landmarks: np.ndarray, settings: "BaselineSettings" = N
     """
     s = settings or BaselineSettings()
     lengths, weights = landmark_segment_lengths(landmarks)
-    observed = {k: _weighted_median(lengths[k], weights[k]) for k in lengths}
+    observed = {k: _weighted_quantile(lengths[k], weights[k], _SEGMENT_QUANTILE.get(k, 0.5)) for k in lengths}
     spread = {k: float(np.subtract(*np.percentile(lengths[k], [75, 25])) / max(observed[k], 1e-6)) for k in lengths}
     landmark_stature = skeleton.stature_of_segments(observed)
     if height is None:
