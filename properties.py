@@ -111,6 +111,9 @@ class WHAMCaptureSettings(PropertyGroup):
     gyro_path: StringProperty(name="Gyro Log", subtype='FILE_PATH', update=_inputs_changed)
     camera_file: StringProperty(name="Camera File", subtype='FILE_PATH', update=_inputs_changed,
                                 description="Solved camera (.chan: y-up metres, degrees, ZXY, optional vertical FOV)")
+    camera_travel: BoolProperty(name="Camera Travel", default=True, update=_inputs_changed,
+                                description="Find where the camera went as well as how it turned (from the "
+                                "background, in metres from the people's planted feet); off: it only turns")
     gyro_auto_offset: BoolProperty(name="Automatic Sync", default=True,
                                    description="Find the gyro time offset by matching the footage's rotation", update=_inputs_changed)
     gyro_offset: FloatProperty(name="Offset", unit='TIME_ABSOLUTE', precision=3,

@@ -1,4 +1,4 @@
-"""VIEW3D_PT_wham_camera: static / from footage / gyro file (offset, axis mapping), lens."""
+"""VIEW3D_PT_wham_camera: static / from footage / gyro file (offset, axis mapping), camera travel, lens."""
 from bpy.types import Panel
 
 from .common import WHAMCapturePanel, draw_step_state
@@ -23,6 +23,8 @@ def draw_camera(layout, props) -> None:
         cam = props.id_data.camera
         layout.label(text=f"Scene camera: {cam.name}" if cam else "The scene has no active camera",
                      icon='CAMERA_DATA' if cam else 'ERROR')
+    if props.camera_mode in {'AUTO', 'FOOTAGE', 'GYRO'}:
+        layout.prop(props, "camera_travel")
     col = layout.column(align=True)
     col.prop(props, "focal_mm")
     sub = col.row()

@@ -94,6 +94,11 @@ def test_a_changed_setting_makes_its_step_and_the_later_ones_stale(tmp_path, pre
     assert states() == {"clip": 'CURRENT', "track": 'CURRENT', "camera": 'STALE', "solve": 'STALE', "bake": 'STALE'}
     props.camera_mode = 'AUTO'
     assert set(states().values()) == {'CURRENT'}
+    props.camera_travel = False                      # issue 27: the camera's travel is a camera choice
+    assert _settings().capture.camera_travel is False
+    assert states() == {"clip": 'CURRENT', "track": 'CURRENT', "camera": 'STALE', "solve": 'STALE', "bake": 'STALE'}
+    props.camera_travel = True
+    assert _settings().capture.camera_travel is True and set(states().values()) == {'CURRENT'}
     props.with_mesh = False
     assert [s for s, v in states().items() if v == 'STALE'] == ["bake"]
     props.with_mesh = True
@@ -113,7 +118,7 @@ def test_cli_options_give_the_same_settings_through_the_engine_cli(tmp_path):
     log.write_text("x")
     settings = CaptureSettings(camera="gyro", gyro_path=str(log), gyro_offset=-0.5, gyro_orientation="yXz",
                                person="2,3", device="cpu", flip_test=False, focal_mm=24.0, sensor_mm=36.0,
-                               frame_start=3, frame_stop=40, stride=2, cache_dir=str(tmp_path))
+                               frame_start=3, frame_stop=40, stride=2, cache_dir=str(tmp_path), camera_travel=False)
     argv = engine_argv("python", "capture", "clip.mp4", {}, "out.npz", settings)
     args = cli.build_parser().parse_args(argv[3:])
     assert settings_from_args(args) == settings

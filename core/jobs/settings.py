@@ -99,6 +99,7 @@ def settings_from_props(props, prefs) -> StepSettings:
     camera_mode, camera_path = _camera_choice(props, engine)
     capture = CaptureSettings(
         camera=camera_mode, camera_path=camera_path, gyro_path=_abspath(props.gyro_path),
+        camera_travel=bool(props.camera_travel),
         gyro_offset=None if props.gyro_auto_offset else float(props.gyro_offset),
         gyro_orientation=props.gyro_orientation.strip(), person=person,
         smpl_dir=engine.smpl_dir, checkpoint=engine.checkpoint if props.model == 'CHECKPOINT' else "",
@@ -210,7 +211,7 @@ def step_keys(props, prefs, clip_path: str | None = None) -> dict[str, str]:
         "track": (props.frame_start, props.frame_stop, props.stride, props.person_mode == 'ALL', props.max_people),
         "camera": (props.camera_mode, props.gyro_path, props.gyro_auto_offset, round(props.gyro_offset, 4),
                    props.camera_file if props.camera_mode == 'FILE' else "", _scene_camera_key(props),
-                   props.gyro_orientation, round(props.focal_mm, 3), round(props.sensor_mm, 3)),
+                   props.gyro_orientation, round(props.focal_mm, 3), round(props.sensor_mm, 3), props.camera_travel),
         "solve": (props.model, engine.checkpoint if props.model == 'CHECKPOINT' else engine.open_model, engine.smpl_dir,
                   props.flip_test, engine.device, props.person_mode,
                   tuple(t.track_id for t in props.tracks if t.use) if props.person_mode == 'SELECTED' else (),

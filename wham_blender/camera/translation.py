@@ -200,53 +200,78 @@ class _Observations:
         return np.arccos(np.clip((v * self.u).sum(1), -1.0, 1.0))
 
 
+class _Rows:
+    """A sparse least-squares system built block by block: rows, columns, values and right-hand side."""
+
+    def __init__(self):
+        self.r, self.c, self.v, self.rhs, self.n = [], [], [], [], 0
+
+    def add(self, rows, cols, values, rhs, n_rows: int) -> None:
+        self.r.append(np.asarray(rows).ravel() + self.n)
+        self.c.append(np.asarray(cols).ravel())
+        self.v.append(np.broadcast_to(values, np.shape(rows)).ravel())
+        self.rhs.append(np.broadcast_to(rhs, (n_rows,)).astype(np.float64))
+        self.n += n_rows
+
+    def priors(self, T: int, M: int, n_c: int, smooth: float, C: np.ndarray, depth: np.ndarray) -> None:
+        """smooth × C's second differences (C_0 = 0 drops out) and a weak pull of each depth to 1
+        (a corner seen from one place has no depth), as residuals of the step from (C, depth)."""
+        t = np.arange(1, T - 1)
+        rows, cols, vals = [], [], []
+        for k, coef in ((t - 1, 1.0), (t, -2.0), (t + 1, 1.0)):
+            keep = k > 0
+            rows.append((3 * (t[keep, None] - 1) + np.arange(3)[None]).ravel())
+            cols.append((3 * (k[keep, None] - 1) + np.arange(3)[None]).ravel())
+            vals.append(np.full(rows[-1].size, smooth * coef))
+        second = C[:-2] - 2 * C[1:-1] + C[2:]
+        self.add(np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), -smooth * second.ravel(),
+                 3 * (T - 2))
+        self.add(np.arange(M), n_c + np.arange(M), RIDGE, RIDGE * (1.0 - depth), M)
+
+    def solve_with_mean(self, n_unknown: int, mean_cols: slice, mean_rhs: float) -> np.ndarray:
+        """Least squares with the mean of the unknowns ``mean_cols`` fixed (one Lagrange multiplier)."""
+        from scipy import sparse
+        from scipy.sparse.linalg import spsolve
+
+        mat = sparse.csr_matrix((np.concatenate(self.v), (np.concatenate(self.r), np.concatenate(self.c))),
+                                shape=(self.n, n_unknown))
+        g = np.zeros(n_unknown)
+        g[mean_cols] = 1.0 / (mean_cols.stop - mean_cols.start)
+        kkt = sparse.bmat([[mat.T @ mat, sparse.csc_matrix(g[:, None])], [sparse.csr_matrix(g[None]), None]],
+                          format="csc")
+        return spsolve(kkt, np.r_[mat.T @ np.concatenate(self.rhs), mean_rhs])[:n_unknown]
+
+
+RIDGE = 1e-3
+
+
+def _obs_blocks(blocks, N: int):
+    """Per observation 3 rows: (3, 3) blocks on the unknowns at column offset + 3 (frame − 1) (frame 0 fixed)."""
+    rows3 = 3 * np.arange(N)[:, None] + np.arange(3)[None]
+    r, c, v = [], [], []
+    for block, frm, offset in blocks:
+        s = frm > 0
+        r.append(np.repeat(rows3[s], 3, axis=1).ravel())
+        c.append(np.tile(offset + 3 * (frm[s, None] - 1) + np.arange(3)[None], (1, 3)).ravel())
+        v.append(block[s].reshape(-1))
+    return np.concatenate(r), np.concatenate(c), np.concatenate(v), rows3
+
+
 def _solve_centres(obs: _Observations, R: np.ndarray, weight: np.ndarray, smooth: float):
     """Centres (T, 3), C_0 = 0, and depths (M,), mean 1, minimising Σ w |[u]× R_f (C_a + d b − C_f)|²
     + smooth² Σ |ΔΔC|² + a weak pull of each depth to 1 (a sparse KKT solve)."""
-    from scipy import sparse
-    from scipy.sparse.linalg import spsolve
-
     T, M, N = obs.n_frames, obs.n_points, obs.n
     first_frame = np.zeros(M, np.int64)
     first_frame[obs.j] = obs.a
     bearing = np.einsum("mji,mj->mi", R[first_frame], obs.u_first)
     A = obs.cross() @ R[obs.f] * weight[:, None, None]      # (N, 3, 3) on world vectors
-    coef_d = np.einsum("nij,nj->ni", A, bearing[obs.j])
     n_c = 3 * (T - 1)
-    rows3 = 3 * np.arange(N)[:, None] + np.arange(3)[None]
-    r_idx, c_idx, data = [], [], []
-    for sign, frm in ((1.0, obs.a), (-1.0, obs.f)):
-        s = frm > 0
-        cols = 3 * (frm[s, None] - 1) + np.arange(3)[None]
-        r_idx.append(np.repeat(rows3[s], 3, axis=1).ravel())
-        c_idx.append(np.tile(cols, (1, 3)).ravel())
-        data.append((sign * A[s]).reshape(-1))
-    r_idx.append(rows3.ravel())
-    c_idx.append(np.repeat(n_c + obs.j, 3))
-    data.append(coef_d.ravel())
-    n_rows = 3 * N
-    # second differences of C (C_0 = 0 drops out)
-    t = np.arange(1, T - 1)
-    for k, coef in ((t - 1, 1.0), (t, -2.0), (t + 1, 1.0)):
-        keep = k > 0
-        rows = n_rows + 3 * (t[keep, None] - 1) + np.arange(3)[None]
-        r_idx.append(rows.ravel())
-        c_idx.append((3 * (k[keep, None] - 1) + np.arange(3)[None]).ravel())
-        data.append(np.full(rows.size, smooth * coef))
-    n_rows += 3 * (T - 2)
-    ridge = 1e-3
-    r_idx.append(n_rows + np.arange(M))
-    c_idx.append(n_c + np.arange(M))
-    data.append(np.full(M, ridge))
-    rhs = np.zeros(n_rows + M)
-    rhs[n_rows:] = ridge
-    mat = sparse.csr_matrix((np.concatenate(data), (np.concatenate(r_idx), np.concatenate(c_idx))),
-                            shape=(n_rows + M, n_c + M))
-    g = np.zeros(n_c + M)
-    g[n_c:] = 1.0 / M
-    kkt = sparse.bmat([[mat.T @ mat, sparse.csc_matrix(g[:, None])], [sparse.csr_matrix(g[None]), None]],
-                      format="csc")
-    x = spsolve(kkt, np.r_[mat.T @ rhs, 1.0])
+    r, c, v, rows3 = _obs_blocks(((A, obs.a, 0), (-A, obs.f, 0)), N)
+    system = _Rows()
+    system.add(np.r_[r, rows3.ravel()], np.r_[c, np.repeat(n_c + obs.j, 3)],
+               np.r_[v, np.einsum("nij,nj->ni", A, bearing[obs.j]).ravel()], 0.0, 3 * N)
+    system.priors(T, M, n_c, smooth, np.zeros((T, 3)), np.zeros(M))
+    x = system.solve_with_mean(n_c + M, slice(n_c, n_c + M), 1.0)
     C = np.vstack([np.zeros(3), x[:n_c].reshape(T - 1, 3)])
     return C, np.clip(x[n_c:n_c + M], 0.05, None)
 
@@ -265,8 +290,6 @@ def _refine_jointly(obs: _Observations, R: np.ndarray, C: np.ndarray, depth: np.
     """One Gauss–Newton step on rotations, centres and depths together: a rotation fitted without
     the travel absorbs part of the parallax, so each frame's rotation may turn by a small ω_t
     (R_t ← exp([ω_t]×) R_t; frame 0 fixed; ``damping`` holds ω near 0) while C and d move."""
-    from scipy import sparse
-    from scipy.sparse.linalg import spsolve
     from scipy.spatial.transform import Rotation
 
     T, M, N = obs.n_frames, obs.n_points, obs.n
@@ -279,54 +302,19 @@ def _refine_jointly(obs: _Observations, R: np.ndarray, C: np.ndarray, depth: np.
     Rv = np.einsum("nij,nj->ni", R[f], v)
     resid = np.einsum("nij,nj->ni", ux, Rv)
     uxR = ux @ R[f]
-    blocks = {"Ca": (uxR, a, 0), "Cf": (-uxR, f, 0),
-              "wf": (-(ux @ _skew(Rv)), f, 1),
-              "wa": (depth[j, None, None] * (uxR @ np.swapaxes(R[a], 1, 2) @ _skew(obs.u_first[j])), a, 1)}
     n_c = 3 * (T - 1)
-    off = {0: 0, 1: n_c + M}
-    rows3 = 3 * np.arange(N)[:, None] + np.arange(3)[None]
-    r_idx, c_idx, data = [], [], []
-    for block, frm, kind in blocks.values():
-        s = frm > 0
-        cols = off[kind] + 3 * (frm[s, None] - 1) + np.arange(3)[None]
-        r_idx.append(np.repeat(rows3[s], 3, axis=1).ravel())
-        c_idx.append(np.tile(cols, (1, 3)).ravel())
-        data.append(block[s].reshape(-1))
-    r_idx.append(rows3.ravel())
-    c_idx.append(np.repeat(n_c + j, 3))
-    data.append(np.einsum("nij,nj->ni", uxR, b).ravel())
-    rhs = [-resid.ravel()]
-    n_rows = 3 * N
-    t = np.arange(1, T - 1)
-    second = C[:-2] - 2 * C[1:-1] + C[2:]
-    for k, coef in ((t - 1, 1.0), (t, -2.0), (t + 1, 1.0)):
-        keep = k > 0
-        rows = n_rows + 3 * (t[keep, None] - 1) + np.arange(3)[None]
-        r_idx.append(rows.ravel())
-        c_idx.append((3 * (k[keep, None] - 1) + np.arange(3)[None]).ravel())
-        data.append(np.full(rows.size, smooth * coef))
-    rhs.append(-smooth * second.ravel())
-    n_rows += 3 * (T - 2)
-    ridge = 1e-3
-    r_idx.append(n_rows + np.arange(M))
-    c_idx.append(n_c + np.arange(M))
-    data.append(np.full(M, ridge))
-    rhs.append(ridge * (1.0 - depth))
-    n_rows += M
+    wa = depth[j, None, None] * (uxR @ np.swapaxes(R[a], 1, 2) @ _skew(obs.u_first[j]))
+    r, c, vals, rows3 = _obs_blocks(((uxR, a, 0), (-uxR, f, 0), (-(ux @ _skew(Rv)), f, n_c + M),
+                                           (wa, a, n_c + M)), N)
+    system = _Rows()
+    system.add(np.r_[r, rows3.ravel()], np.r_[c, np.repeat(n_c + j, 3)],
+               np.r_[vals, np.einsum("nij,nj->ni", uxR, b).ravel()], -resid.ravel(), 3 * N)
+    system.priors(T, M, n_c, smooth, C, depth)
     views = np.bincount(f, minlength=T)[1:].astype(np.float64)   # each frame's rotation is held like
-    r_idx.append(n_rows + np.arange(n_c))                          # damping² × its own views' worth
-    c_idx.append(n_c + M + np.arange(n_c))
-    data.append(np.repeat(damping * np.sqrt(np.maximum(views, 1.0)), 3))
-    rhs.append(np.zeros(n_c))
-    n_rows += n_c
+    system.add(np.arange(n_c), n_c + M + np.arange(n_c),          # damping² × its own views' worth
+               np.repeat(damping * np.sqrt(np.maximum(views, 1.0)), 3), 0.0, n_c)
     n_unknown = 2 * n_c + M
-    mat = sparse.csr_matrix((np.concatenate(data), (np.concatenate(r_idx), np.concatenate(c_idx))),
-                            shape=(n_rows, n_unknown))
-    g = np.zeros(n_unknown)
-    g[n_c:n_c + M] = 1.0 / M
-    kkt = sparse.bmat([[mat.T @ mat, sparse.csc_matrix(g[:, None])], [sparse.csr_matrix(g[None]), None]],
-                      format="csc")
-    x = spsolve(kkt, np.r_[mat.T @ np.concatenate(rhs), 1.0 - depth.mean()])
+    x = system.solve_with_mean(n_unknown, slice(n_c, n_c + M), 1.0 - depth.mean())
     C_new = C + np.vstack([np.zeros(3), x[:n_c].reshape(T - 1, 3)])
     d_new = np.clip(depth + x[n_c:n_c + M], 0.05, None)
     omega = np.vstack([np.zeros(3), x[n_c + M:n_unknown].reshape(T - 1, 3)])
