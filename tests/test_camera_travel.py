@@ -73,6 +73,17 @@ def test_a_turning_camera_is_kept_still(seed):
     assert path.info["travel_gain"] < 1.5   # measured 1.0 (the travel explains nothing a turn does not)
 
 
+def test_a_long_clip_is_solved_on_every_kth_frame():
+    """Past max_frames the sparse solves would grow too costly: the path is solved on every k-th
+    frame and interpolated, and it still follows the camera."""
+    n = 1500
+    centres = np.c_[np.linspace(0, 6.0, n), 0.2 * np.sin(np.linspace(0, 6, n)), np.zeros(n)]
+    turn = Rotation.from_euler("y", np.linspace(0, 20, n)[:, None], degrees=True).as_matrix()
+    path = translation.path_from_background(synthetic_tracks(centres, turn, 0, epoch=40, n_points=60), turn)
+    assert path.info["solved_every"] == 2 and not path.still
+    assert scaled_error(path.centres, centres) < 0.05   # measured 0.008, in 1.2 s
+
+
 def test_background_that_does_not_fit_one_scene_keeps_the_camera_still():
     """Tracks on things that move on their own (not masked) do not make a travelling camera."""
     centres = np.c_[np.linspace(0, 1.2, T), np.zeros(T), np.zeros(T)]

@@ -65,7 +65,7 @@ class PathShape:
 def path_from_background(tracks: BackgroundTracks, cam_R: np.ndarray, K: np.ndarray | None = None,
                          smooth: float = 0.3, min_gain: float = 3.0, rounds: int = 4, joint_steps: int = 8,
                          damping: float = 0.001, joint_accept: float = 0.35, robust_px: float = 1.0,
-                         min_fit: float = 0.75) -> PathShape:
+                         min_fit: float = 0.75, max_frames: int = 1200) -> PathShape:
     """Camera centres (T, 3) from the background corners and the rotations ``cam_R`` (T, 3, 3),
     world-to-camera (see the module docstring); ``K``: intrinsics of the tracked frame (default:
     the tracker's). ``still`` when the travel explains the tracks less than ``min_gain`` times
@@ -84,18 +84,42 @@ def path_from_background(tracks: BackgroundTracks, cam_R: np.ndarray, K: np.ndar
     (dolly W-MPJPE100 368 → 599 mm), so they keep the tracker's rotations. ``cam_R`` holds the
     rotations the path goes with.
 
+    A clip longer than ``max_frames`` is solved on every k-th frame (k = ⌈T / max_frames⌉: the
+    cost of the sparse solves grows faster than the frames) and the path interpolated in between;
+    its rotations are then kept as the tracker gave them.
+
     ``smooth``: weight of C's second difference against one corner's residual (radians × mean
     depth); ``robust_px``: the Cauchy scale of the residuals, in pixels of the tracked frame."""
     R = np.array(cam_R, np.float64)
     T = len(R)
     frames, point, u = tracks.arrays(K)
+    step = max(1, int(np.ceil(T / max(max_frames, 3))))
+    if step > 1:
+        keep = frames % step == 0
+        sub = _path_from_arrays(frames[keep] // step, point[keep], u[keep], R[::step], tracks.K if K is None else K,
+                                smooth, min_gain, rounds, 0, damping, joint_accept, robust_px, min_fit)
+        sub.info["solved_every"] = step
+        if sub.still:
+            return PathShape(np.zeros((T, 3)), True, sub.info, R)
+        t = np.arange(0, T, step)
+        C = np.stack([np.interp(np.arange(T), t, sub.centres[:, k]) for k in range(3)], axis=1)
+        return PathShape(C, False, sub.info, R)
+    return _path_from_arrays(frames, point, u, R, tracks.K if K is None else K, smooth, min_gain, rounds,
+                             joint_steps, damping, joint_accept, robust_px, min_fit)
+
+
+def _path_from_arrays(frames, point, u, R, K, smooth, min_gain, rounds, joint_steps, damping, joint_accept,
+                      robust_px, min_fit) -> PathShape:
+    """path_from_background on observation arrays (frames, point index, camera bearings)."""
+    cam_R = R
+    R = np.array(R, np.float64)
+    T = len(R)
     obs = _Observations.build(frames, point, u, T)
     if obs is None:
         return PathShape(np.zeros((T, 3)), True, {"reason": "too few background tracks",
                                                    "observations": int(len(frames))}, R)
     weight = np.ones(obs.n)
-    focal = float((tracks.K if K is None else np.asarray(K, np.float64))[0, 0])
-    scale = robust_px / focal
+    scale = robust_px / float(np.asarray(K, np.float64)[0, 0])
 
     def reweighted(R, C, depth):   # Cauchy weights: moving things and bad tracks drop out
         angle = obs.angles(R, C, depth)
@@ -111,7 +135,9 @@ def path_from_background(tracks: BackgroundTracks, cam_R: np.ndarray, K: np.ndar
     gain = rms_of(obs.angles(R, np.zeros_like(C), depth)) / max(rms_of(angle), 1e-12)
     still = fit < min_fit or gain < min_gain or reach <= 0.0
     refined = None
-    if not still and joint_steps > 0:
+    if not still and joint_steps > 0 and T > JOINT_MAX_FRAMES:
+        refined = {"skipped": f"{T} frames > {JOINT_MAX_FRAMES}"}
+    elif not still and joint_steps > 0:
         cost = lambda a: float(np.mean(np.log1p((a / scale) ** 2)))  # noqa: E731
         R2, C2, d2, a2, w2 = R, C, depth, angle, weight
         for _ in range(joint_steps):
@@ -131,7 +157,8 @@ def path_from_background(tracks: BackgroundTracks, cam_R: np.ndarray, K: np.ndar
             "robust_cost": round(float(np.mean(np.log1p((angle / scale) ** 2))), 5),
             "travel_gain": round(gain, 2)}
     if refined is not None:
-        info["rotations_refined"] = {**refined, "kept": bool(refined["cost_after"] <= joint_accept * refined["cost_before"])}
+        info["rotations_refined"] = {**refined, "kept": "cost_after" in refined and bool(
+            refined["cost_after"] <= joint_accept * refined["cost_before"])}
     if still:
         info["reason"] = (f"only {100 * fit:.0f} % of the background's tracks fit one rigid scene (< {100 * min_fit:.0f} %)"
                           if fit < min_fit else
@@ -164,6 +191,7 @@ class _Observations:
     def build(cls, frames, point, u, n_frames: int):
         if n_frames < 3 or len(frames) < 50:
             return None
+        _, point = np.unique(point, return_inverse=True)   # points numbered 0..M−1
         order = np.lexsort((frames, point))
         frames, point, u = frames[order], point[order], u[order]
         first = np.r_[True, point[1:] != point[:-1]]
@@ -239,10 +267,13 @@ class _Rows:
         g[mean_cols] = 1.0 / (mean_cols.stop - mean_cols.start)
         kkt = sparse.bmat([[mat.T @ mat, sparse.csc_matrix(g[:, None])], [sparse.csr_matrix(g[None]), None]],
                           format="csc")
-        return spsolve(kkt, np.r_[mat.T @ np.concatenate(self.rhs), mean_rhs])[:n_unknown]
+        return spsolve(kkt, np.r_[mat.T @ np.concatenate(self.rhs), mean_rhs], permc_spec="MMD_AT_PLUS_A")[:n_unknown]
 
 
 RIDGE = 1e-3
+# The joint refinement's sparse solves grow much faster than the frames (5 s at 300 frames, 31 s at
+# 1200 on this machine): longer clips keep the tracker's rotations.
+JOINT_MAX_FRAMES = 300
 
 
 def _obs_blocks(blocks, N: int):
