@@ -218,7 +218,7 @@ def proportion_errors(pred, true) -> dict:
 
 
 def capture_variants(mp4: Path, truth_path: Path, clip: Clip, solver: str, work: Path, progress=None,
-                     open_model: str = "", camera_travel: bool = True) -> dict:
+                     open_model: str = "", camera_travel: bool = True, true_focal: bool = False) -> dict:
     """{'before': row, 'floor': row, 'refined': row, 'timing': {...}} for one clip and solver.
 
     'before' is this engine before issue 15: the default focal guess (or the given one), the
@@ -230,7 +230,7 @@ def capture_variants(mp4: Path, truth_path: Path, clip: Clip, solver: str, work:
     from wham_blender.io import results as results_mod
 
     truth = results_mod.load(truth_path)
-    focal = float(truth.intrinsics[0, 0]) if clip.focal_given else None
+    focal = float(truth.intrinsics[0, 0]) if clip.focal_given or true_focal else None
     base = CaptureSettings(focal_px=focal, solver=solver, cache_dir=str(work / "cache"), open_model=open_model,
                            camera_travel=camera_travel)
     tracks = pipeline.run_tracking(mp4, base, progress)
@@ -293,6 +293,7 @@ def main(argv=None) -> int:
     ap.add_argument("--render-only", action="store_true")
     ap.add_argument("--no-camera-travel", action="store_true", help="capture with the camera only turning "
                                                                      "(the engine before issue 27)")
+    ap.add_argument("--true-focal", action="store_true", help="give every clip the render's focal length")
     ap.add_argument("--json", help="also write the rows to this JSON file")
     args = ap.parse_args(argv)
     import torch
@@ -309,7 +310,7 @@ def main(argv=None) -> int:
         for solver in args.solvers:
             model = args.open_model if solver == "open_wham" else ""
             result = capture_variants(mp4, truth, clip, solver, cache, open_model=model,
-                                      camera_travel=not args.no_camera_travel)
+                                      camera_travel=not args.no_camera_travel, true_focal=args.true_focal)
             label = f"{solver} ({Path(model).name})" if model else solver
             for stage in ("before", "floor", "refined"):
                 rows.append({"clip": clip.name, "solver": label, "stage": stage, **result[stage],
