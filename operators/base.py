@@ -111,6 +111,27 @@ def tag_redraw(context) -> None:
             area.tag_redraw()
 
 
+def job_tick(op, context, event, props, redraw=None) -> set[str]:
+    """The modal step every job operator shares: Esc cancels the job (its next tick ends it), each
+    timer tick polls it and writes its status to ``props`` for the panels (``redraw``: more areas
+    to redraw); the job's end goes to ``op._finish(context, status)``."""
+    if event.type == 'ESC' and event.value == 'PRESS':
+        op._job.cancel()
+        return {'RUNNING_MODAL'}
+    if event.type != 'TIMER':
+        return {'PASS_THROUGH'}
+    status = op._job.poll()
+    if props is not None:
+        write_status(props, status)
+    tag_redraw(context)
+    if redraw is not None:
+        redraw(context)
+    if not status.finished:
+        return {'RUNNING_MODAL'}
+    context.window_manager.event_timer_remove(op._timer)
+    return op._finish(context, status)
+
+
 def write_status(props, status: jobs.JobStatus | None) -> None:
     """Copy a job status into the scene's job fields (None clears them)."""
     props.job_running = status is not None and not status.finished
@@ -160,18 +181,7 @@ class EngineStepMixin:
         return {'RUNNING_MODAL'}
 
     def modal(self, context, event):
-        if event.type == 'ESC' and event.value == 'PRESS':
-            self._job.cancel()
-            return {'RUNNING_MODAL'}  # Esc is ours while a step runs; the next tick ends it
-        if event.type != 'TIMER':
-            return {'PASS_THROUGH'}
-        status = self._job.poll()
-        write_status(capture_props(context), status)   # drawn by the panel and the status bar
-        tag_redraw(context)
-        if not status.finished:
-            return {'RUNNING_MODAL'}
-        context.window_manager.event_timer_remove(self._timer)
-        return self._finish(context, status)
+        return job_tick(self, context, event, capture_props(context))   # drawn by the panel and the status bar
 
     def cancel(self, context):
         """Blender ended the modal operator (e.g. a file was loaded): stop the job, keep nothing."""

@@ -15,7 +15,15 @@ from ..core.jobs import engine_env
 from ..core.jobs import job as jobs
 from ..preferences import get_preferences
 from ..wham_blender.errors import WhamError
-from .base import tag_redraw, write_status
+from .base import job_tick, tag_redraw, write_status
+
+
+def _redraw_preferences(context) -> None:
+    """The Preferences window draws the install's progress bar."""
+    for window in context.window_manager.windows:
+        for area in window.screen.areas:
+            if area.type == 'PREFERENCES':
+                area.tag_redraw()
 
 
 def _props(context):
@@ -86,23 +94,7 @@ class WHAM_OT_install_engine(Operator):
         return {'RUNNING_MODAL'}
 
     def modal(self, context, event):
-        if event.type == 'ESC' and event.value == 'PRESS':
-            self._job.cancel()
-            return {'RUNNING_MODAL'}
-        if event.type != 'TIMER':
-            return {'PASS_THROUGH'}
-        status = self._job.poll()
-        if _props(context) is not None:
-            write_status(_props(context), status)
-        tag_redraw(context)
-        for window in context.window_manager.windows:   # the Preferences window draws the bar
-            for area in window.screen.areas:
-                if area.type == 'PREFERENCES':
-                    area.tag_redraw()
-        if not status.finished:
-            return {'RUNNING_MODAL'}
-        context.window_manager.event_timer_remove(self._timer)
-        return self._finish(context, status)
+        return job_tick(self, context, event, _props(context), _redraw_preferences)
 
     def cancel(self, context):
         if self._timer is not None:

@@ -189,15 +189,6 @@ def test_a_bad_pins_file_is_one_line_before_any_work(captured, tmp_path, pins, m
     assert not out.exists() and (digest(base), digest(path)) == before
 
 
-def keys_of(arm) -> dict:
-    from wham_capture.core.scene.bake import object_fcurves
-
-    out = {}
-    for fc in object_fcurves(arm):
-        co = np.zeros(2 * len(fc.keyframe_points), np.float32)
-        fc.keyframe_points.foreach_get("co", co)
-        out[fc.data_path, fc.array_index] = co.reshape(-1, 2)
-    return out
 
 
 def bone_heads(arm, frames) -> np.ndarray:
@@ -246,7 +237,7 @@ def test_keys_set_by_hand_are_pins_of_resolve_range(captured, pinned, tmp_path):
         k.handle_left.y, k.handle_right.y = k.co.y, k.co.y
     for fc in curves.values():
         fc.update()
-    before = keys_of(arm)
+    before = support.fcurve_keys(arm)
     at = int(np.flatnonzero(before['pose.bones["pelvis"].location', 0][:, 0] == frame)[0])
     want_q = np.array([before['pose.bones["left_elbow"].rotation_quaternion', i][at, 1] for i in range(4)], np.float64)
     want_loc = np.array([before['pose.bones["pelvis"].location', i][at, 1] for i in range(3)], np.float64)
@@ -254,7 +245,7 @@ def test_keys_set_by_hand_are_pins_of_resolve_range(captured, pinned, tmp_path):
     scene.use_preview_range = True
     scene.frame_preview_start, scene.frame_preview_end = 1 + A, 1 + B
     assert bpy.ops.wham.resolve_range() == {'FINISHED'}
-    after = keys_of(arm)
+    after = support.fcurve_keys(arm)
     for key, co in before.items():
         if key[0].startswith("pose.bones"):
             outside = (co[:, 0] < 1 + A) | (co[:, 0] > 1 + B)

@@ -17,15 +17,6 @@ bpy = pytest.importorskip("bpy")
 SAMPLE = conftest.REPO / "samples" / "sample.mp4"
 
 
-def keys(arm) -> dict:
-    from wham_capture.core.scene.bake import object_fcurves
-
-    out = {}
-    for fc in object_fcurves(arm):
-        co = np.zeros(2 * len(fc.keyframe_points), np.float32)
-        fc.keyframe_points.foreach_get("co", co)
-        out[fc.data_path, fc.array_index] = co.reshape(-1, 2)
-    return out
 
 
 def test_the_preview_range_is_solved_again_and_every_key_outside_it_is_kept(tmp_path):
@@ -43,11 +34,11 @@ def test_the_preview_range_is_solved_again_and_every_key_outside_it_is_kept(tmp_
     fc = next(f for f in object_fcurves(arm) if f.data_path == 'pose.bones["left_elbow"].rotation_quaternion'
               and f.array_index == 1)
     fc.keyframe_points[20].co.y += 0.25               # an animator's edit outside the range
-    before = keys(arm)
+    before = support.fcurve_keys(arm)
     scene.use_preview_range = True
     scene.frame_preview_start, scene.frame_preview_end = 61, 121   # video frames 60-120
     assert bpy.ops.wham.resolve_range() == {'FINISHED'}
-    after = keys(arm)
+    after = support.fcurve_keys(arm)
     assert props.results_file.endswith("-resolved-60-120.npz")
     changed_inside = 0
     for key, co in before.items():

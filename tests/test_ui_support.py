@@ -137,3 +137,15 @@ def shared_people_run():
         _SHARED["clip"] = people_clip(root / "people.mp4")
         _SHARED["cache"] = root / "cache"
     return _SHARED["clip"], _SHARED["cache"]
+
+
+def fcurve_keys(obj) -> dict:
+    """{(data_path, index): (n, 2) key frames and values} of every F-curve of ``obj``'s action."""
+    from wham_capture.core.scene.bake import object_fcurves
+
+    out = {}
+    for fc in object_fcurves(obj):
+        co = np.zeros(2 * len(fc.keyframe_points), np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        out[fc.data_path, fc.array_index] = co.reshape(-1, 2)
+    return out

@@ -155,14 +155,28 @@ def _correct_path(arm, prints: list[Footprint]) -> int:
     return int(moved.sum())
 
 
+def _key_table(fc) -> tuple[np.ndarray, dict]:
+    """An F-curve's keys as (co (n, 2) float32, {frame: row})."""
+    co = np.empty(2 * len(fc.keyframe_points), np.float32)
+    fc.keyframe_points.foreach_get("co", co)
+    co = co.reshape(-1, 2)
+    return co, {float(f): k for k, f in enumerate(co[:, 0])}
+
+
+def _write_keys(fc, co: np.ndarray) -> None:
+    """Write the keys (co (n, 2)) back, handles on the keys (the bake's linear channels)."""
+    flat = co.ravel()
+    fc.keyframe_points.foreach_set("co", flat)
+    fc.keyframe_points.foreach_set("handle_left", flat)
+    fc.keyframe_points.foreach_set("handle_right", flat)
+    fc.update()
+
+
 def _root_values(arm, frames: np.ndarray) -> np.ndarray:
     """(N, 3) the root channel's key values at ``frames``."""
     out = []
     for fc in _root_curves(arm):
-        co = np.empty(2 * len(fc.keyframe_points), np.float32)
-        fc.keyframe_points.foreach_get("co", co)
-        co = co.reshape(-1, 2)
-        index = {float(f): k for k, f in enumerate(co[:, 0])}
+        co, index = _key_table(fc)
         out.append([co[index[float(f)], 1] for f in np.asarray(frames, np.float32)])
     return np.array(out, np.float32).T
 
@@ -170,18 +184,10 @@ def _root_values(arm, frames: np.ndarray) -> np.ndarray:
 def _set_root(arm, frames: np.ndarray, values: np.ndarray) -> None:
     """Put the root channel's keys at ``frames`` back to ``values`` (N, 3), exactly."""
     for i, fc in enumerate(_root_curves(arm)):
-        n = len(fc.keyframe_points)
-        co = np.empty(2 * n, np.float32)
-        fc.keyframe_points.foreach_get("co", co)
-        co = co.reshape(n, 2)
-        index = {float(f): k for k, f in enumerate(co[:, 0])}
+        co, index = _key_table(fc)
         for f, v in zip(np.asarray(frames, np.float32), values[:, i]):
             co[index[float(f)], 1] = v
-        flat = co.ravel()
-        fc.keyframe_points.foreach_set("co", flat)
-        fc.keyframe_points.foreach_set("handle_left", flat)
-        fc.keyframe_points.foreach_set("handle_right", flat)
-        fc.update()
+        _write_keys(fc, co)
 
 
 def _lock_name(arm, foot: str) -> str:
@@ -298,16 +304,8 @@ def _shift_root(arm, frames: np.ndarray, delta_world: np.ndarray) -> None:
     to_local = np.array(bone.matrix_local)[:3, :3].T @ np.array(arm.matrix_world)[:3, :3].T
     local = delta_world @ to_local.T                       # (N, 3) in the bone's rest axes
     for i, fc in enumerate(_root_curves(arm)):
-        n = len(fc.keyframe_points)
-        co = np.empty(2 * n, np.float32)
-        fc.keyframe_points.foreach_get("co", co)
-        co = co.reshape(n, 2)
-        index = {float(f): k for k, f in enumerate(co[:, 0])}
+        co, index = _key_table(fc)
         rows = [index.get(float(f)) for f in np.asarray(frames, np.float32)]
         hit = np.array([r is not None for r in rows])
         co[np.array([r for r in rows if r is not None], dtype=np.int64), 1] += local[hit, i]
-        flat = co.ravel()
-        fc.keyframe_points.foreach_set("co", flat)
-        fc.keyframe_points.foreach_set("handle_left", flat)
-        fc.keyframe_points.foreach_set("handle_right", flat)
-        fc.update()
+        _write_keys(fc, co)
