@@ -26,7 +26,8 @@ What the defaults still do wrong (issue 28, measured, docs/motion-quality.md): t
 spread over 24 joints and the root orientation is held no harder than a finger, so the
 planted-feet terms turn the root and legs in a clip's first frames, which W-MPJPE100 aligns on
 (e2e render 93 → 220 mm); refining the upper body against 2D with the default proportions costs
-PA-MPJPE 1–3 mm. ``upper_body=False, pose_prior_weight=5/24, root_prior_factor=1000`` fixes most
+PA-MPJPE 1–3 mm. Defaults since issue 28 (pose 5/24, root ×1000, smoothness 1500, penetration 300 and the
+clip start held, ``start_hold_term``) keep W-MPJPE100 within −22..+20 mm of the input; ``upper_body=False`` instead fixes most
 of it on the bench renders but leaves one synthetic noise seed's jitter at 1.35× the truth's.
 
 Contacts are re-estimated from the refined motion (speed and height, with hysteresis).
@@ -59,12 +60,15 @@ class RefineSettings:
     face_weight: float = 1.0          # × for the five face keypoints (the default head's face is a guess)
     site_reproj_weight: float = 0.5   # MediaPipe heels / foot-index points
     foot_dir_weight: float = 0.02     # MediaPipe heel → foot-index direction
-    smooth_weight: float = 3.0e3      # on joint accelerations (m / frame²)
+    smooth_weight: float = 1.5e3      # on joint accelerations (m / frame²)
+    start_hold_weight: float = 3.0e4  # the joints' horizontal displacement in the clip's first frames ...
+    start_hold_frames: float = 1.0    # ... weighted exp(−t / this) (frames at 30 fps): W-MPJPE100 -5..+11 mm
+                                      # against 0..+75 without (issue 28), plant2cm 0.89-0.98 against 0.93-0.98
     contact_still_weight: float = 3.0e3
     contact_floor_weight: float = 1.0e3
-    penetration_weight: float = 3.0e3
-    pose_prior_weight: float = 0.5 / 24.0  # per corrected joint and frame, on the rotation correction (rad²)
-    root_prior_factor: float = 1.0    # × pose_prior_weight for the root orientation (×1000 with pose 5/24 and
+    penetration_weight: float = 3.0e2  # (3e3 lifts/lowers the root under a swinging foot: W-MPJPE100 +5..+10 mm)
+    pose_prior_weight: float = 5.0 / 24.0  # per corrected joint and frame, on the rotation correction (rad²)
+    root_prior_factor: float = 1000.0   # × pose_prior_weight for the root orientation (×1000 with pose 5/24 and
                                       # upper_body off: the tuned candidate of issue 28, not yet the default)
     trans_prior_weight: float = 2.0   # on the root correction (m²)
     scale_prior_weight: float = 2.0   # on log scale
@@ -291,6 +295,13 @@ def smoothness_term(pos):
     return (acc ** 2).sum(-1).mean()
 
 
+def start_hold_term(correction, hold):
+    """Horizontal displacement of the joints from the solver's (m², summed over joints), weighted per frame
+    by ``hold`` (1 at the clip's first frame, decaying): the clip's start stays where the solver put it,
+    the feet may still settle onto the floor."""
+    return ((correction[..., [0, 2]] ** 2).sum((1, 2)) * hold).mean()
+
+
 def contact_still_term(sites, contact):
     """Mean squared step of the heel/toe points planted in two consecutive frames."""
     both = contact[1:] * contact[:-1]
@@ -332,7 +343,7 @@ def torch_einsum(*args):
 def term_weights(s: RefineSettings) -> dict:
     """Each term's weight (the name refine_person reports its value under)."""
     return {"reproj": s.reproj_weight, "sites": s.site_reproj_weight, "foot_dir": s.foot_dir_weight,
-            "smooth": s.smooth_weight, "still": s.contact_still_weight, "floor": s.contact_floor_weight,
+            "smooth": s.smooth_weight, "hold": s.start_hold_weight, "still": s.contact_still_weight, "floor": s.contact_floor_weight,
             "penetration": s.penetration_weight, "pose": 1.0, "path": s.trans_prior_weight,
             "scale": s.scale_prior_weight}
 
@@ -382,6 +393,9 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
         joint_weight[0] = s.pose_prior_weight * s.root_prior_factor   # the solver's heading and lean are held harder
         d_rot = torch.zeros(F, len(free), 3, dtype=dt, requires_grad=True)
         d_x = torch.zeros(F, 3, dtype=dt, requires_grad=True)
+        with torch.no_grad():
+            pos_in = body(torch.zeros(F, len(free), 3, dtype=dt), torch.zeros(F, 3, dtype=dt), torch.zeros(1, dtype=dt))[2]
+        hold = T(np.exp(-np.arange(F) * (30.0 / fps) / max(s.start_hold_frames, 1e-6)))
         log_s = torch.zeros(1, dtype=dt, requires_grad=not s.fix_scale)
         params = [d_rot, d_x] + ([] if s.fix_scale else [log_s])
         weights = term_weights(s)
@@ -394,6 +408,7 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
                     "sites": reprojection_term(uv[:, 17:], site_kp, site_w, size, s.reproj_sigma),
                     "foot_dir": foot_direction_term(Rc, sites, foot_dir, foot_w),
                     "smooth": smoothness_term(pos),
+                    "hold": start_hold_term(pos - pos_in, hold),
                     "still": contact_still_term(sites, c),
                     "floor": contact_floor_term(sites, c),
                     "penetration": penetration_term(sites),
