@@ -22,13 +22,16 @@ minimising the weighted sum (``term_weights``) of small named terms, each a func
 - ``pose_prior_term`` / ``path_prior_term`` / ``scale_prior_term``: the solver's own pose (its
   root orientation held ``root_prior_factor`` × harder), path and bone lengths.
 
-What the defaults still do wrong (issue 28, measured, docs/motion-quality.md): the prior is
-spread over 24 joints and the root orientation is held no harder than a finger, so the
-planted-feet terms turn the root and legs in a clip's first frames, which W-MPJPE100 aligns on
-(e2e render 93 → 220 mm); refining the upper body against 2D with the default proportions costs
-PA-MPJPE 1–3 mm. Defaults since issue 28 (pose 5/24, root ×1000, smoothness 1500, penetration 300 and the
-clip start held, ``start_hold_term``) keep W-MPJPE100 within −22..+20 mm of the input; ``upper_body=False`` instead fixes most
-of it on the bench renders but leaves one synthetic noise seed's jitter at 1.35× the truth's.
+Issue 28 (measured on the saved world-stage inputs of the bench renders, the sample and the e2e
+render, docs/motion-quality.md): with the prior spread over 24 joints and the root orientation held
+no harder than a finger, the planted-feet terms moved the feet 13–18 cm in a clip's first frames,
+which W-MPJPE100 aligns on (e2e 93 → 220 mm). The defaults now hold the root orientation 1000×
+harder (pose prior 5/24), hold the joints' horizontal positions in the first frames
+(``start_hold_term``), push feet out of the floor 10× more gently (3e3 moved the root under a
+swinging foot) and smooth at 1500: W-MPJPE100 −22..+20 mm of the input, PA-MPJPE −2.0..+0.6,
+jitter 0.68–0.82× the truth's (the upper body is still smoothed a little too much; with
+``upper_body=False`` and smoothness 6000 jitter is 1.08–1.56× but one synthetic noise seed of
+tests/test_world_stage.py keeps 1.37×).
 
 Contacts are re-estimated from the refined motion (speed and height, with hysteresis).
 """
@@ -51,8 +54,8 @@ COCO_BODY_JOINTS = (16, 17, 18, 19, 20, 21, 1, 2, 4, 5, 7, 8)   # COCO 5..16 →
 @dataclass(frozen=True)
 class RefineSettings:
     iterations: int = 100             # Adam steps, or L-BFGS function evaluations
-    upper_body: bool = True           # refine the spine, arms and head too (off: they ride on the pelvis; off
-                                      # improves PA-MPJPE by 1-3 mm on the bench renders, issue 28 measurements)
+    upper_body: bool = True           # refine the spine, arms and head too (off: they ride on the pelvis and keep
+                                      # the solver's noise: jitter 1.37× on a synthetic seed, issue 28)
     optimizer: str = "adam"           # the one optimiser (the hand-written Adam below)
     lr: float = 0.025                 # Adam
     reproj_weight: float = 1.0
@@ -60,7 +63,7 @@ class RefineSettings:
     face_weight: float = 1.0          # × for the five face keypoints (the default head's face is a guess)
     site_reproj_weight: float = 0.5   # MediaPipe heels / foot-index points
     foot_dir_weight: float = 0.02     # MediaPipe heel → foot-index direction
-    smooth_weight: float = 1.5e3      # on joint accelerations (m / frame²)
+    smooth_weight: float = 1.5e3      # on joint accelerations (m / frame²); 3e3-6e3 with the upper body: jitter ~0.5×
     start_hold_weight: float = 3.0e4  # the joints' horizontal displacement in the clip's first frames ...
     start_hold_frames: float = 1.0    # ... weighted exp(−t / this) (frames at 30 fps): W-MPJPE100 -5..+11 mm
                                       # against 0..+75 without (issue 28), plant2cm 0.89-0.98 against 0.93-0.98
@@ -68,8 +71,8 @@ class RefineSettings:
     contact_floor_weight: float = 1.0e3
     penetration_weight: float = 3.0e2  # (3e3 lifts/lowers the root under a swinging foot: W-MPJPE100 +5..+10 mm)
     pose_prior_weight: float = 5.0 / 24.0  # per corrected joint and frame, on the rotation correction (rad²)
-    root_prior_factor: float = 1000.0   # × pose_prior_weight for the root orientation (×1000 with pose 5/24 and
-                                      # upper_body off: the tuned candidate of issue 28, not yet the default)
+    root_prior_factor: float = 1000.0  # × pose_prior_weight for the root orientation (heading and lean: the feet
+                                      # terms turned it ~5° with 1×, issue 28)
     trans_prior_weight: float = 2.0   # on the root correction (m²)
     scale_prior_weight: float = 2.0   # on log scale
     fix_scale: bool = False           # the actor's height is given (--height): the bone lengths stay as solved
