@@ -25,7 +25,9 @@ minimising the weighted sum (``term_weights``) of small named terms, each a func
 Issue 28 (measured on the saved world-stage inputs of the bench renders, the sample and the e2e
 render, docs/motion-quality.md): with the prior spread over 24 joints and the root orientation held
 no harder than a finger, the planted-feet terms moved the feet 13–18 cm in a clip's first frames,
-which W-MPJPE100 aligns on (e2e 93 → 220 mm). The defaults now hold the root orientation 1000×
+which W-MPJPE100 aligns on (e2e 93 → 220 mm). The candidate (not the default: it fails tests/test_world_footage.py FS 7.35 > 7.0)
+``pose_prior_weight=5/24, root_prior_factor=1000, start_hold_weight=3e4, penetration_weight=300,
+smooth_weight=1500`` holds the root orientation 1000×
 harder (pose prior 5/24), hold the joints' horizontal positions in the first frames
 (``start_hold_term``), push feet out of the floor 10× more gently (3e3 moved the root under a
 swinging foot) and smooth at 1500: W-MPJPE100 −22..+20 mm of the input, PA-MPJPE −2.0..+0.6,
@@ -63,15 +65,15 @@ class RefineSettings:
     face_weight: float = 1.0          # × for the five face keypoints (the default head's face is a guess)
     site_reproj_weight: float = 0.5   # MediaPipe heels / foot-index points
     foot_dir_weight: float = 0.02     # MediaPipe heel → foot-index direction
-    smooth_weight: float = 1.5e3      # on joint accelerations (m / frame²); 3e3-6e3 with the upper body: jitter ~0.5×
-    start_hold_weight: float = 3.0e4  # the joints' horizontal displacement in the clip's first frames ...
+    smooth_weight: float = 3.0e3      # on joint accelerations (m / frame²); 3e3-6e3 with the upper body: jitter ~0.5×
+    start_hold_weight: float = 0.0    # the joints' horizontal displacement in the clip's first frames ...
     start_hold_frames: float = 1.0    # ... weighted exp(−t / this) (frames at 30 fps): W-MPJPE100 -5..+11 mm
                                       # against 0..+75 without (issue 28), plant2cm 0.89-0.98 against 0.93-0.98
     contact_still_weight: float = 3.0e3
     contact_floor_weight: float = 1.0e3
-    penetration_weight: float = 3.0e2  # (3e3 lifts/lowers the root under a swinging foot: W-MPJPE100 +5..+10 mm)
-    pose_prior_weight: float = 5.0 / 24.0  # per corrected joint and frame, on the rotation correction (rad²)
-    root_prior_factor: float = 1000.0  # × pose_prior_weight for the root orientation (heading and lean: the feet
+    penetration_weight: float = 3.0e3  # (3e3 lifts/lowers the root under a swinging foot: W-MPJPE100 +5..+10 mm)
+    pose_prior_weight: float = 0.5 / 24.0  # per corrected joint and frame, on the rotation correction (rad²)
+    root_prior_factor: float = 1.0     # × pose_prior_weight for the root orientation (heading and lean: the feet
                                       # terms turned it ~5° with 1×, issue 28)
     trans_prior_weight: float = 2.0   # on the root correction (m²)
     scale_prior_weight: float = 2.0   # on log scale
