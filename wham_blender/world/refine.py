@@ -22,18 +22,18 @@ minimising the weighted sum (``term_weights``) of small named terms, each a func
 - ``pose_prior_term`` / ``path_prior_term`` / ``scale_prior_term``: the solver's own pose (its
   root orientation held ``root_prior_factor`` × harder), path and bone lengths.
 
-Issue 28 (measured on the saved world-stage inputs of the bench renders, the sample and the e2e
-render, docs/motion-quality.md): with the prior spread over 24 joints and the root orientation held
-no harder than a finger, the planted-feet terms moved the feet 13–18 cm in a clip's first frames,
-which W-MPJPE100 aligns on (e2e 93 → 220 mm). The candidate (not the default: it fails tests/test_world_footage.py FS 7.35 > 7.0)
-``pose_prior_weight=5/24, root_prior_factor=1000, start_hold_weight=3e4, penetration_weight=300,
-smooth_weight=1500`` holds the root orientation 1000×
-harder (pose prior 5/24), hold the joints' horizontal positions in the first frames
-(``start_hold_term``), push feet out of the floor 10× more gently (3e3 moved the root under a
-swinging foot) and smooth at 1500: W-MPJPE100 −22..+20 mm of the input, PA-MPJPE −2.0..+0.6,
-jitter 0.68–0.82× the truth's (the upper body is still smoothed a little too much; with
-``upper_body=False`` and smoothness 6000 jitter is 1.08–1.56× but one synthetic noise seed of
-tests/test_world_stage.py keeps 1.37×).
+Issue 28 (measured on the saved world-stage inputs of the bench renders, the sample, the e2e
+render and tests/test_world_footage.py's renders, docs/motion-quality.md): with the prior spread
+over 24 joints and the root orientation held no harder than a finger, the planted-feet terms moved
+the feet 13–18 cm in a clip's first frames, which W-MPJPE100 aligns on (e2e 93 → 220 mm). The
+defaults now hold the root orientation 1000× harder (pose prior 5/24), hold the joints' horizontal
+positions in the first frames (``start_hold_term``; a planted heel/toe point's joint only at
+``start_hold_planted`` of it, else the held first frame drags the planted foot 2–4 cm over the
+next ones), push feet out of the floor 10× more gently (3e3 moved the root under a swinging foot)
+and smooth at 1500: W-MPJPE100 −23..+21 mm of the input, PA-MPJPE −4.8..+0.6, jitter 0.60–0.88×
+the truth's (the upper body is still smoothed a little too much; with ``upper_body=False`` and
+smoothness 6000 jitter is 1.08–1.56× but one synthetic noise seed of tests/test_world_stage.py
+keeps 1.37×).
 
 Contacts are re-estimated from the refined motion (speed and height, with hysteresis).
 """
@@ -65,15 +65,18 @@ class RefineSettings:
     face_weight: float = 1.0          # × for the five face keypoints (the default head's face is a guess)
     site_reproj_weight: float = 0.5   # MediaPipe heels / foot-index points
     foot_dir_weight: float = 0.02     # MediaPipe heel → foot-index direction
-    smooth_weight: float = 3.0e3      # on joint accelerations (m / frame²); 3e3-6e3 with the upper body: jitter ~0.5×
-    start_hold_weight: float = 0.0    # the joints' horizontal displacement in the clip's first frames ...
+    smooth_weight: float = 1.5e3      # on joint accelerations (m / frame²); 3e3-6e3 with the upper body: jitter ~0.5×
+    start_hold_weight: float = 3.0e4  # the joints' horizontal displacement in the clip's first frames ...
     start_hold_frames: float = 1.0    # ... weighted exp(−t / this) (frames at 30 fps): W-MPJPE100 -5..+11 mm
                                       # against 0..+75 without (issue 28), plant2cm 0.89-0.98 against 0.93-0.98
+    start_hold_planted: float = 0.1   # ... × this on the ankle / toe joint under a planted heel / toe point (held
+                                      # fully it fights the still term: the foot slid 2-4 cm over the first
+                                      # frames, FS 7.35 against 6.48 on tests/test_world_footage.py, issue 28)
     contact_still_weight: float = 3.0e3
     contact_floor_weight: float = 1.0e3
-    penetration_weight: float = 3.0e3  # (3e3 lifts/lowers the root under a swinging foot: W-MPJPE100 +5..+10 mm)
-    pose_prior_weight: float = 0.5 / 24.0  # per corrected joint and frame, on the rotation correction (rad²)
-    root_prior_factor: float = 1.0     # × pose_prior_weight for the root orientation (heading and lean: the feet
+    penetration_weight: float = 3.0e2  # (3e3 lifts/lowers the root under a swinging foot: W-MPJPE100 +5..+10 mm)
+    pose_prior_weight: float = 5.0 / 24.0  # per corrected joint and frame, on the rotation correction (rad²)
+    root_prior_factor: float = 1000.0  # × pose_prior_weight for the root orientation (heading and lean: the feet
                                       # terms turned it ~5° with 1×, issue 28)
     trans_prior_weight: float = 2.0   # on the root correction (m²)
     scale_prior_weight: float = 2.0   # on log scale
@@ -302,9 +305,11 @@ def smoothness_term(pos):
 
 def start_hold_term(correction, hold):
     """Horizontal displacement of the joints from the solver's (m², summed over joints), weighted per frame
-    by ``hold`` (1 at the clip's first frame, decaying): the clip's start stays where the solver put it,
-    the feet may still settle onto the floor."""
-    return ((correction[..., [0, 2]] ** 2).sum((1, 2)) * hold).mean()
+    by ``hold`` (1 at the clip's first frame, decaying; (F,) or per joint (F, J)): the clip's start stays
+    where the solver put it, the feet may still settle onto the floor."""
+    if hold.dim() == 1:
+        hold = hold[:, None]
+    return ((correction[..., [0, 2]] ** 2).sum(-1) * hold).sum(1).mean()
 
 
 def contact_still_term(sites, contact):
@@ -400,7 +405,10 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
         d_x = torch.zeros(F, 3, dtype=dt, requires_grad=True)
         with torch.no_grad():
             pos_in = body(torch.zeros(F, len(free), 3, dtype=dt), torch.zeros(F, 3, dtype=dt), torch.zeros(1, dtype=dt))[2]
-        hold = T(np.exp(-np.arange(F) * (30.0 / fps) / max(s.start_hold_frames, 1e-6)))
+        hold = np.exp(-np.arange(F) * (30.0 / fps) / max(s.start_hold_frames, 1e-6))[:, None] * np.ones(24)
+        for k, name in enumerate(skeleton.CONTACT_NAMES):   # a planted heel/toe point's joint: mostly the still term's
+            hold[:, skeleton.SITE_PARENTS[name]] *= 1.0 - (1.0 - s.start_hold_planted) * contact[:, k]
+        hold = T(hold)
         log_s = torch.zeros(1, dtype=dt, requires_grad=not s.fix_scale)
         params = [d_rot, d_x] + ([] if s.fix_scale else [log_s])
         weights = term_weights(s)
