@@ -29,12 +29,13 @@ from test_render_footage import WINDOW, footage_source  # noqa: E402
 LIMITS = {
     "camera_median_deg": 0.5, "camera_drift_deg": 1.0,
     "kp2d_median_px": 8.0,
-    # W-MPJPE100: 93 mm without the world stage's refinement, 215-220 mm with it (it aligns each
-    # 100-frame chunk on its first two frames, whose pose the refinement changes by 4-7°; see
-    # docs/motion-quality.md) — the limit holds the measured value with a margin.
+    # W-MPJPE100 (it aligns each 100-frame chunk on its first two frames): 93 mm without the world
+    # stage's refinement, 215-220 mm with it before issue 28 held the clip's start (the refinement
+    # turned those frames' pose by 4-7°), 88 mm since (2026-12-24, docs/motion-quality.md); the
+    # limit is the measured value + 25 %.
     # MPJPE, PA-MPJPE, WA-MPJPE100: measured 81.7 / 52.0 / 65.6 mm with the per-person bone
     # lengths of issue 28 (95.3 / 64.8 / 75.6 before), limits at measured + a margin.
-    "MPJPE": 95.0, "PA-MPJPE": 60.0, "WA-MPJPE100": 75.0, "W-MPJPE100": 245.0, "RTE": 6.0,
+    "MPJPE": 95.0, "PA-MPJPE": 60.0, "WA-MPJPE100": 75.0, "W-MPJPE100": 110.0, "RTE": 6.0,
 }
 
 

@@ -57,7 +57,9 @@ def test_turning_view_meets_the_measured_quality(captures):
     # measured (refinement on / off): tilt 0.07° / 0.07° (the solver's own world: ~15°), planted
     # within 2 cm 98.9 % / 31 %, FS 4.6 / 40.6 mm/frame, jitter 13.1 / 31.9 (truth 22.5), RTE 2.85 / 2.65 %,
     # PA-MPJPE 69.9 / 72.4, W-MPJPE100 284 / 166, WA-MPJPE100 87.0 / 85.3 mm; with the per-person
-    # bone lengths (issue 28): PA-MPJPE 57.7 / 62.4, W-MPJPE100 305 / 171, WA-MPJPE100 79.8 / 76.3
+    # bone lengths (issue 28): PA-MPJPE 57.7 / 62.4, W-MPJPE100 305 / 171, WA-MPJPE100 79.8 / 76.3; with
+    # the clip's start held (issue 28, 2026-12-24): FS 6.5 / 38.5, plant2cm 97.8 % / 14 %, PA-MPJPE 57.0 / 61.8,
+    # W-MPJPE100 188 / 171, WA-MPJPE100 76.9 / 75.6
     assert on["tilt_deg"] < 1.0                   # goal 1°
     assert on["plant2cm"] > 0.93                  # goal 0.90
     assert on["FS"] < 0.25 * off["FS"]
@@ -65,7 +67,7 @@ def test_turning_view_meets_the_measured_quality(captures):
     assert on["jitter"] < 1.3 * on["jitter_true"]  # goal
     assert on["RTE"] < 3.5                        # goal 3 %
     assert on["PA-MPJPE"] < 62.0
-    assert on["W-MPJPE100"] < 330.0               # two-frame alignment: see docs/motion-quality.md
+    assert on["W-MPJPE100"] < 235.0               # two-frame alignment: see docs/motion-quality.md
     assert on["WA-MPJPE100"] < 90.0
 
 
