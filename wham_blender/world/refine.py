@@ -22,12 +22,18 @@ minimising the weighted sum (``term_weights``) of small named terms, each a func
 - ``pose_prior_term`` / ``path_prior_term`` / ``scale_prior_term``: the solver's own pose (its
   root orientation held ``root_prior_factor`` × harder), path and bone lengths.
 
-What the defaults still do wrong (issue 28, measured, docs/motion-quality.md): the prior is
-spread over 24 joints and the root orientation is held no harder than a finger, so the
-planted-feet terms turn the root and legs in a clip's first frames, which W-MPJPE100 aligns on
-(e2e render 93 → 220 mm); refining the upper body against 2D with the default proportions costs
-PA-MPJPE 1–3 mm. ``upper_body=False, pose_prior_weight=5/24, root_prior_factor=1000`` fixes most
-of it on the bench renders but leaves one synthetic noise seed's jitter at 1.35× the truth's.
+Issue 28 (measured on the saved world-stage inputs of the bench renders, the sample, the e2e
+render and tests/test_world_footage.py's renders, docs/motion-quality.md): with the prior spread
+over 24 joints and the root orientation held no harder than a finger, the planted-feet terms moved
+the feet 13–18 cm in a clip's first frames, which W-MPJPE100 aligns on (e2e 93 → 220 mm). The
+defaults now hold the root orientation 1000× harder (pose prior 5/24), hold the joints' horizontal
+positions in the first frames (``start_hold_term``; a planted heel/toe point's joint only at
+``start_hold_planted`` of it, else the held first frame drags the planted foot 2–4 cm over the
+next ones), push feet out of the floor 10× more gently (3e3 moved the root under a swinging foot)
+and smooth at 1500: W-MPJPE100 −23..+21 mm of the input, PA-MPJPE −4.8..+0.6, jitter 0.60–0.88×
+the truth's (the upper body is still smoothed a little too much; with ``upper_body=False`` and
+smoothness 6000 jitter is 1.08–1.56× but one synthetic noise seed of tests/test_world_stage.py
+keeps 1.37×).
 
 Contacts are re-estimated from the refined motion (speed and height, with hysteresis).
 """
@@ -50,8 +56,8 @@ COCO_BODY_JOINTS = (16, 17, 18, 19, 20, 21, 1, 2, 4, 5, 7, 8)   # COCO 5..16 →
 @dataclass(frozen=True)
 class RefineSettings:
     iterations: int = 100             # Adam steps, or L-BFGS function evaluations
-    upper_body: bool = True           # refine the spine, arms and head too (off: they ride on the pelvis; off
-                                      # improves PA-MPJPE by 1-3 mm on the bench renders, issue 28 measurements)
+    upper_body: bool = True           # refine the spine, arms and head too (off: they ride on the pelvis and keep
+                                      # the solver's noise: jitter 1.37× on a synthetic seed, issue 28)
     optimizer: str = "adam"           # the one optimiser (the hand-written Adam below)
     lr: float = 0.025                 # Adam
     reproj_weight: float = 1.0
@@ -59,13 +65,19 @@ class RefineSettings:
     face_weight: float = 1.0          # × for the five face keypoints (the default head's face is a guess)
     site_reproj_weight: float = 0.5   # MediaPipe heels / foot-index points
     foot_dir_weight: float = 0.02     # MediaPipe heel → foot-index direction
-    smooth_weight: float = 3.0e3      # on joint accelerations (m / frame²)
+    smooth_weight: float = 1.5e3      # on joint accelerations (m / frame²); 3e3-6e3 with the upper body: jitter ~0.5×
+    start_hold_weight: float = 3.0e4  # the joints' horizontal displacement in the clip's first frames ...
+    start_hold_frames: float = 1.0    # ... weighted exp(−t / this) (frames at 30 fps): W-MPJPE100 -5..+11 mm
+                                      # against 0..+75 without (issue 28), plant2cm 0.89-0.98 against 0.93-0.98
+    start_hold_planted: float = 0.1   # ... × this on the ankle / toe joint under a planted heel / toe point (held
+                                      # fully it fights the still term: the foot slid 2-4 cm over the first
+                                      # frames, FS 7.35 against 6.48 on tests/test_world_footage.py, issue 28)
     contact_still_weight: float = 3.0e3
     contact_floor_weight: float = 1.0e3
-    penetration_weight: float = 3.0e3
-    pose_prior_weight: float = 0.5 / 24.0  # per corrected joint and frame, on the rotation correction (rad²)
-    root_prior_factor: float = 1.0    # × pose_prior_weight for the root orientation (×1000 with pose 5/24 and
-                                      # upper_body off: the tuned candidate of issue 28, not yet the default)
+    penetration_weight: float = 3.0e2  # (3e3 lifts/lowers the root under a swinging foot: W-MPJPE100 +5..+10 mm)
+    pose_prior_weight: float = 5.0 / 24.0  # per corrected joint and frame, on the rotation correction (rad²)
+    root_prior_factor: float = 1000.0  # × pose_prior_weight for the root orientation (heading and lean: the feet
+                                      # terms turned it ~5° with 1×, issue 28)
     trans_prior_weight: float = 2.0   # on the root correction (m²)
     scale_prior_weight: float = 2.0   # on log scale
     fix_scale: bool = False           # the actor's height is given (--height): the bone lengths stay as solved
@@ -291,6 +303,15 @@ def smoothness_term(pos):
     return (acc ** 2).sum(-1).mean()
 
 
+def start_hold_term(correction, hold):
+    """Horizontal displacement of the joints from the solver's (m², summed over joints), weighted per frame
+    by ``hold`` (1 at the clip's first frame, decaying; (F,) or per joint (F, J)): the clip's start stays
+    where the solver put it, the feet may still settle onto the floor."""
+    if hold.dim() == 1:
+        hold = hold[:, None]
+    return ((correction[..., [0, 2]] ** 2).sum(-1) * hold).sum(1).mean()
+
+
 def contact_still_term(sites, contact):
     """Mean squared step of the heel/toe points planted in two consecutive frames."""
     both = contact[1:] * contact[:-1]
@@ -332,7 +353,7 @@ def torch_einsum(*args):
 def term_weights(s: RefineSettings) -> dict:
     """Each term's weight (the name refine_person reports its value under)."""
     return {"reproj": s.reproj_weight, "sites": s.site_reproj_weight, "foot_dir": s.foot_dir_weight,
-            "smooth": s.smooth_weight, "still": s.contact_still_weight, "floor": s.contact_floor_weight,
+            "smooth": s.smooth_weight, "hold": s.start_hold_weight, "still": s.contact_still_weight, "floor": s.contact_floor_weight,
             "penetration": s.penetration_weight, "pose": 1.0, "path": s.trans_prior_weight,
             "scale": s.scale_prior_weight}
 
@@ -382,6 +403,12 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
         joint_weight[0] = s.pose_prior_weight * s.root_prior_factor   # the solver's heading and lean are held harder
         d_rot = torch.zeros(F, len(free), 3, dtype=dt, requires_grad=True)
         d_x = torch.zeros(F, 3, dtype=dt, requires_grad=True)
+        with torch.no_grad():
+            pos_in = body(torch.zeros(F, len(free), 3, dtype=dt), torch.zeros(F, 3, dtype=dt), torch.zeros(1, dtype=dt))[2]
+        hold = np.exp(-np.arange(F) * (30.0 / fps) / max(s.start_hold_frames, 1e-6))[:, None] * np.ones(24)
+        for k, name in enumerate(skeleton.CONTACT_NAMES):   # a planted heel/toe point's joint: mostly the still term's
+            hold[:, skeleton.SITE_PARENTS[name]] *= 1.0 - (1.0 - s.start_hold_planted) * contact[:, k]
+        hold = T(hold)
         log_s = torch.zeros(1, dtype=dt, requires_grad=not s.fix_scale)
         params = [d_rot, d_x] + ([] if s.fix_scale else [log_s])
         weights = term_weights(s)
@@ -394,6 +421,7 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
                     "sites": reprojection_term(uv[:, 17:], site_kp, site_w, size, s.reproj_sigma),
                     "foot_dir": foot_direction_term(Rc, sites, foot_dir, foot_w),
                     "smooth": smoothness_term(pos),
+                    "hold": start_hold_term(pos - pos_in, hold),
                     "still": contact_still_term(sites, c),
                     "floor": contact_floor_term(sites, c),
                     "penetration": penetration_term(sites),
