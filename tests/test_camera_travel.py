@@ -139,14 +139,14 @@ def test_the_travelling_camera_is_found_and_fixes_the_world(travelling):
     found = on.info["camera"]["translation"]
     assert found["source"] == "footage+people" and off.info["camera"]["translation"]["source"] == "none"
     assert on.cam_position is not None and np.ptp(on.cam_position, axis=0).max() > 0.5
-    # measured with the travel / without: camera path 5.8 / 29 % of its travel, RTE 2.6 / 8.3 %,
-    # W-MPJPE100 144 / 665, WA-MPJPE100 79 / 214 mm, foot skating 4.6 / 9.3 mm/frame, the walk's
-    # slope 0.07 / 1.5°; the focal length 376 px (estimated; the render's is 400). The floor's
-    # tilt (9.5 / 2.9°) misses the 1° goal: docs/motion-quality.md.
-    assert q_on["cam_path%"] < 8.0 and q_off["cam_path%"] > 3 * q_on["cam_path%"]
-    assert q_on["RTE"] < 3.5 < q_off["RTE"]
-    assert q_on["W-MPJPE100"] < 200.0 and q_on["WA-MPJPE100"] < 100.0
-    assert q_on["slope_deg"] < 0.5 and q_on["FS"] < 7.0 < q_off["FS"] + 2.0
+    # measured with the travel / without: camera path 4.7 / 29 % of its travel, RTE 2.1 / 8.4 %,
+    # W-MPJPE100 96 / 692, WA-MPJPE100 65 / 214 mm, foot skating 4.9 / 11.3 mm/frame, the walk's
+    # slope 0.02 / 1.7°; the focal length 376 px (estimated; the render's is 400). The floor's
+    # tilt (9.9 / 3.3°) misses the 1° goal: docs/motion-quality.md.
+    assert q_on["cam_path%"] < 7.0 and q_off["cam_path%"] > 3 * q_on["cam_path%"]
+    assert q_on["RTE"] < 3.0 < q_off["RTE"]
+    assert q_on["W-MPJPE100"] < 130.0 and q_on["WA-MPJPE100"] < 85.0
+    assert q_on["slope_deg"] < 0.5 and q_on["FS"] < 6.5 < q_off["FS"]
     assert abs(on.intrinsics[0, 0] / truth.intrinsics[0, 0] - 1) < 0.1
 
 
