@@ -81,3 +81,16 @@ def test_verbose_lets_the_libraries_speak(tmp_path):
                        "--verbose"])
     assert proc.returncode == 0, proc.stderr
     assert CHATTER.search(proc.stderr)               # MediaPipe's own lines, unfiltered
+
+
+def test_the_bake_prints_only_its_own_line(tmp_path):
+    """Blender's own lines while the bake saves and exports (its FBX and glTF exporters' logs,
+    "Info: Saved copy as …", "Read blend: …") are chatter too; --verbose lets them through."""
+    results = REPO / "samples" / "sample_truth.npz"
+    argv = ["bake", results, "--blend", tmp_path / "s.blend", "--fbx", tmp_path / "s.fbx", "--glb", tmp_path / "s.glb"]
+    proc = under_pipe(argv)
+    assert proc.returncode == 0, proc.stderr
+    lines = (proc.stdout + proc.stderr).splitlines()
+    assert len(lines) == 1 and lines[0].startswith("baked 1 armature(s)"), lines[:8]
+    loud = under_pipe([*argv, "--verbose"])
+    assert loud.returncode == 0 and "glTF 2.0 export" in loud.stdout + loud.stderr

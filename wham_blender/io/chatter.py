@@ -1,4 +1,5 @@
-"""Keep third-party native chatter out of a terminal: MediaPipe, TFLite, absl and glog lines.
+"""Keep third-party chatter out of a terminal: MediaPipe, TFLite, absl and glog lines, and what
+Blender and its FBX / glTF exporters print while the bake writes files.
 
 MediaPipe's graphs write their warnings straight to file descriptor 2 from C++ ("Feedback manager
 requires a model with a single signature inference", "Created TensorFlow Lite XNNPACK delegate",
@@ -23,11 +24,19 @@ import threading
 _NATIVE_LOG = re.compile(rb"^[IWEF]\d{4} \d\d:\d\d:\d+\.\d+\s+\d+ [\w./-]+:\d+\] ")
 _KNOWN = (b"INFO: Created TensorFlow Lite", b"WARNING: All log messages before absl::InitializeLog()",
           b"INFO: Initialized TensorFlow Lite runtime")
+# Blender (bpy 5.0) while the bake saves and exports: the glTF exporter's log ("08:14:36 | INFO: …",
+# its warnings too: they concern Blender's scene, not the user's choices), CLOG lines
+# ("00:00.482  blend            | Read blend: …"), the FBX exporter's start and end lines, "Info:
+# Saved copy as …" and the glTF add-on's Draco notice. Errors are left through.
+_BLENDER_LOG = re.compile(rb"^(\d\d:\d\d:\d\d \| (INFO|WARNING): |\d\d:\d\d\.\d{3}\s+[\w.]+\s+\| |"
+                          rb"FBX export starting\.\.\. |export finished in [\d.]+ sec\.$|Info: Saved |"
+                          rb"INFO Draco mesh compression is available)")
 
 
 def is_chatter(line: bytes) -> bool:
-    """True for a line written by MediaPipe's / TFLite's native logging (bytes, no newline)."""
-    return bool(_NATIVE_LOG.match(line)) or line.startswith(_KNOWN)
+    """True for a line written by MediaPipe's / TFLite's native logging or by Blender's exporters
+    and file I/O (bytes, no newline)."""
+    return bool(_NATIVE_LOG.match(line) or _BLENDER_LOG.match(line)) or line.startswith(_KNOWN)
 
 
 class QuietNative:
@@ -80,12 +89,13 @@ class QuietNative:
 
     def _pump(self, read_end: int, target: int) -> None:
         pending = b""
+        after_chatter, held = False, 0
         try:
             while True:
                 ready, _, _ = select.select([read_end], [], [], self.PARTIAL_WAIT_S if pending else None)
                 if not ready:  # a partial line and nothing more for a while: pass it on
-                    self._write(target, pending)
-                    pending = b""
+                    self._write(target, b"\n" * held + pending)
+                    pending, held = b"", 0
                     continue
                 chunk = os.read(read_end, 65536)
                 if not chunk:
@@ -95,13 +105,24 @@ class QuietNative:
                 out = []
                 for line in lines:
                     kept = self._strip(line)
-                    if kept is not None:
-                        out.append(kept + b"\n")
+                    # Blender's exporters wrap their lines in blank ones: a blank line next to
+                    # chatter goes with it (one is held until the next line says which it is)
+                    if kept == b"":
+                        if after_chatter:
+                            self.dropped += 1
+                        else:
+                            held += 1
+                        continue
+                    if kept is None:
+                        self.dropped += held
+                    else:
+                        out.append(b"\n" * held + kept + b"\n")
+                    held, after_chatter = 0, kept is None
                 if out:
                     self._write(target, b"".join(out))
             rest = self._strip(pending) if pending else None
-            if rest is not None:
-                self._write(target, rest)
+            if held or rest is not None:
+                self._write(target, b"\n" * held + (rest or b""))
         finally:
             os.close(read_end)
 
