@@ -230,7 +230,7 @@ def _track_and_camera(video_path, settings: CaptureSettings, progress, video, so
     tracks, and the hands are found in the solve stage."""
     from .camera import footage
     from .people.keypoints import is_valid_detection
-    from .people.tracking import mask_box
+    from .people.tracking import camera_mask
     from .world.focal import record_focal
 
     mode, K, footage_settings, focal_source = _camera_choice(video_path, settings, video)
@@ -262,7 +262,7 @@ def _track_and_camera(video_path, settings: CaptureSettings, progress, video, so
 
     def on_frame(index, rgb, people, ids, others):
         # the camera masks the followed people and everyone else seen at box level
-        live_boxes[index] = [tuple(map(float, b)) for b in [*(mask_box(p) for p in people), *others]]
+        live_boxes[index] = camera_mask(people, others)
         workers[0].put((index, rgb))
         if live is not None:
             workers[1].put((index, rgb, [(int(t), p.landmarks_2d, p.box) for p, t in zip(people, ids)
@@ -351,9 +351,10 @@ def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSet
     travelling = _travelling_camera(camera, settings)
     persons, cam_R = solve_people(travelling or camera)
     if travelling is not None:
+        own_turn = camera.path_cam_R is None and camera.path_intrinsics is None   # the same rotations and lens
         camera, confirmed = _camera_in_metres(travelling, camera, persons, cam_R, tracks)
-        if not confirmed or solver == "baseline":   # the baseline's world path follows its cameras' centres
-            persons, cam_R = solve_people(camera)
+        if (confirmed and solver == "baseline") or not (confirmed or own_turn):
+            persons, cam_R = solve_people(camera)   # the baseline's world path follows its cameras' centres
     else:
         camera = _translation_noted(camera, "imported" if camera.cam_position is not None else "none")
     if settings.hands:

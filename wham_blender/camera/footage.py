@@ -227,11 +227,13 @@ def track_rotations(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, K: 
             path = path_from_background(tracker.tracks, cam_R, tracker.K)
             path_K = K
         info["translation"] = path.info
-        if not path.still:
-            shape, path_R = path.centres, path.cam_R
+        if not path.still:   # rotations or focal the same as the turning camera's are not stored twice
+            shape = path.centres
+            path_R = None if np.array_equal(path.cam_R, cam_R) else path.cam_R
+            path_K = None if np.array_equal(path_K, K) else path_K
     return CameraMotion(cam_R=cam_R, cam_angvel=angvel_from_rotations(cam_R, fps), source="footage",
                         intrinsics=K, fps=float(fps), info=info, path_shape=shape, path_cam_R=path_R,
-                        path_intrinsics=None if shape is None else path_K, background=tracker.tracks)
+                        path_intrinsics=path_K if shape is not None else None, background=tracker.tracks)
 
 
 def with_travel(motion: CameraMotion, seen: CameraMotion) -> CameraMotion:

@@ -49,8 +49,10 @@ class CameraMotion:
     # (T, 3) the camera's path up to one scale (the footage's background, a COLMAP reconstruction):
     # the capture fixes its metres from the people (world/travel.py) and fills cam_position
     path_shape: np.ndarray | None = None
-    path_cam_R: np.ndarray | None = None   # (T, 3, 3) the rotations refined with that path (used with it)
-    path_intrinsics: np.ndarray | None = None   # (3, 3) the focal length that path was found with
+    # (T, 3, 3) the rotations refined with that path and (3, 3) the intrinsics it was found with,
+    # used with it; None where they are the turning camera's own (cam_R, intrinsics)
+    path_cam_R: np.ndarray | None = None
+    path_intrinsics: np.ndarray | None = None
     info: dict = field(default_factory=dict)  # diagnostics (JSON-serialisable)
     timestamps: np.ndarray | None = None      # (T,) seconds of each frame, when known
     # the footage's background tracks (translation.BackgroundTracks), in memory only: another

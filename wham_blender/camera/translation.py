@@ -111,7 +111,6 @@ def path_from_background(tracks: BackgroundTracks, cam_R: np.ndarray, K: np.ndar
 def _path_from_arrays(frames, point, u, R, K, smooth, min_gain, rounds, joint_steps, damping, joint_accept,
                       robust_px, min_fit) -> PathShape:
     """path_from_background on observation arrays (frames, point index, camera bearings)."""
-    cam_R = R
     R = np.array(R, np.float64)
     T = len(R)
     obs = _Observations.build(frames, point, u, T)
@@ -120,6 +119,9 @@ def _path_from_arrays(frames, point, u, R, K, smooth, min_gain, rounds, joint_st
                                                    "observations": int(len(frames))}, R)
     weight = np.ones(obs.n)
     scale = robust_px / float(np.asarray(K, np.float64)[0, 0])
+
+    def cost(angle):   # the mean Cauchy loss of the residual angles
+        return float(np.mean(np.log1p((angle / scale) ** 2)))
 
     def reweighted(R, C, depth):   # Cauchy weights: moving things and bad tracks drop out
         angle = obs.angles(R, C, depth)
@@ -136,15 +138,15 @@ def _path_from_arrays(frames, point, u, R, K, smooth, min_gain, rounds, joint_st
     still = fit < min_fit or gain < min_gain or reach <= 0.0
     refined = None
     if not still and joint_steps > 0 and T > JOINT_MAX_FRAMES:
-        refined = {"skipped": f"{T} frames > {JOINT_MAX_FRAMES}"}
+        refined = {"skipped": f"{T} frames > {JOINT_MAX_FRAMES}", "kept": False}
     elif not still and joint_steps > 0:
-        cost = lambda a: float(np.mean(np.log1p((a / scale) ** 2)))  # noqa: E731
         R2, C2, d2, a2, w2 = R, C, depth, angle, weight
         for _ in range(joint_steps):
             R2, C2, d2 = _refine_jointly(obs, R2, C2, d2, w2, smooth, damping)
             a2, w2 = reweighted(R2, C2, d2)
-        refined = {"cost_before": round(cost(angle), 5), "cost_after": round(cost(a2), 5)}
-        if cost(a2) <= joint_accept * cost(angle):
+        kept = cost(a2) <= joint_accept * cost(angle)
+        refined = {"cost_before": round(cost(angle), 5), "cost_after": round(cost(a2), 5), "kept": bool(kept)}
+        if kept:
             R, C, depth, angle, weight = R2, C2, d2, a2, w2
             reach = float(np.linalg.norm(C - C[0], axis=1).max())
     still_angle = obs.angles(R, np.zeros_like(C), depth)
@@ -154,17 +156,15 @@ def _path_from_arrays(frames, point, u, R, K, smooth, min_gain, rounds, joint_st
     info = {"observations": obs.n, "points": obs.n_points, "travel_per_depth": round(travel, 4),
             "reach_per_depth": round(reach, 4), "rms_deg_moving": rms(angle), "rms_deg_still": rms(still_angle),
             "inlier_share": round(float(inlier.mean()), 3),
-            "robust_cost": round(float(np.mean(np.log1p((angle / scale) ** 2))), 5),
-            "travel_gain": round(gain, 2)}
+            "robust_cost": round(cost(angle), 5), "travel_gain": round(gain, 2)}
     if refined is not None:
-        info["rotations_refined"] = {**refined, "kept": "cost_after" in refined and bool(
-            refined["cost_after"] <= joint_accept * refined["cost_before"])}
+        info["rotations_refined"] = refined
     if still:
         info["reason"] = (f"only {100 * fit:.0f} % of the background's tracks fit one rigid scene (< {100 * min_fit:.0f} %)"
                           if fit < min_fit else
                           f"the camera's travel explains the background's tracks only {gain:.1f}× better than holding "
                           f"it still (< {min_gain:g}×)")
-        return PathShape(np.zeros((T, 3)), True, info, np.array(cam_R, np.float64))
+        return PathShape(np.zeros((T, 3)), True, info, R)   # still: the rotations as they came
     return PathShape(C, False, info, R)
 
 
@@ -205,14 +205,6 @@ class _Observations:
         if len(f) < 50 or len(np.unique(j)) < 8:
             return None
         return cls(f, j, u[later], anchor[j], u_first, n_frames)
-
-    def cross(self) -> np.ndarray:
-        uu = self.u
-        out = np.zeros((self.n, 3, 3))
-        out[:, 0, 1], out[:, 0, 2] = -uu[:, 2], uu[:, 1]
-        out[:, 1, 0], out[:, 1, 2] = uu[:, 2], -uu[:, 0]
-        out[:, 2, 0], out[:, 2, 1] = -uu[:, 1], uu[:, 0]
-        return out
 
     def points(self, R, C, depth) -> np.ndarray:
         """(M, 3) world points X_j = C_a + d_j R_aᵀ u_a."""
@@ -295,7 +287,7 @@ def _solve_centres(obs: _Observations, R: np.ndarray, weight: np.ndarray, smooth
     first_frame = np.zeros(M, np.int64)
     first_frame[obs.j] = obs.a
     bearing = np.einsum("mji,mj->mi", R[first_frame], obs.u_first)
-    A = obs.cross() @ R[obs.f] * weight[:, None, None]      # (N, 3, 3) on world vectors
+    A = _skew(obs.u) @ R[obs.f] * weight[:, None, None]      # (N, 3, 3) on world vectors
     n_c = 3 * (T - 1)
     r, c, v, rows3 = _obs_blocks(((A, obs.a, 0), (-A, obs.f, 0)), N)
     system = _Rows()

@@ -556,7 +556,7 @@ def _run_tracking(info: VideoInfo, settings: TrackingSettings, sink, detector, o
             finder.adopt(rgb, people, ids)
             seen.update(index, finder.proposals, people)
             others = seen.others()
-            masked.extend((index, *map(float, b)) for b in [*(mask_box(p) for p in people), *others])
+            masked.extend((index, *box) for box in camera_mask(people, others))
             if on_frame is not None:  # e.g. the camera stage and the hands, fed from this one decode
                 on_frame(index, rgb, people, ids, others)
             for person, tid in zip(people, ids):
@@ -579,12 +579,13 @@ def _run_tracking(info: VideoInfo, settings: TrackingSettings, sink, detector, o
                   seen=seen.rows(), masked=np.asarray(masked, np.float32).reshape(-1, 5))
 
 
-def mask_box(person) -> tuple[float, float, float, float]:
-    """The box the footage camera masks for a followed person: the detection's own box (tight
-    around the body; the camera enlarges it by ``FootageSettings.person_margin``). The tracks'
-    square WHAM boxes (extent × 1.2 on the longer side) covered 44–77 % of the real street clip's
-    frames and left the camera too little background to turn by."""
-    return tuple(map(float, person.box))
+def camera_mask(people, others) -> list[tuple[float, float, float, float]]:
+    """The boxes the footage camera masks in a frame: each followed person's detection box (tight
+    around the body; the camera enlarges it by ``FootageSettings.person_margin``) and everyone
+    else's box seen at box level. One list for the one-decode camera and for ``Tracks.masked``.
+    (The tracks' square WHAM boxes, extent × 1.2 on the longer side, covered 44–77 % of the real
+    street clip's frames and left the camera too little background to turn by.)"""
+    return [tuple(map(float, b)) for b in [*(p.box for p in people), *others]]
 
 
 class SeenPeople:
