@@ -40,6 +40,19 @@ def camera_path(n, pan_deg=0.0):
     return np.stack([LEVEL @ Rotation.from_rotvec([0.0, a, 0.0]).as_matrix().T for a in yaw])
 
 
+
+def _mediapipe_track(keypoints: np.ndarray, rel: np.ndarray, lm_c: np.ndarray) -> Track:
+    """A track as the MediaPipe front end would give it: COCO keypoints (F, 17, 3), BlazePose world
+    landmarks ``rel`` (F, 33, 3, hip-centred) and the landmarks' own camera-frame points ``lm_c``."""
+    n = len(keypoints)
+    world = np.concatenate([rel, np.full((n, 33, 1), 0.95)], axis=-1)
+    lm_px = np.einsum("ij,fkj->fki", K, lm_c)
+    lm_2d = np.concatenate([lm_px[..., :2] / lm_px[..., 2:], np.full((n, 33, 1), 0.9)], axis=-1)
+    return Track(track_id=3, frame_ids=np.arange(n, dtype=np.int64), keypoints=keypoints.astype(np.float32),
+                 bbox=np.tile(np.float32([640, 360, 2.0]), (n, 1)), landmarks_world=world.astype(np.float32),
+                 landmarks_2d=lm_2d.astype(np.float32))
+
+
 def synthesize(motion, cam_R, px_noise=2.0, lm_noise=0.015, seed=0, offset=(0.3, -1.5, -8.0)):
     """Track + truth for a skeleton motion filmed by a camera at the world origin."""
     rng = np.random.default_rng(seed)
@@ -58,12 +71,7 @@ def synthesize(motion, cam_R, px_noise=2.0, lm_noise=0.015, seed=0, offset=(0.3,
     rel = lm_c - 0.5 * (lm_c[:, 23] + lm_c[:, 24])[:, None]
     rel = np.einsum("fji,fkj->fki", baseline.ray_rotations(keypoints, K), rel)  # crop's view
     rel += rng.normal(0.0, lm_noise, rel.shape)
-    world = np.concatenate([rel, np.full((n, 33, 1), 0.95)], axis=-1)
-    lm_px = np.einsum("ij,fkj->fki", K, lm_c)
-    lm_2d = np.concatenate([lm_px[..., :2] / lm_px[..., 2:], np.full((n, 33, 1), 0.9)], axis=-1)
-    track = Track(track_id=3, frame_ids=np.arange(n, dtype=np.int64), keypoints=keypoints.astype(np.float32),
-                  bbox=np.tile(np.float32([640, 360, 2.0]), (n, 1)), landmarks_world=world.astype(np.float32),
-                  landmarks_2d=lm_2d.astype(np.float32))
+    track = _mediapipe_track(keypoints, rel, lm_c)
     truth = {"joints_world": joints, "joints_cam": to_cam(joints), "sites_world": sites,
              "contacts": motion.contacts, "root_world": motion.local_rot[:, 0]}
     return track, truth
@@ -142,12 +150,7 @@ def synthesize_cmu(cmu, cam_R, px_noise=2.0, lm_noise=0.015, seed=0, depth=8.0):
     pix = pix[..., :2] / pix[..., 2:] + rng.normal(0.0, px_noise, (n, 17, 2))
     keypoints = np.concatenate([pix, np.full((n, 17, 1), 0.9)], axis=-1)
     rel = lm_c - 0.5 * (lm_c[:, 23] + lm_c[:, 24])[:, None] + rng.normal(0.0, lm_noise, lm_c.shape)
-    world = np.concatenate([rel, np.full((n, 33, 1), 0.95)], axis=-1)
-    lm_px = np.einsum("ij,fkj->fki", K, lm_c)
-    lm_2d = np.concatenate([lm_px[..., :2] / lm_px[..., 2:], np.full((n, 33, 1), 0.9)], axis=-1)
-    track = Track(track_id=3, frame_ids=np.arange(n, dtype=np.int64), keypoints=keypoints.astype(np.float32),
-                  bbox=np.tile(np.float32([640, 360, 2.0]), (n, 1)), landmarks_world=world.astype(np.float32),
-                  landmarks_2d=lm_2d.astype(np.float32))
+    track = _mediapipe_track(keypoints, rel, lm_c)
     lengths = {k: float(np.median(v)) for k, v in skeleton.segment_lengths(joints).items()}
     truth = {"joints_world": joints + offset, "joints_cam": to_cam(joints + offset), "segments": lengths,
              "stature": skeleton.stature_of_segments(lengths)}
