@@ -1,7 +1,8 @@
 """Animation-grade motion quality on held-out renders of CMU subject 007 (issue 15).
 
 Renders (cached) a small set of held-out clips with exact truth — a panning/tilting camera, a
-travelling one and a still one, pitched 0–15° down, the focal length given to the capture or not —
+travelling one and a still one, pitched 0–15° down, the focal length given to the capture or not,
+subjects 1.55, 1.666 (the body as modelled) and 1.95 m tall —
 captures each with every open solver, refinement off and on, and prints one table:
 
 - ``tilt°``: angle between the results' floor normal and the truth's up (world alignment is up to
@@ -16,8 +17,9 @@ captures each with every open solver, refinement off and on, and prints one tabl
 - ``contactF1``: the results' contacts (> 0.5 per heel/toe point) against the truth's planted points;
 - ``droop_err``, ``neck_head_err``, ``spine_err`` (degrees, :func:`posture_errors`): the head's droop
   against the truth's, and the neck → head and pelvis → neck directions against the truth's;
-- ``height_err%``, ``bone_err%`` (:func:`proportion_errors`): the person's stature (signed) and bone
-  lengths (median absolute) against the truth's rest skeleton.
+- ``height_err%``, ``bone_err%`` (:func:`proportion_errors`): the person's stature against the
+  render's standing height (signed) and bone lengths (median absolute) against the truth's rest
+  skeleton (``--given-height`` gives each capture that standing height, as ``--height``).
 
 Run (about 2 minutes per clip per solver on two cores; renders are cached in ``--cache``)::
 
@@ -49,6 +51,7 @@ class Clip:
     camera_height: float   # the camera looks at the pelvis (~0.95 m): 0.95 m = level, 2.3 m ≈ 15° down
     focal_given: bool
     seed: int = 0          # the hand-held shake of the camera path
+    stature_m: float | None = None  # the subject's standing height; None = the body as modelled (1.666 m)
 
 
 CLIPS = (
@@ -59,6 +62,8 @@ CLIPS = (
     Clip("moving_c", "007_06", 0.2, 3.0, "moving", 1.2, False, seed=2),
     Clip("dolly", "007_07", 0.1, 3.0, "dolly", 1.5, False, seed=3),
     Clip("static0", "007_02", 0.2, 2.4, "static", 0.95, False),
+    Clip("short155", "007_08", 0.1, 2.8, "pan_tilt", 1.5, False, seed=4, stature_m=1.55),
+    Clip("tall195", "007_09", 0.1, 2.4, "pan_tilt", 2.0, False, seed=5, stature_m=1.95),
 )
 RENDER_WIDTH, RENDER_HEIGHT = 480, 270
 
@@ -76,7 +81,8 @@ def render(clip: Clip, cache: Path, cmu: Path = SHARED_CMU) -> tuple[Path, Path]
 
     settings = RenderSettings(width=RENDER_WIDTH, height=RENDER_HEIGHT)
     render_clip(mp4, cmu / clip.bvh[:3] / f"{clip.bvh}.bvh", clip.start_s, clip.duration_s, clip.variant,
-                settings, camera=CameraPath(height=clip.camera_height), truth_path=truth, seed=clip.seed)
+                settings, camera=CameraPath(height=clip.camera_height), truth_path=truth, seed=clip.seed,
+                stature_m=clip.stature_m)
     return mp4, truth
 
 
@@ -162,7 +168,7 @@ def quality(solved, truth, track_id: int | None = None, floor_at_zero: bool = Tr
            "jitter_true": float(metrics.jitter(tj, truth.fps).mean())}
     row.update({k: v for k, v in fm.motion_errors(pred, true).items() if k in COLUMNS or k == "MPJPE"})
     row.update(posture_errors(pred, true, ip, it, up))
-    row.update(proportion_errors(pred, true))
+    row.update(proportion_errors(pred, true, rendered_stature(truth)))
     row["slope_deg"] = path_slope_deg(np.asarray(pred.trans_world)[ip])
     row["cam_path%"] = camera_path_error(solved.cam_position, truth.cam_position, M)
     row["path%"] = 100.0 * path_length(np.asarray(pred.trans_world)[ip] @ M.T, solved.fps) / max(
@@ -199,11 +205,22 @@ def posture_errors(pred, true, ip, it, up) -> dict:
             "spine_err": float(np.median(between(pc[:, 12] - pc[:, 0], tc[:, 12] - tc[:, 0])))}
 
 
-def proportion_errors(pred, true) -> dict:
+def rendered_stature(truth) -> float | None:
+    """The rendered subject's standing height (m): recorded by the renders since issue 28; a render of
+    bench.render_footage from before stands as the mesh was modelled; None for other truth."""
+    from .render_body import MESH_STATURE_M
+    if truth.info.get("stature_m"):
+        return float(truth.info["stature_m"])
+    return MESH_STATURE_M if str(truth.info.get("generator", "")).startswith("bench.render_footage") else None
+
+
+def proportion_errors(pred, true, true_stature: float | None = None) -> dict:
     """The person's skeleton against the truth's (issue 28), from their ``rest_joints``:
 
     - ``height_err%``: stature (:func:`wham_blender.world.floor.person_height`, the head-to-ankle span
-      over the default skeleton's fraction) against the truth's, signed %;
+      over the default skeleton's fraction: what ``--height`` sets) against the truth's standing height
+      (soles to crown, ``true_stature``, which the renders record) or, for an older truth without one,
+      the truth skeleton's own stature, signed %;
     - ``bone_err%``: median over :data:`wham_blender.body.skeleton.SEGMENTS` (thigh, shin, upper arm,
       forearm, hip and shoulder breadth, torso, shoulder centre → head) of the absolute length error, %."""
     from wham_blender.body import skeleton
@@ -212,13 +229,15 @@ def proportion_errors(pred, true) -> dict:
     rest = lambda p: skeleton.default_rest_joints() if p.rest_joints is None else np.asarray(p.rest_joints, np.float64)  # noqa: E731
     rp, rt = rest(pred), rest(true)
     lp, lt = skeleton.segment_lengths(rp), skeleton.segment_lengths(rt)
-    return {"height_err%": 100.0 * (person_height(rp) / person_height(rt) - 1.0),
+    stature = float(true_stature) if true_stature else person_height(rt)
+    return {"height_err%": 100.0 * (person_height(rp) / stature - 1.0),
             "bone_err%": float(np.median([100.0 * abs(lp[k] / lt[k] - 1.0) for k in lt])),
             "bone_errs%": {k: round(100.0 * (lp[k] / lt[k] - 1.0), 1) for k in lt}}
 
 
 def capture_variants(mp4: Path, truth_path: Path, clip: Clip, solver: str, work: Path, progress=None,
-                     open_model: str = "", camera_travel: bool = True, true_focal: bool = False) -> dict:
+                     open_model: str = "", camera_travel: bool = True, true_focal: bool = False,
+                     given_height: bool = False) -> dict:
     """{'before': row, 'floor': row, 'refined': row, 'timing': {...}} for one clip and solver.
 
     'before' is this engine before issue 15: the default focal guess (or the given one), the
@@ -231,8 +250,9 @@ def capture_variants(mp4: Path, truth_path: Path, clip: Clip, solver: str, work:
 
     truth = results_mod.load(truth_path)
     focal = float(truth.intrinsics[0, 0]) if clip.focal_given or true_focal else None
+    height = f"{rendered_stature(truth):.3f}" if given_height else ""
     base = CaptureSettings(focal_px=focal, solver=solver, cache_dir=str(work / "cache"), open_model=open_model,
-                           camera_travel=camera_travel)
+                           camera_travel=camera_travel, height=height)
     tracks = pipeline.run_tracking(mp4, base, progress)
     out, timing = {}, {}
     camera_old = pipeline.run_camera(mp4, tracks, with_overrides(base, estimate_focal=False), progress)
@@ -294,6 +314,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-camera-travel", action="store_true", help="capture with the camera only turning "
                                                                      "(the engine before issue 27)")
     ap.add_argument("--true-focal", action="store_true", help="give every clip the render's focal length")
+    ap.add_argument("--given-height", action="store_true", help="give every capture the subject's standing "
+                                                                 "height (--height)")
     ap.add_argument("--json", help="also write the rows to this JSON file")
     args = ap.parse_args(argv)
     import torch
@@ -310,7 +332,8 @@ def main(argv=None) -> int:
         for solver in args.solvers:
             model = args.open_model if solver == "open_wham" else ""
             result = capture_variants(mp4, truth, clip, solver, cache, open_model=model,
-                                      camera_travel=not args.no_camera_travel, true_focal=args.true_focal)
+                                      camera_travel=not args.no_camera_travel, true_focal=args.true_focal,
+                                      given_height=args.given_height)
             label = f"{solver} ({Path(model).name})" if model else solver
             for stage in ("before", "floor", "refined"):
                 rows.append({"clip": clip.name, "solver": label, "stage": stage, **result[stage],

@@ -23,9 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from wham_blender.body import skeleton
-from wham_blender.errors import MissingAssetError
+from wham_blender.errors import InputError, MissingAssetError
 
 DM_TO_M = 0.1  # the hm08 base mesh is modelled in decimetres
+MESH_STATURE_M = 1.666  # soles to crown of the hm08 base mesh as modelled (its skeleton's stature reads 1.711)
 
 # SMPL joint -> joint cube(s) of the MakeHuman mesh whose centroid is the joint centre.
 _JOINT_CUBES = {
@@ -101,6 +102,7 @@ class BodyAsset:
     part: np.ndarray
     faces: np.ndarray
     obj_path: Path
+    mesh_scale: float = 1.0   # the OBJ's metres (× DM_TO_M) times this = ``vertices`` (with the floor shift)
 
     @property
     def leg_length(self) -> float:
@@ -228,14 +230,25 @@ def _surface_points(vertices: np.ndarray, groups: dict, mesh_joints: np.ndarray)
     return np.asarray(sites), np.asarray([nose, eyes[0], eyes[1], ears[0], ears[1]])
 
 
-@lru_cache(maxsize=2)
-def load_body() -> BodyAsset:
-    """Read the MakeHuman mesh, weights and joints and fit the SMPL skeleton to them."""
+@lru_cache(maxsize=4)
+def load_body(stature_m: float | None = None) -> BodyAsset:
+    """Read the MakeHuman mesh, weights and joints and fit the SMPL skeleton to them.
+
+    ``stature_m``: scale the whole body uniformly so that the top of its head stands this high
+    (soles to crown, what a tape measure gives; the mesh as modelled stands :data:`MESH_STATURE_M`).
+    Bones, path and face points all scale with it; the proportions stay the mesh's."""
     root = mpfb2_dir()
     groups = json.loads((root / "mesh_metadata/basemesh_vertex_groups.json").read_text())
     obj = root / "3dobjs/base.obj"
     vertices = _read_obj_vertices(obj) * DM_TO_M
-    vertices[:, 1] -= vertices[_group_indices(groups, "body"), 1].min()  # floor under the soles
+    body = _group_indices(groups, "body")
+    vertices[:, 1] -= vertices[body, 1].min()  # floor under the soles
+    mesh_scale = 1.0
+    if stature_m is not None:
+        if not 0.5 <= float(stature_m) <= 2.5:
+            raise InputError(f"the rendered stature must be 0.5-2.5 m, got {stature_m}")
+        mesh_scale = float(stature_m) / float(vertices[body, 1].max())
+        vertices *= mesh_scale
     joints = np.asarray([np.mean([vertices[_group_indices(groups, c)].mean(0) for c in _JOINT_CUBES[n]], axis=0)
                          for n in skeleton.JOINT_NAMES])
     keep = _keep_mask(vertices, groups)
@@ -246,7 +259,7 @@ def load_body() -> BodyAsset:
     return BodyAsset(vertices=vertices, keep=keep, weights=weights, mesh_joints=joints, correction=corr,
                      rest_joints=tpose, sites=sites, face_points=face,
                      part=_parts(weights, groups, len(vertices)),
-                     faces=_kept_triangles(_read_obj_triangles(obj), keep), obj_path=obj)
+                     faces=_kept_triangles(_read_obj_triangles(obj), keep), obj_path=obj, mesh_scale=mesh_scale)
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ from wham_blender.body import skeleton
 from wham_blender.errors import InputError, WhamError
 from wham_blender.io.results import Results
 
-from .render_body import load_body
+from .render_body import MESH_STATURE_M, load_body
 from .render_camera import VARIANTS, CameraPath, camera_track, look_at
 from .render_motion import Motion, cmu_motion, fit_to_body, walk_motion
 from .render_truth import BODY_CREDIT, crossing_annotations, person_truth, project, projected_vertices
@@ -106,6 +106,7 @@ class ClipScene:
     start_s: float
     duration_s: float
     seed: int
+    stature_m: float | None = None
 
     @property
     def n_frames(self) -> int:
@@ -114,7 +115,7 @@ class ClipScene:
 
 def prepare_clip(bvh: str | Path | None = None, start_s: float = 0.0, duration_s: float = 4.0,
                  variant: str = "pan_tilt", settings=None, camera: CameraPath | None = None,
-                 seed: int = 0) -> ClipScene:
+                 seed: int = 0, stature_m: float | None = None) -> ClipScene:
     """Build the scene of :func:`render_clip` in the current bpy session (replacing what was there).
 
     Raises InputError for a bad clip path, window or variant before the scene is touched.
@@ -126,7 +127,7 @@ def prepare_clip(bvh: str | Path | None = None, start_s: float = 0.0, duration_s
         raise InputError(f"camera variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
     camera = replace(camera or CameraPath(), variant=variant, seed=seed)
     motion, procedural = _motion_for(bvh, start_s, duration_s, settings.fps)
-    body = load_body()
+    body = load_body(stature_m)
     fitted = fit_to_body(body, motion, per_frame_floor=procedural)
     cam_pos, cam_R = camera_track(fitted.posed.joints[:, 0], settings.fps, camera)
     scene = reset_scene(settings)
@@ -137,7 +138,7 @@ def prepare_clip(bvh: str | Path | None = None, start_s: float = 0.0, duration_s
     add_camera(settings, cam_R, cam_pos)
     return ClipScene(scene=scene, body=body, fitted=fitted, cam_R=cam_R, cam_pos=cam_pos, K=intrinsics(settings),
                      settings=settings, camera=camera, variant=variant, bvh=None if bvh is None else str(bvh),
-                     start_s=start_s, duration_s=duration_s, seed=seed)
+                     start_s=start_s, duration_s=duration_s, seed=seed, stature_m=stature_m)
 
 
 def clip_truth(clip: ClipScene, video_name: str, render_s: float = float("nan")) -> Results:
@@ -153,7 +154,8 @@ def clip_truth(clip: ClipScene, video_name: str, render_s: float = float("nan"))
         cam_position=clip.cam_pos, timestamps=np.arange(n) / s.fps, video_path=video_name,
         info={"generator": "bench.render_footage.render_clip", "variant": clip.variant,
               "bvh": None if clip.bvh is None else Path(clip.bvh).name, "start_s": clip.start_s,
-              "duration_s": clip.duration_s, "seed": clip.seed, "settings": asdict(s), "camera": asdict(clip.camera),
+              "duration_s": clip.duration_s, "seed": clip.seed,
+              "stature_m": clip.stature_m or MESH_STATURE_M, "settings": asdict(s), "camera": asdict(clip.camera),
               "render_s": round(render_s, 2), "body_licence": BODY_CREDIT,
               "motion_licence": CMU_TERMS if clip.bvh else "procedural walk",
               "world": "y-up metres, floor y = 0; cam_R world-to-camera (OpenCV axes)"})
@@ -162,7 +164,7 @@ def clip_truth(clip: ClipScene, video_name: str, render_s: float = float("nan"))
 def render_clip(out_path: str | Path, bvh: str | Path | None = None, start_s: float = 0.0,
                 duration_s: float = 4.0, variant: str = "pan_tilt", settings=None,
                 camera: CameraPath | None = None, truth_path: str | Path | None = None,
-                seed: int = 0, progress=None) -> Results:
+                seed: int = 0, progress=None, stature_m: float | None = None) -> Results:
     """Render one person and write the MP4 and its truth (results contract, camera_source "truth").
 
     Args:
@@ -173,6 +175,7 @@ def render_clip(out_path: str | Path, bvh: str | Path | None = None, start_s: fl
         settings: bench.render_scene.RenderSettings (default Workbench 640×360, 30 fps).
         camera: CameraPath tuning (its variant and seed are replaced by the arguments).
         truth_path: where the truth .npz goes (default ``<out stem>_truth.npz``).
+        stature_m: the subject's standing height (soles to crown); None = the mesh as modelled, 1.666 m.
     Returns the truth Results (also saved to ``truth_path``).
     Raises InputError for a bad path, window or variant, before the scene or any file is touched.
     """
@@ -180,7 +183,7 @@ def render_clip(out_path: str | Path, bvh: str | Path | None = None, start_s: fl
     out_path = _check_out(out_path)
     truth_path = Path(truth_path) if truth_path else out_path.with_name(out_path.stem + "_truth.npz")
     progress.update("scene", 0, 1)
-    clip = prepare_clip(bvh, start_s, duration_s, variant, settings, camera, seed)
+    clip = prepare_clip(bvh, start_s, duration_s, variant, settings, camera, seed, stature_m)
     render_s = _render(clip.scene, out_path, clip.n_frames, clip.settings, progress)
     results = clip_truth(clip, out_path.name, render_s)
     results.save(truth_path)
@@ -188,15 +191,17 @@ def render_clip(out_path: str | Path, bvh: str | Path | None = None, start_s: fl
 
 
 def cached_render(cache_dir: str | Path, bvh: str | Path | None, start_s: float, duration_s: float,
-                  variant: str = "pan_tilt", seed: int = 0, settings=None) -> tuple[Path, Path]:
+                  variant: str = "pan_tilt", seed: int = 0, settings=None,
+                  stature_m: float | None = None) -> tuple[Path, Path]:
     """Render a clip into ``cache_dir`` once per argument set (for test sessions); returns (mp4, truth)."""
     import hashlib
     key = json.dumps([None if bvh is None else Path(bvh).name, start_s, duration_s, variant, seed,
-                      None if settings is None else asdict(settings)])
+                      None if settings is None else asdict(settings)] + ([] if stature_m is None else [stature_m]))
     stem = f"{Path(bvh).stem if bvh else 'walk'}_{variant}_{hashlib.sha1(key.encode()).hexdigest()[:10]}"
     mp4, truth = Path(cache_dir) / f"{stem}.mp4", Path(cache_dir) / f"{stem}_truth.npz"
     if not (mp4.is_file() and truth.is_file()):
-        render_clip(mp4, bvh, start_s, duration_s, variant, settings, truth_path=truth, seed=seed)
+        render_clip(mp4, bvh, start_s, duration_s, variant, settings, truth_path=truth, seed=seed,
+                    stature_m=stature_m)
     return mp4, truth
 
 
@@ -277,6 +282,8 @@ def main(argv=None) -> int:
     ap.add_argument("--height", type=int, default=360)
     ap.add_argument("--crf", default="MEDIUM", help="bpy FFmpeg quality preset (HIGH, MEDIUM, LOW, ...)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--stature", type=float, help="the subject's standing height, metres (default: the body "
+                                                 "as modelled, 1.666 m)")
     ap.add_argument("--two-people", action="store_true", help="render the two-people crossing fixture")
     args = ap.parse_args(argv)
     settings = RenderSettings(width=args.width, height=args.height, engine=args.engine,
@@ -289,7 +296,7 @@ def main(argv=None) -> int:
             print(f"wrote {args.out} and its .json ({ann['n_frames']} frames, render {ann['render_s']} s)")
         else:
             res = render_clip(args.out, args.bvh, args.start, args.duration or 4.0, args.variant, settings,
-                              seed=args.seed, progress=sink)
+                              seed=args.seed, progress=sink, stature_m=args.stature)
             print(f"wrote {args.out} and its truth ({res.n_frames} frames, render {res.info['render_s']} s)")
     except WhamError as exc:
         print(f"error: {exc}", file=sys.stderr)

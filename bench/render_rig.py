@@ -77,7 +77,7 @@ def make_material(name: str, colour: tuple, image: bpy.types.Image | None = None
 
 def _import_mesh(body: BodyAsset, name: str) -> bpy.types.Object:
     before = set(bpy.data.objects)
-    bpy.ops.wm.obj_import(filepath=str(body.obj_path), global_scale=0.1, forward_axis="NEGATIVE_Z",
+    bpy.ops.wm.obj_import(filepath=str(body.obj_path), global_scale=0.1 * body.mesh_scale, forward_axis="NEGATIVE_Z",
                           up_axis="Y", import_vertex_groups=False, use_split_objects=False,
                           use_split_groups=False, validate_meshes=False)
     obj = next(o for o in bpy.data.objects if o not in before)

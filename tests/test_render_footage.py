@@ -178,6 +178,8 @@ def test_bad_inputs_raise_before_touching_scene_or_files(tmp_path):
         rf.render_clip(out, tmp_path / "missing.bvh", duration_s=1.0)
     with pytest.raises(InputError, match="duration"):
         rf.render_clip(out, None, duration_s=0.0)
+    with pytest.raises(InputError, match="stature"):
+        rf.render_clip(out, None, duration_s=1.0, stature_m=3.0)
     bvh = footage_source()
     if bvh is not None:
         with pytest.raises(InputError, match="outside"):
