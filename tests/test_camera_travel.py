@@ -141,12 +141,14 @@ def test_the_travelling_camera_is_found_and_fixes_the_world(travelling):
     assert on.cam_position is not None and np.ptp(on.cam_position, axis=0).max() > 0.5
     # measured with the travel / without: camera path 4.7 / 29 % of its travel, RTE 2.1 / 8.4 %,
     # W-MPJPE100 96 / 692, WA-MPJPE100 65 / 214 mm, foot skating 4.9 / 11.3 mm/frame, the walk's
-    # slope 0.02 / 1.7°; the focal length 376 px (estimated; the render's is 400). The floor's
-    # tilt (9.9 / 3.3°) misses the 1° goal: docs/motion-quality.md.
+    # slope 0.02 / 1.7°; the focal length 376 px (estimated; the render's is 400). The floor's tilt
+    # was 9.9 / 3.3° from the feet, horizon and bodies alone; with gravity from the background's
+    # vertical lines (camera/vertical.py) 1.03 / 0.74°.
     assert q_on["cam_path%"] < 7.0 and q_off["cam_path%"] > 3 * q_on["cam_path%"]
     assert q_on["RTE"] < 3.0 < q_off["RTE"]
     assert q_on["W-MPJPE100"] < 130.0 and q_on["WA-MPJPE100"] < 85.0
     assert q_on["slope_deg"] < 0.5 and q_on["FS"] < 6.5 < q_off["FS"]
+    assert q_on["tilt_deg"] < 1.5 and on.info["world"]["vertical_lines"]["used"]
     assert abs(on.intrinsics[0, 0] / truth.intrinsics[0, 0] - 1) < 0.1
 
 

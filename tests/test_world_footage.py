@@ -59,7 +59,8 @@ def test_turning_view_meets_the_measured_quality(captures):
     # PA-MPJPE 69.9 / 72.4, W-MPJPE100 284 / 166, WA-MPJPE100 87.0 / 85.3 mm; with the per-person
     # bone lengths (issue 28): PA-MPJPE 57.7 / 62.4, W-MPJPE100 305 / 171, WA-MPJPE100 79.8 / 76.3; with
     # the clip's start held (issue 28, 2026-12-24): FS 6.5 / 38.5, plant2cm 97.8 % / 14 %, PA-MPJPE 57.0 / 61.8,
-    # W-MPJPE100 188 / 171, WA-MPJPE100 76.9 / 75.6
+    # W-MPJPE100 188 / 171, WA-MPJPE100 76.9 / 75.6; with gravity from the vertical lines (issue 27):
+    # tilt 0.39° (the lines alone 0.50° off here; the camera's horizon alone 0.07°), the rest unchanged
     assert on["tilt_deg"] < 1.0                   # goal 1°
     assert on["plant2cm"] > 0.93                  # goal 0.90
     assert on["FS"] < 0.25 * off["FS"]

@@ -33,6 +33,7 @@ from .intrinsics import check_intrinsics, default_focal_px, intrinsics_matrix
 from .masks import PersonSegmenter, ignore_mask, person_boxes_by_frame, resize_mask
 from ..body.rotations import rotation_angles_deg
 from .motion import METHODS, CameraMotion, ColmapSettings, angvel_from_rotations, static_motion
+from . import vertical
 from .translation import BackgroundTracks, path_from_background
 
 # --------------------------------------------------------------------------------------------
@@ -68,6 +69,8 @@ class FootageSettings:
                                       # share of the given focal's (world.focal: 'clearly better')
     record_tracks: int = 120          # background corners per keyframe kept for the camera's
                                       # translation (camera/translation.py); 0 = none
+    vertical_lines: bool = True       # keep line segments of every few frames: gravity from the
+                                      # vertical ones (camera/vertical.py, used by the world stage)
 
     def validated(self) -> "FootageSettings":
         if self.process_width < 64:
@@ -136,8 +139,10 @@ def estimate_camera(video_path, intrinsics=None, tracks=None, method: str = "aut
                                      f"{motion.info['parallax_frames']} of {motion.n_frames} frames); "
                                      "method 'colmap' also recovers its path")
         if method == "auto" and motion.path_shape is None and is_static(motion.cam_R, settings.static_max_deg):
+            lines = motion.line_segments
             motion = static_motion(motion.n_frames, motion.fps, K,
                                    dict(motion.info, method="auto", detected_static=True))
+            motion.line_segments = lines
     motion.info["start"] = start
     motion.timestamps = stamps
     return motion
@@ -166,7 +171,9 @@ def track_rotations(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, K: 
     prog = progress_mod.ensure(progress)
     tracker = _KeyframeTracker(np.asarray(K, np.float64), settings)
     segmenter = PersonSegmenter() if settings.segment_people else None
-    rotations, count = [], 0
+    detector = vertical.line_detector() if settings.vertical_lines else None
+    lines_cfg = vertical.VerticalSettings()
+    rotations, count, lines = [], 0, []
     try:
         for index, rgb in frames:
             gray, scale = _prepare(rgb, settings.process_width, cv2)
@@ -175,6 +182,10 @@ def track_rotations(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, K: 
                 ignore |= resize_mask(masks[index], gray.shape, cv2)
             if segmenter is not None:
                 ignore |= resize_mask(segmenter.mask(rgb), gray.shape, cv2)
+            if detector is not None and vertical.sampled(count, n_frames, lines_cfg):
+                seg = vertical.frame_segments(detector, gray, ignore, lines_cfg.min_length * gray.shape[1],
+                                              lines_cfg.per_frame)
+                lines.append(np.column_stack([np.full(len(seg), count, np.float32), seg / np.float32(scale)]))
             rotations.append(tracker.step(gray, ignore, scale))
             count += 1
             prog.update("camera", count, n_frames)
@@ -233,7 +244,8 @@ def track_rotations(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, K: 
             path_K = None if np.array_equal(path_K, K) else path_K
     return CameraMotion(cam_R=cam_R, cam_angvel=angvel_from_rotations(cam_R, fps), source="footage",
                         intrinsics=K, fps=float(fps), info=info, path_shape=shape, path_cam_R=path_R,
-                        path_intrinsics=path_K if shape is not None else None, background=tracker.tracks)
+                        path_intrinsics=path_K if shape is not None else None, background=tracker.tracks,
+                        line_segments=np.concatenate(lines).astype(np.float32) if lines else None)
 
 
 def with_travel(motion: CameraMotion, seen: CameraMotion) -> CameraMotion:

@@ -58,6 +58,9 @@ class CameraMotion:
     # the footage's background tracks (translation.BackgroundTracks), in memory only: another
     # rotation source (a gyro log) can solve the travel along them (footage.with_travel)
     background: object = field(default=None, repr=False, compare=False)
+    # (N, 5) float32 line segments of the footage (motion row, x0 y0 x1 y1 in clip pixels) from every
+    # few frames: the world stage finds gravity's direction from the vertical ones (camera/vertical.py)
+    line_segments: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -81,6 +84,8 @@ class CameraMotion:
             arrays["path_intrinsics"] = np.asarray(self.path_intrinsics, np.float64)
         if self.timestamps is not None:
             arrays["timestamps"] = np.asarray(self.timestamps, np.float64)
+        if self.line_segments is not None:
+            arrays["line_segments"] = np.asarray(self.line_segments, np.float32)
         write_npz(path, arrays)
         return path
 
@@ -99,7 +104,7 @@ class CameraMotion:
                      intrinsics=data["intrinsics"], fps=float(meta["fps"]), info=meta.get("info", {}),
                      cam_position=data.get("cam_position"), timestamps=data.get("timestamps"),
                      path_shape=data.get("path_shape"), path_cam_R=data.get("path_cam_R"),
-                     path_intrinsics=data.get("path_intrinsics"))
+                     path_intrinsics=data.get("path_intrinsics"), line_segments=data.get("line_segments"))
         _check_motion(motion, path)
         return motion
 

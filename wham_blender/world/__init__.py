@@ -57,8 +57,13 @@ def run_world(persons: dict, cam_R: np.ndarray, cam_position, tracks, camera, se
         persons = {tid: camera_consistent(p, cam_R, cam_position, fps, settings.anchor_seconds) for tid, p in persons.items()}
     gravity = (getattr(camera, "info", None) or {}).get("gravity_cam")
     floor_settings = settings.floor or floor_mod.FloorSettings()
+    lines_down = None
+    if gravity is None and getattr(camera, "line_segments", None) is not None:   # an accelerometer wins
+        from ..camera.vertical import down_from_lines
+
+        lines_down, info["vertical_lines"] = down_from_lines(camera.line_segments, cam_R, camera.intrinsics)
     floor = floor_mod.estimate_floor(persons, cam_R, fps, None if gravity is None else np.asarray(gravity),
-                                     floor_settings)
+                                     floor_settings, lines_down)
     persons = {tid: floor_mod.apply_floor(p, floor) for tid, p in persons.items()}
     cam_R, centres = floor_mod.apply_floor_camera(cam_R, cam_position, floor)
     info["floor"] = floor.info

@@ -43,6 +43,7 @@ class FloorSettings:
     horizon_frames: float = 8.0        # ... as if this many independent frames (the roll is correlated)
     body_sigma_deg: float = 20.0       # clip-mean pelvis up axis about gravity (monocular poses lean with the camera)
     gravity_sigma_deg: float = 1.0     # accelerometer gravity
+    lines_sigma_deg: float = 1.0       # gravity from the footage's vertical lines (camera/vertical.py)
     iterations: int = 4
 
 
@@ -110,12 +111,15 @@ def _basis(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def fit_up(points: np.ndarray, horizon_axes: np.ndarray | None = None, body_up: np.ndarray | None = None,
-           gravity_up: np.ndarray | None = None, settings: FloorSettings = FloorSettings()) -> tuple[np.ndarray, float, dict]:
+           gravity_up: np.ndarray | None = None, settings: FloorSettings = FloorSettings(),
+           lines_up: np.ndarray | None = None) -> tuple[np.ndarray, float, dict]:
     """Up unit vector and floor offset d (floor: n·p = d) from the evidence (see module docstring)."""
     pts = np.asarray(points, np.float64).reshape(-1, 3)
     u = UP.copy()
     if gravity_up is not None:
         u = gravity_up / np.linalg.norm(gravity_up)
+    elif lines_up is not None:
+        u = lines_up / np.linalg.norm(lines_up)
     elif body_up is not None:
         u = body_up / np.linalg.norm(body_up)
     w = np.ones(len(pts))
@@ -134,7 +138,8 @@ def fit_up(points: np.ndarray, horizon_axes: np.ndarray | None = None, body_up: 
             rows.append(np.column_stack([x @ e1, x @ e2, np.zeros(len(x))]))
             rhs.append(-(x @ u))
             wts.append(np.full(len(x), 1.0 / s))
-        for prior, sigma in ((body_up, settings.body_sigma_deg), (gravity_up, settings.gravity_sigma_deg)):
+        for prior, sigma in ((body_up, settings.body_sigma_deg), (gravity_up, settings.gravity_sigma_deg),
+                             (lines_up, settings.lines_sigma_deg)):
             if prior is None:
                 continue
             g = prior / np.linalg.norm(prior)
@@ -165,8 +170,10 @@ def rotation_onto(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def estimate_floor(persons: dict, cam_R: np.ndarray, fps: float, gravity_cam: np.ndarray | None = None,
-                   settings: FloorSettings = FloorSettings()) -> Floor:
-    """One floor for all ``persons`` (PersonResult, y-up world) seen by cameras ``cam_R`` (T, 3, 3)."""
+                   settings: FloorSettings = FloorSettings(), lines_down: np.ndarray | None = None) -> Floor:
+    """One floor for all ``persons`` (PersonResult, y-up world) seen by cameras ``cam_R`` (T, 3, 3);
+    ``gravity_cam``: an accelerometer's down per frame (camera axes); ``lines_down``: gravity's
+    direction in this world from the footage's vertical lines (camera/vertical.py)."""
     pts, ups = [], []
     for person in persons.values():
         glob, _, sites = person_kinematics(person)
@@ -184,7 +191,10 @@ def estimate_floor(persons: dict, cam_R: np.ndarray, fps: float, gravity_cam: np
         down_world = np.einsum("tji,tj->ti", cam_R[:len(g)], g) if len(g) > 1 else (cam_R[0].T @ g[0])[None]
         gravity_up = -down_world.mean(0)
         sources.append("accelerometer")
-    up, d, fit = fit_up(pts, horizon, body_up, gravity_up, settings)
+    lines_up = None if lines_down is None else -np.asarray(lines_down, np.float64)
+    if lines_up is not None:
+        sources.append("vertical lines")
+    up, d, fit = fit_up(pts, horizon, body_up, gravity_up, settings, lines_up)
     R = rotation_onto(up, UP)
     t = np.array([0.0, -d, 0.0])
     tilt = float(np.degrees(np.arccos(np.clip(up @ UP, -1, 1))))
