@@ -115,3 +115,29 @@ def test_long_clips_keep_at_most_the_frame_budget():
     s = vertical.VerticalSettings()
     assert sum(vertical.sampled(r, 100, s) for r in range(100)) == 20            # every 5th
     assert sum(vertical.sampled(r, 3000, s) for r in range(3000)) <= s.max_frames
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_focal_length_from_vertical_and_horizontal_vanishing_points(seed):
+    """Poles and floor seams seen by a pitched, travelling camera: the focal length under which
+    the vertical vanishing point is at right angles to the horizontal ones is the camera's."""
+    rng = np.random.default_rng(seed)
+    T = 40
+    cam_R = np.stack([look(-10 + 0.5 * t, 12.0 + 0.1 * t, 1.5) for t in range(T)])
+    centres = np.stack([np.array([0.05 * t, 1.6, 0.0]) for t in range(T)])
+    seg = scene_segments(cam_R, centres, rng, n_vertical=30, n_floor=60)
+    f, info = vertical.manhattan_focal(seg[(seg[:, 0] % 4) == 0], K[:2, 2])
+    assert info["used"], info
+    assert abs(f / K[0, 0] - 1) < 0.03, (f, info)                # 420-424 px measured for 420
+
+
+def test_no_focal_length_from_a_level_camera():
+    """A level camera sees the verticals parallel: their vanishing point is at infinity under any
+    focal length, so the right angles say nothing about it."""
+    rng = np.random.default_rng(5)
+    cam_R = np.stack([look(-10 + 0.5 * t, 0.0) for t in range(30)])
+    centres = np.stack([np.array([0.05 * t, 1.0, 0.0]) for t in range(30)])
+    seg = scene_segments(cam_R, centres, rng, noise_px=0.0, n_vertical=30, n_floor=60)
+    f, info = vertical.manhattan_focal(seg, K[:2, 2])
+    assert f is None and not info["used"], info
+    assert vertical.manhattan_focal(None, K[:2, 2])[0] is None

@@ -3,9 +3,10 @@ still and by a turning virtual camera at the same place (bench/real_crop.py) mus
 path for the walker, up to the rigid transform between the two worlds.
 
 With the focal length given (the warp's 1800 px) the two paths lie 0.28 m RMS apart over a 3.3 m
-walk (goal 0.3). With no focal given the two views self-calibrate different focal lengths
-(1065 px default vs 3193 px estimated: the estimate's acceptance flips between them), and the
-paths lie 1.35 m apart — a miss of the goal recorded in docs/motion-quality.md, not asserted here.
+walk (goal 0.3). With none given (the README default) they used to self-calibrate different focal
+lengths (1065 px default vs 3193 px from the rotation) and lie 1.35 m apart; the vanishing points of
+the street's vertical and horizontal lines (camera/vertical.py) now give both views 1304 px, and
+the paths lie 0.135 m apart.
 Neither view's camera is taken to travel: too few of the street's background tracks fit one rigid
 scene (the crowd), so the handheld camera is held still in both.
 """
@@ -27,9 +28,21 @@ def pair(tmp_path_factory):
     return real_crop.capture_pair(tmp_path_factory.mktemp("real_crop"), focal_px=real_crop.FOCAL_PX)
 
 
+@pytest.fixture(scope="module")
+def pair_default(tmp_path_factory):
+    shared_path("data", "real", "street.avi")
+    torch.set_num_threads(2)
+    return real_crop.capture_pair(tmp_path_factory.mktemp("real_crop_default"))
+
+
 def test_a_still_and_a_turning_view_give_one_world_path(pair):
     assert pair["frames"] > 180 and pair["span_m"] > 2.0
     assert pair["rms_m"] < 0.35          # measured 0.28 m (goal 0.3)
+
+
+def test_with_no_focal_length_given_both_views_find_the_same_one(pair_default):
+    assert pair_default["frames"] > 180 and pair_default["span_m"] > 2.0
+    assert pair_default["rms_m"] < 0.3   # measured 0.135 m (goal 0.3; 1.35 m before the vanishing points)
 
 
 def test_the_handheld_street_camera_is_held_still(pair):

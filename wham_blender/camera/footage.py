@@ -40,6 +40,11 @@ from .translation import BackgroundTracks, path_from_background
 # Settings
 
 
+# A rotation's focal estimate stands against the vanishing points' (camera/vertical.py) when it lies
+# within their range widened by this factor (pan15: 399 px in 397-405, the sample 535 in 519-535)
+LINES_FOCAL_SLACK = 1.1
+
+
 @dataclass(frozen=True)
 class FootageSettings:
     """Choices of the footage tracker (defaults tuned on the synthetic tests and bench/camera.py)."""
@@ -139,8 +144,8 @@ def estimate_camera(video_path, intrinsics=None, tracks=None, method: str = "aut
                                      f"{motion.info['parallax_frames']} of {motion.n_frames} frames); "
                                      "method 'colmap' also recovers its path")
         if method == "auto" and motion.path_shape is None and is_static(motion.cam_R, settings.static_max_deg):
-            lines = motion.line_segments
-            motion = static_motion(motion.n_frames, motion.fps, K,
+            lines = motion.line_segments   # the lines and a focal length they gave stay
+            motion = static_motion(motion.n_frames, motion.fps, motion.intrinsics,
                                    dict(motion.info, method="auto", detected_static=True))
             motion.line_segments = lines
     motion.info["start"] = start
@@ -216,12 +221,30 @@ def track_rotations(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, K: 
         accept = settings.estimate_focal and cost_est <= settings.focal_accept_ratio * cost_used
         info["focal_estimate_used"] = bool(accept)
         if accept:
+            info["focal_method"] = "rotation"
             cam_R = resolve_chain(tracker.records, _K_with_focal(tracker.K, f_small))
             K = _K_with_focal(K, f_est)
         elif abs(f_est / K[0, 0] - 1.0) > 0.15 and not settings.estimate_focal:
             info["advice_focal"] = (f"the footage fits a focal length near {f_est:.0f} px better than the "
                                     f"{K[0, 0]:.0f} px used; give the real focal length, or set "
                                     f"estimate_focal, for accurate rotation")
+    # Where the rotation does not fix the focal length (a camera that travels, or hardly turns),
+    # the vanishing points of the footage's vertical and horizontal lines may (camera/vertical.py)
+    # — or overrule a rotation estimate far outside what they allow (a turning camera that also
+    # travels fits a wrong focal length: 3193 px for the lines' 1304 on a real street view)
+    segments = np.concatenate(lines).astype(np.float32) if lines else None
+    f_lines, info["focal_lines"] = vertical.manhattan_focal(segments, K_default[:2, 2])
+    overrule = False
+    if f_lines is not None and info.get("focal_estimate_used"):
+        lo, hi = info["focal_lines"]["range_px"]
+        overrule = not lo / LINES_FOCAL_SLACK <= float(K[0, 0]) <= hi * LINES_FOCAL_SLACK
+    if settings.estimate_focal and f_lines is not None and (overrule or not info.get("focal_estimate_used")):
+        f_small = f_lines * scale_px
+        if overrule:
+            info["focal_rotation_overruled_px"] = round(float(K[0, 0]), 2)
+        info.update(focal_estimate_used=True, focal_method="vanishing points")
+        cam_R = resolve_chain(tracker.records, _K_with_focal(tracker.K, f_small))
+        K = _K_with_focal(K_default, f_lines)
     # The camera as it turns (above) stands; a travelling alternative — its path up to a scale,
     # the rotations refined with it and the focal length it was found with — goes beside it, and
     # the capture takes it once the people confirm the travel and give it metres (pipeline).
@@ -245,7 +268,7 @@ def track_rotations(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, K: 
     return CameraMotion(cam_R=cam_R, cam_angvel=angvel_from_rotations(cam_R, fps), source="footage",
                         intrinsics=K, fps=float(fps), info=info, path_shape=shape, path_cam_R=path_R,
                         path_intrinsics=path_K if shape is not None else None, background=tracker.tracks,
-                        line_segments=np.concatenate(lines).astype(np.float32) if lines else None)
+                        line_segments=segments)
 
 
 def with_travel(motion: CameraMotion, seen: CameraMotion) -> CameraMotion:

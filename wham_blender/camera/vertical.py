@@ -149,3 +149,113 @@ def down_from_lines(line_segments: np.ndarray | None, cam_R: np.ndarray, K: np.n
     if distinct < settings.min_lines or spread < settings.min_spread:
         return None, {**info, "used": False, "reason": "too few vertical segments, or all along one line"}
     return best, {**info, "used": True}
+
+
+# --------------------------------------------------------------------------------------------
+# The focal length from vanishing points
+
+
+@dataclass(frozen=True)
+class FocalLinesSettings:
+    vertical_deg: float = 20.0     # segments within this of the image's vertical may meet at the vertical VP
+    horizontal_deg: float = 30.0   # segments further than this from it may meet at a horizontal VP
+    inlier_deg: float = 1.0        # a segment points at a VP within this
+    min_inliers: int = 4           # segments per vanishing point
+    horizontals: int = 2           # horizontal VPs sought per frame
+    iterations: int = 300
+    sigma_deg: float = 1.0         # Cauchy scale of the right angles' residuals
+    min_pairs: int = 8             # vertical-horizontal pairs needed over the clip
+    max_range: float = 1.35        # the focal lengths within 2 of the best cost span at most this ratio
+    seed: int = 0
+
+
+def _vanishing_point(seg: np.ndarray, candidates: np.ndarray, rng, s: FocalLinesSettings):
+    """(homogeneous point (3,), inlier mask) where most of the ``candidates`` segments meet, or None."""
+    idx = np.flatnonzero(candidates)
+    if len(idx) < max(s.min_inliers, 2):
+        return None, None
+    a = np.column_stack([seg[:, :2], np.ones(len(seg))])
+    b = np.column_stack([seg[:, 2:], np.ones(len(seg))])
+    lines = np.cross(a, b)
+    lines /= np.linalg.norm(lines[:, :2], axis=1, keepdims=True)
+    mid = 0.5 * (seg[:, :2] + seg[:, 2:])
+    direction = seg[:, 2:] - seg[:, :2]
+    length = np.linalg.norm(direction, axis=1)
+    direction /= length[:, None]
+    cos_in = np.cos(np.radians(s.inlier_deg))
+    pairs = rng.choice(idx, size=(s.iterations, 2))
+    best, best_score, best_inl = None, 0.0, None
+    for i, j in pairs:
+        if i == j:
+            continue
+        v = np.cross(lines[i], lines[j])
+        to = v[None, :2] - mid * v[2]
+        norm = np.linalg.norm(to, axis=1)
+        if not np.all(np.isfinite(norm)) or norm.max() < 1e-12:
+            continue
+        inl = candidates & (np.abs(np.sum(to * direction, axis=1)) >= cos_in * np.maximum(norm, 1e-12))
+        score = float(length[inl].sum())
+        if score > best_score:
+            best, best_score, best_inl = v, score, inl
+    if best is None or best_inl.sum() < s.min_inliers:
+        return None, None
+    v = np.linalg.svd(lines[best_inl] * length[best_inl, None])[2][-1]   # least squares through the inliers
+    return v, best_inl
+
+
+def manhattan_focal(line_segments: np.ndarray | None, principal: np.ndarray,
+                    settings: FocalLinesSettings = FocalLinesSettings()) -> tuple[float | None, dict]:
+    """The focal length (pixels) under which each frame's vertical vanishing point is at right
+    angles to its horizontal ones, from ``line_segments`` (N, 5: row, x0 y0 x1 y1, clip pixels)
+    around the principal point ``principal`` (2,); None when the lines do not fix it.
+
+    Any horizontal family of lines is perpendicular to gravity, so no more than "there are
+    vertical and horizontal edges" is assumed. The right angles are compared as angles between the
+    back-projected directions (not through f² = −(v − c)·(h − c), which a far vanishing point makes
+    ill-conditioned), summed over every frame with a Cauchy loss, and minimised over a log grid."""
+    s = settings
+    if line_segments is None or len(line_segments) == 0:
+        return None, {"used": False, "reason": "no line segments"}
+    seg_all = np.asarray(line_segments, np.float64)
+    c = np.asarray(principal, np.float64)
+    diag = float(np.hypot(*(2.0 * c)))
+    rng = np.random.default_rng(s.seed)
+    found = []
+    for row in np.unique(seg_all[:, 0]):
+        seg = seg_all[seg_all[:, 0] == row, 1:]
+        d = seg[:, 2:] - seg[:, :2]
+        from_vertical = np.degrees(np.arctan2(np.abs(d[:, 0]), np.abs(d[:, 1])))
+        v, v_in = _vanishing_point(seg, from_vertical < s.vertical_deg, rng, s)
+        if v is None:
+            continue
+        rest = ~v_in & (from_vertical > s.horizontal_deg)
+        for _ in range(s.horizontals):
+            h, h_in = _vanishing_point(seg, rest, rng, s)
+            if h is None:
+                break
+            rest &= ~h_in
+            found.append((v, h))
+    info = {"pairs": len(found)}
+    if len(found) < s.min_pairs:
+        return None, {**info, "used": False, "reason": f"{len(found)} vertical-horizontal vanishing-point pairs"}
+    V = np.array([p[0] for p in found])
+    Hh = np.array([p[1] for p in found])
+
+    def directions(P, f):
+        return np.column_stack([P[:, 0] - c[0] * P[:, 2], P[:, 1] - c[1] * P[:, 2], f * P[:, 2]])
+
+    grid = np.exp(np.linspace(np.log(0.3 * diag), np.log(3.0 * diag), 240))
+    costs = []
+    for f in grid:
+        a, b = directions(V, f), directions(Hh, f)
+        cos = np.abs(np.sum(a * b, axis=1)) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+        err = np.degrees(np.arcsin(np.clip(cos, 0.0, 1.0)))
+        costs.append(float(np.sum(np.log1p((err / s.sigma_deg) ** 2))))
+    costs = np.asarray(costs)
+    k = int(np.argmin(costs))
+    near = grid[costs <= costs[k] + 2.0]
+    spread = float(near.max() / near.min())
+    info.update(focal_px=round(float(grid[k]), 1), range_px=[round(float(near.min()), 1), round(float(near.max()), 1)])
+    if k in (0, len(grid) - 1) or spread > s.max_range:
+        return None, {**info, "used": False, "reason": "the right angles do not fix the focal length"}
+    return float(grid[k]), {**info, "used": True}
