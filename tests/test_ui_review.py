@@ -65,7 +65,11 @@ def test_jump_to_unsure_and_the_review_strip(baked):
     assert bpy.ops.wham.jump_unsure(direction='NEXT') == {'FINISHED'}
     assert 1 + 30 <= scene.frame_current <= 1 + 39, scene.frame_current   # where the far walker starts to vanish
     first = scene.frame_current
-    assert bpy.ops.wham.jump_unsure(direction='NEXT') == {'FINISHED'} and scene.frame_current > first
+    # the far walker's occlusion (frames 39-52) is one unsure stretch: no later one to jump to (with
+    # WHAM's default focal length, 734 px for the render's 533, its confidence flickered back above
+    # the threshold for a frame and split it in two; the vanishing points now give 509 px)
+    assert bpy.ops.wham.jump_unsure(direction='NEXT') == {'FINISHED'} and scene.frame_current == first
+    scene.frame_set(scene.frame_end)
     assert bpy.ops.wham.jump_unsure(direction='PREVIOUS') == {'FINISHED'} and scene.frame_current == first
     from wham_capture.panels.review import draw_review
     stub = LayoutStub()
