@@ -141,3 +141,40 @@ def test_no_focal_length_from_a_level_camera():
     f, info = vertical.manhattan_focal(seg, K[:2, 2])
     assert f is None and not info["used"], info
     assert vertical.manhattan_focal(None, K[:2, 2])[0] is None
+
+
+def test_a_gyro_camera_takes_the_footage_s_lines():
+    """A gyro log keeps its own rotations and takes the footage's travel and line segments (its
+    gravity where the log has no accelerometer); an accelerometer's gravity wins in the world stage."""
+    from wham_blender.camera.footage import with_travel
+    from wham_blender.camera.motion import CameraMotion
+
+    T = 12
+    R = np.repeat(np.eye(3)[None], T, axis=0)
+    seg = np.array([[0, 10, 10, 10, 200], [5, 50, 10, 52, 200]], np.float32)
+    seen = CameraMotion(cam_R=R, cam_angvel=np.zeros((T, 6)), source="footage", intrinsics=K, fps=30.0,
+                        line_segments=seg)
+    gyro = CameraMotion(cam_R=R, cam_angvel=np.zeros((T, 6)), source="gyro", intrinsics=K, fps=30.0)
+    assert np.array_equal(with_travel(gyro, seen).line_segments, seg)
+    other = CameraMotion(cam_R=R[:5], cam_angvel=np.zeros((5, 6)), source="gyro", intrinsics=K, fps=30.0)
+    assert with_travel(other, seen).line_segments is None          # other frames: not its lines
+
+
+def test_the_camera_file_keeps_the_lines(tmp_path):
+    from wham_blender.camera.motion import CameraMotion
+
+    seg = np.array([[0, 1.5, 2.5, 3.5, 4.5]], np.float32)
+    R = np.repeat(np.eye(3)[None], 3, axis=0)
+    cam = CameraMotion(cam_R=R, cam_angvel=np.zeros((3, 6)), source="footage", intrinsics=K, fps=30.0,
+                       line_segments=seg)
+    back = CameraMotion.load(cam.save(tmp_path / "cam.npz"))
+    assert np.array_equal(back.line_segments, seg)
+    plain = CameraMotion.load(CameraMotion(cam_R=R, cam_angvel=np.zeros((3, 6)), source="static", intrinsics=K,
+                                           fps=30.0).save(tmp_path / "plain.npz"))
+    assert plain.line_segments is None
+    from wham_blender.errors import InputError
+
+    bad = CameraMotion(cam_R=R, cam_angvel=np.zeros((3, 6)), source="footage", intrinsics=K, fps=30.0,
+                       line_segments=np.zeros((2, 4), np.float32))
+    with pytest.raises(InputError, match="line_segments"):
+        CameraMotion.load(bad.save(tmp_path / "bad.npz"))

@@ -273,7 +273,10 @@ def track_rotations(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, K: 
 
 def with_travel(motion: CameraMotion, seen: CameraMotion) -> CameraMotion:
     """``motion`` (e.g. from a gyro log: its rotations are kept as they are) with the travel its
-    rotations give along the background tracks of ``seen`` (the footage method on the same frames)."""
+    rotations give along the background tracks of ``seen`` (the footage method on the same frames),
+    and ``seen``'s line segments (gravity from the vertical lines where the log has no accelerometer)."""
+    if seen.n_frames == motion.n_frames and motion.line_segments is None:
+        motion.line_segments = seen.line_segments   # the footage's vertical lines give gravity too
     tracks = getattr(seen, "background", None)
     if tracks is None or len(tracks) == 0 or seen.n_frames != motion.n_frames:
         return motion

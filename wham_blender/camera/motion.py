@@ -171,5 +171,8 @@ def _check_motion(motion: CameraMotion, where) -> None:
         raise InputError(f"{where}: path_shape must be ({T}, 3), got {np.shape(motion.path_shape)}")
     if motion.path_cam_R is not None and np.shape(motion.path_cam_R) != (T, 3, 3):
         raise InputError(f"{where}: path_cam_R must be ({T}, 3, 3), got {np.shape(motion.path_cam_R)}")
+    if motion.line_segments is not None and (np.ndim(motion.line_segments) != 2 or np.shape(motion.line_segments)[1] != 5
+                                             or not np.all(np.isfinite(motion.line_segments))):
+        raise InputError(f"{where}: line_segments must be finite (N, 5), got {np.shape(motion.line_segments)}")
     if motion.source not in SOURCES:
         raise InputError(f"{where}: source {motion.source!r} is not one of {', '.join(SOURCES)}")
