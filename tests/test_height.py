@@ -76,3 +76,24 @@ def test_height_forms():
     assert parse_height("0:1.62, 3:1.85") == {0: 1.62, 3: 1.85}
     settings = CaptureSettings(height="0:1.62")
     assert settings.height_of(0) == 1.62 and settings.height_of(1) is None
+
+
+@pytest.fixture(scope="module")
+def open_runs(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("height_open")
+    return (capture(SAMPLE, folder / "default.npz", "--solver", "open_wham"),
+            capture(SAMPLE, folder / "short.npz", "--solver", "open_wham", "--height", "1.55"))
+
+
+def test_the_open_solver_takes_a_given_height(open_runs):
+    """The open network's default 1.70 m skeleton, scaled to the actor: size and depth together
+    (the same pixels show a k times larger body k times further away), the world path with them."""
+    default, short = (r.persons[min(r.persons)] for r in open_runs)
+    assert abs(stature(short) - 1.55) < 0.01 * 1.55
+    assert short.info["height_source"] == "given" and short.info["refine"]["scale"] == 1.0
+    k = 1.55 / 1.70
+    ratio = np.median(np.linalg.norm(short.trans_cam, axis=1)) / np.median(np.linalg.norm(default.trans_cam, axis=1))
+    # measured 0.911 against k = 0.912 (the default's refinement rescaled its bones, not its depth)
+    assert abs(ratio - k) < 0.03, (ratio, k)
+    path = lambda p: np.linalg.norm(np.diff(p.trans_world[:, [0, 2]], axis=0), axis=1).sum()  # noqa: E731
+    assert abs(path(short) / path(default) - k) < 0.08                 # measured 0.915

@@ -442,16 +442,18 @@ def _solve_one(solver: str, track, camera, cam_R, fps: float, info,
                settings: CaptureSettings = CaptureSettings()) -> PersonResult:
     """An open solver on one track (the open model — ``settings.open_model`` or the shipped one — or
     the baseline)."""
+    height = settings.height_of(track.track_id)
     if solver == "open_wham":
-        from .solvers.open_solver import OpenSolverSettings, solve_track_open
+        from .solvers.open_solver import OpenSolverSettings, scaled_to_height, solve_track_open
 
-        return solve_track_open(track, cam_R, camera.intrinsics, fps,
-                                cam_angvel=camera.cam_angvel, width=info.width, height=info.height,
-                                weights=settings.open_model or None,
-                                settings=OpenSolverSettings(device=settings.device))
+        person = solve_track_open(track, cam_R, camera.intrinsics, fps,
+                                  cam_angvel=camera.cam_angvel, width=info.width, height=info.height,
+                                  weights=settings.open_model or None,
+                                  settings=OpenSolverSettings(device=settings.device))
+        # it starts the world path at the first frame as seen from the world's origin
+        return person if height is None else scaled_to_height(person, height)
     from .solvers.baseline import BaselineSettings, solve_baseline
 
-    height = settings.height_of(track.track_id)
     baseline = BaselineSettings() if height is None else BaselineSettings(height=height)
     person = solve_baseline(track, cam_R, camera.intrinsics, fps, baseline, cam_position=_world_cam_position(camera))
     person.info.setdefault("height_source", "default" if height is None else "given")  # the solver says "estimated"

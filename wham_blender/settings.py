@@ -45,7 +45,7 @@ class CaptureSettings:
                                     # metres from the people (world/travel.py); off: the camera only turns
     person: str = "subject"         # "subject" (longest/largest track), "all", or ids "3" / "1,4"
     height: str = ""                # the actors' standing heights in metres: "1.62" for everyone solved, or
-                                    # per track "0:1.62,3:1.85"; "" = unknown (the default skeleton's 1.70 m)
+                                    # per track "0:1.62,3:1.85"; "" = unknown (solved from the clip: near 1.70 m)
     smpl_dir: str = ""              # folder with the SMPL neutral model and WHAM's regressors
     checkpoint: str = ""            # official WHAM checkpoint; "" = the open default model
     solver: str = ""                # without a checkpoint: "" = the default, "baseline" or "open_wham"
@@ -286,8 +286,8 @@ FLAGS: tuple[Flag, ...] = (
     Flag("--person", "person", frozenset({TRACK, SOLVE}), "'subject' (default), 'all', or track ids like 1,4 "
          "(also sets how many people tracking follows in full, see --max-people)"),
     Flag("--height", "height", frozenset({SOLVE}), "the actors' standing heights in metres: 1.62 for everyone, or per "
-         "track 0:1.62,3:1.85 (default: unknown, the 1.70 m default skeleton); fixes the scale, hence the depth and "
-         "the world path"),
+         "track 0:1.62,3:1.85 (default: solved from the clip, which keeps it near 1.70 m: one view shows no "
+         "stature); fixes the scale, hence the depth and the world path"),
     Flag("--smpl", "smpl_dir", frozenset({SOLVE}), "SMPL model folder (SMPL_NEUTRAL.pkl + WHAM regressors)"),
     Flag("--checkpoint", "checkpoint", frozenset({SOLVE}), "official WHAM checkpoint (.pth.tar); default: open model"),
     Flag("--solver", "solver", frozenset({SOLVE}), "open solver without a checkpoint (default: the benchmark's winner)",

@@ -27,7 +27,7 @@ World axes: the network works in WHAM's y-down gravity frame; results are y-up (
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -217,6 +217,30 @@ def solve_track_open(track, cam_R, intrinsics, fps: float, cam_angvel=None, widt
                       settings.use_angvel)
     sink.update("open_wham", 1, 2, "kinematics")
     return _person_result(track, frame_ids, keypoints, bbox, out, R_track, cam_position, sha, meta, settings)
+
+
+def scaled_to_height(person: PersonResult, height: float, cam_position: np.ndarray | None = None) -> PersonResult:
+    """``person`` (the open solver's default 1.70 m skeleton) as an actor ``height`` m tall.
+
+    A monocular view fixes size and depth only together: the same pixels show a body ``k`` times
+    larger ``k`` times further away. So the skeleton, the camera-frame position and the network's
+    world path are scaled by ``k = height / stature``, the path about the camera centre of the
+    track's first frame (where the solver starts it: the first frame as that camera sees it).
+    Reprojection through a still camera is unchanged."""
+    from ..world.floor import person_height
+
+    rest = np.asarray(person.rest_joints, np.float64)
+    k = float(height) / person_height(rest)
+    ids = np.asarray(person.frame_ids)
+    trans_cam = np.asarray(person.trans_cam, np.float64) * k
+    centre = np.zeros(3) if cam_position is None else np.asarray(cam_position, np.float64)[ids[0]]
+    trans_world = centre + k * (np.asarray(person.trans_world, np.float64) - centre)
+    rest = rest * k
+    joints_world = skeleton.forward_kinematics(np.asarray(person.pose_world, np.float64), rest, trans_world)[1]
+    f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
+    return replace(person, rest_joints=f32(rest), trans_cam=f32(trans_cam), trans_world=f32(trans_world),
+                   joints_world=f32(joints_world),
+                   info={**person.info, "height_source": "given", "height": float(height), "scale": round(k, 5)})
 
 
 def _person_result(track, frame_ids, keypoints, bbox, out, R_track, cam_position, sha, meta, settings):
