@@ -62,8 +62,8 @@ class WHAMCaptureTrack(PropertyGroup):
     thumbnail: StringProperty(name="Thumbnail", subtype='FILE_PATH',
                               description="Crop of the person at the middle of the track")
     height: FloatProperty(name="Height", min=0.0, max=2.5, default=0.0, unit='LENGTH', update=_inputs_changed,
-                          description="This person's standing height (0 = unknown: the Solve panel's height, or the "
-                          "default skeleton's 1.70 m); fixes the scale, hence the depth and the world path")
+                          description="This person's standing height (0 = unknown: the Solve panel's height, or solved "
+                          "from the clip, near 1.70 m); fixes the scale, hence the depth and the world path")
 
 
 class WHAMCaptureSeen(PropertyGroup):
@@ -125,8 +125,9 @@ class WHAMCaptureSettings(PropertyGroup):
     # Solve
     model: EnumProperty(name="Model", items=MODEL_ITEMS, default='DEFAULT', update=_inputs_changed)
     actor_height: FloatProperty(name="Height", min=0.0, max=2.5, default=0.0, unit='LENGTH', update=_inputs_changed,
-                                description="Standing height of the people solved (0 = unknown: the default skeleton's "
-                                "1.70 m); a person's own Height in the People list wins")
+                                description="Standing height of the people solved (0 = unknown: solved from the clip, which "
+                                "keeps it near 1.70 m: give it for anyone far from that); a person's own Height "
+                                "in the People list wins")
     flip_test: BoolProperty(name="Flip Test", default=True,
                             description="Average with the mirrored clip (WHAM checkpoint only; twice the time)", update=_inputs_changed)
     # Bake
