@@ -174,6 +174,15 @@ def default_segment_lengths(height: float = DEFAULT_HEIGHT) -> dict[str, float]:
     return {k: float(v) for k, v in segment_lengths(default_rest_joints(height)).items()}
 
 
+def stature(rest_joints: np.ndarray) -> float:
+    """Stature (metres) of a rest skeleton (pelvis at the origin, y up): its head-joint-to-ankle span
+    over the default skeleton's fraction of stature (0.890 − 0.039)."""
+    rest = np.asarray(rest_joints, np.float64)
+    span = rest[JOINT_NAMES.index("head"), 1] - 0.5 * (rest[JOINT_NAMES.index("left_ankle"), 1]
+                                                      + rest[JOINT_NAMES.index("right_ankle"), 1])
+    return float(span / (_HEAD_HEIGHT - _ANKLE_HEIGHT))
+
+
 def stature_of_segments(lengths: dict[str, float]) -> float:
     """Stature (metres) of the skeleton :func:`rest_joints_from_segments` builds from ``lengths``:
     its head-joint-to-ankle span over the default's fraction (0.890 − 0.039), which is what
@@ -227,5 +236,5 @@ def rest_joints_from_segments(lengths: dict[str, float]) -> tuple[np.ndarray, fl
         out[knee] = out[hip] + (P[knee] - P[hip]) * r["thigh"]
         out[ankle] = out[knee] + (P[ankle] - P[knee]) * r["shin"]
         out[foot] = out[ankle] + (P[foot] - P[ankle])
-    stature = (out[15, 1] - 0.5 * (out[7, 1] + out[8, 1])) / (_HEAD_HEIGHT - _ANKLE_HEIGHT)
-    return out - out[0], float(stature)
+    stature_m = stature(out)
+    return out - out[0], stature_m

@@ -184,19 +184,15 @@ def _vanishing_point(seg: np.ndarray, candidates: np.ndarray, rng, s: FocalLines
     direction /= length[:, None]
     cos_in = np.cos(np.radians(s.inlier_deg))
     pairs = rng.choice(idx, size=(s.iterations, 2))
-    best, best_score, best_inl = None, 0.0, None
-    for i, j in pairs:
-        if i == j:
-            continue
-        v = np.cross(lines[i], lines[j])
-        to = v[None, :2] - mid * v[2]
-        norm = np.linalg.norm(to, axis=1)
-        if not np.all(np.isfinite(norm)) or norm.max() < 1e-12:
-            continue
-        inl = candidates & (np.abs(np.sum(to * direction, axis=1)) >= cos_in * np.maximum(norm, 1e-12))
-        score = float(length[inl].sum())
-        if score > best_score:
-            best, best_score, best_inl = v, score, inl
+    V = np.cross(lines[pairs[:, 0]], lines[pairs[:, 1]])                      # (I, 3) hypotheses
+    to = V[:, None, :2] - mid[None] * V[:, None, 2:3]                         # (I, N, 2) midpoint → point
+    norm = np.linalg.norm(to, axis=2)
+    with np.errstate(invalid="ignore"):
+        inl = candidates[None] & (np.abs(np.einsum("ind,nd->in", to, direction)) >= cos_in * np.maximum(norm, 1e-12))
+    valid = (pairs[:, 0] != pairs[:, 1]) & np.all(np.isfinite(norm), axis=1) & (norm.max(axis=1) >= 1e-12)
+    scores = np.where(valid, inl.astype(np.float64) @ length, 0.0)
+    k = int(np.argmax(scores))
+    best, best_inl = (V[k], inl[k]) if scores[k] > 0 else (None, None)
     if best is None or best_inl.sum() < s.min_inliers:
         return None, None
     v = np.linalg.svd(lines[best_inl] * length[best_inl, None])[2][-1]   # least squares through the inliers

@@ -227,10 +227,8 @@ def scaled_to_height(person: PersonResult, height: float, cam_position: np.ndarr
     world path are scaled by ``k = height / stature``, the path about the camera centre of the
     track's first frame (where the solver starts it: the first frame as that camera sees it).
     Reprojection through a still camera is unchanged."""
-    from ..world.floor import person_height
-
     rest = np.asarray(person.rest_joints, np.float64)
-    k = float(height) / person_height(rest)
+    k = float(height) / skeleton.stature(rest)
     ids = np.asarray(person.frame_ids)
     trans_cam = np.asarray(person.trans_cam, np.float64) * k
     centre = np.zeros(3) if cam_position is None else np.asarray(cam_position, np.float64)[ids[0]]

@@ -60,10 +60,9 @@ class Floor:
 
 
 def person_height(rest_joints: np.ndarray) -> float:
-    """Stature of a rest skeleton (pelvis at origin): head-to-ankle span over the default's fraction."""
-    rest = np.asarray(rest_joints, np.float64)
-    span = rest[15, 1] - 0.5 * (rest[7, 1] + rest[8, 1])
-    return float(span / (0.890 - 0.039))
+    """Stature of a rest skeleton (pelvis at origin): head-to-ankle span over the default's fraction
+    (:func:`wham_blender.body.skeleton.stature`)."""
+    return skeleton.stature(rest_joints)
 
 
 def foot_sites(joints: np.ndarray, glob_rot: np.ndarray, rest_joints: np.ndarray) -> np.ndarray:
