@@ -208,10 +208,13 @@ def posture_errors(pred, true, ip, it, up) -> dict:
 def rendered_stature(truth) -> float | None:
     """The rendered subject's standing height (m): recorded by the renders since issue 28; a render of
     bench.render_footage from before stands as the mesh was modelled; None for other truth."""
-    from .render_body import MESH_STATURE_M
     if truth.info.get("stature_m"):
         return float(truth.info["stature_m"])
-    return MESH_STATURE_M if str(truth.info.get("generator", "")).startswith("bench.render_footage") else None
+    if not str(truth.info.get("generator", "")).startswith("bench.render_footage"):
+        return None
+    from .render_body import load_body
+
+    return load_body().stature_m
 
 
 def proportion_errors(pred, true, true_stature: float | None = None) -> dict:

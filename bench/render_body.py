@@ -26,7 +26,6 @@ from wham_blender.body import skeleton
 from wham_blender.errors import InputError, MissingAssetError
 
 DM_TO_M = 0.1  # the hm08 base mesh is modelled in decimetres
-MESH_STATURE_M = 1.666  # soles to crown of the hm08 base mesh as modelled (its skeleton's stature reads 1.711)
 
 # SMPL joint -> joint cube(s) of the MakeHuman mesh whose centroid is the joint centre.
 _JOINT_CUBES = {
@@ -103,6 +102,7 @@ class BodyAsset:
     faces: np.ndarray
     obj_path: Path
     mesh_scale: float = 1.0   # the OBJ's metres (× DM_TO_M) times this = ``vertices`` (with the floor shift)
+    stature_m: float = 0.0    # soles to crown of the body's skin, metres
 
     @property
     def leg_length(self) -> float:
@@ -235,7 +235,8 @@ def load_body(stature_m: float | None = None) -> BodyAsset:
     """Read the MakeHuman mesh, weights and joints and fit the SMPL skeleton to them.
 
     ``stature_m``: scale the whole body uniformly so that the top of its head stands this high
-    (soles to crown, what a tape measure gives; the mesh as modelled stands :data:`MESH_STATURE_M`).
+    (soles to crown, what a tape measure gives; the mesh as modelled stands 1.666 m, its skeleton's
+    stature reads 1.711 m). ``BodyAsset.stature_m`` is the height it stands.
     Bones, path and face points all scale with it; the proportions stay the mesh's."""
     root = mpfb2_dir()
     groups = json.loads((root / "mesh_metadata/basemesh_vertex_groups.json").read_text())
@@ -259,7 +260,8 @@ def load_body(stature_m: float | None = None) -> BodyAsset:
     return BodyAsset(vertices=vertices, keep=keep, weights=weights, mesh_joints=joints, correction=corr,
                      rest_joints=tpose, sites=sites, face_points=face,
                      part=_parts(weights, groups, len(vertices)),
-                     faces=_kept_triangles(_read_obj_triangles(obj), keep), obj_path=obj, mesh_scale=mesh_scale)
+                     faces=_kept_triangles(_read_obj_triangles(obj), keep), obj_path=obj, mesh_scale=mesh_scale,
+                     stature_m=float(vertices[body, 1].max()))
 
 
 @dataclass(frozen=True)

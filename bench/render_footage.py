@@ -30,7 +30,7 @@ from wham_blender.body import skeleton
 from wham_blender.errors import InputError, WhamError
 from wham_blender.io.results import Results
 
-from .render_body import MESH_STATURE_M, load_body
+from .render_body import load_body
 from .render_camera import VARIANTS, CameraPath, camera_track, look_at
 from .render_motion import Motion, cmu_motion, fit_to_body, walk_motion
 from .render_truth import BODY_CREDIT, crossing_annotations, person_truth, project, projected_vertices
@@ -155,7 +155,7 @@ def clip_truth(clip: ClipScene, video_name: str, render_s: float = float("nan"))
         info={"generator": "bench.render_footage.render_clip", "variant": clip.variant,
               "bvh": None if clip.bvh is None else Path(clip.bvh).name, "start_s": clip.start_s,
               "duration_s": clip.duration_s, "seed": clip.seed,
-              "stature_m": clip.stature_m or MESH_STATURE_M, "settings": asdict(s), "camera": asdict(clip.camera),
+              "stature_m": clip.stature_m or round(clip.body.stature_m, 4), "settings": asdict(s), "camera": asdict(clip.camera),
               "render_s": round(render_s, 2), "body_licence": BODY_CREDIT,
               "motion_licence": CMU_TERMS if clip.bvh else "procedural walk",
               "world": "y-up metres, floor y = 0; cam_R world-to-camera (OpenCV axes)"})

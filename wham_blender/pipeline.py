@@ -450,7 +450,6 @@ def _solve_one(solver: str, track, camera, cam_R, fps: float, info,
                                   cam_angvel=camera.cam_angvel, width=info.width, height=info.height,
                                   weights=settings.open_model or None,
                                   settings=OpenSolverSettings(device=settings.device))
-        # it starts the world path at the first frame as seen from the world's origin
         return person if height is None else scaled_to_height(person, height)
     from .solvers.baseline import BaselineSettings, solve_baseline
 

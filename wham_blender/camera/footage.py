@@ -40,11 +40,6 @@ from .translation import BackgroundTracks, path_from_background
 # Settings
 
 
-# A rotation's focal estimate stands against the vanishing points' (camera/vertical.py) when it lies
-# within their range widened by this factor (pan15: 399 px in 397-405, the sample 535 in 519-535)
-LINES_FOCAL_SLACK = 1.1
-
-
 @dataclass(frozen=True)
 class FootageSettings:
     """Choices of the footage tracker (defaults tuned on the synthetic tests and bench/camera.py)."""
@@ -72,6 +67,8 @@ class FootageSettings:
     estimate_focal: bool = False      # self-calibrate the focal length from the rotation, re-solve
     focal_accept_ratio: float = 1.0   # ... using the estimate only when its fit cost is at most this
                                       # share of the given focal's (world.focal: 'clearly better')
+    lines_focal_slack: float = 1.1    # ... and within the vanishing points' range (camera/vertical.py) widened
+                                      # by this factor (pan15: 399 px in 397-405, the sample 535 in 519-535)
     record_tracks: int = 120          # background corners per keyframe kept for the camera's
                                       # translation (camera/translation.py); 0 = none
     vertical_lines: bool = True       # keep line segments of every few frames: gravity from the
@@ -209,6 +206,12 @@ def track_rotations(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, K: 
                 lost_share=round(lost / max(count - 1, 1), 4))
     K = K_default = np.asarray(K, np.float64)
     scale_px = tracker.K[0, 0] / K[0, 0]   # pixels of the tracked (downscaled) frame per pixel of the clip
+    # The focal length: the rotation's self-calibration where it fits clearly better and the
+    # vanishing points of the footage's lines (camera/vertical.py) allow it; else theirs, where they
+    # fix it (a camera that travels or hardly turns; a turning camera that also travels fits a wrong
+    # focal length: 3193 px for the lines' 1304 on a real street view)
+    segments = np.concatenate(lines).astype(np.float32) if lines else None
+    f_lines, info["focal_lines"] = vertical.manhattan_focal(segments, K_default[:2, 2])
     f_small = estimate_focal(tracker.focal_links, tracker.K, tracker.key_gray.shape[1])
     if f_small is None:
         info["focal_estimate_px"] = None   # the clip turns too little to tell
@@ -219,6 +222,11 @@ def track_rotations(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, K: 
         cost_used = focal_fit_cost(tracker.focal_links, tracker.K, float(tracker.K[0, 0]))
         info["focal_fit_px2"] = {"estimate": round(cost_est, 4), "used": round(cost_used, 4)}
         accept = settings.estimate_focal and cost_est <= settings.focal_accept_ratio * cost_used
+        if accept and f_lines is not None:
+            lo, hi = info["focal_lines"]["range_px"]
+            if not lo / settings.lines_focal_slack <= f_est <= hi * settings.lines_focal_slack:
+                accept = False
+                info["focal_rotation_overruled_px"] = round(float(f_est), 2)
         info["focal_estimate_used"] = bool(accept)
         if accept:
             info["focal_method"] = "rotation"
@@ -228,20 +236,8 @@ def track_rotations(frames: Iterable[tuple[int, np.ndarray]], n_frames: int, K: 
             info["advice_focal"] = (f"the footage fits a focal length near {f_est:.0f} px better than the "
                                     f"{K[0, 0]:.0f} px used; give the real focal length, or set "
                                     f"estimate_focal, for accurate rotation")
-    # Where the rotation does not fix the focal length (a camera that travels, or hardly turns),
-    # the vanishing points of the footage's vertical and horizontal lines may (camera/vertical.py)
-    # — or overrule a rotation estimate far outside what they allow (a turning camera that also
-    # travels fits a wrong focal length: 3193 px for the lines' 1304 on a real street view)
-    segments = np.concatenate(lines).astype(np.float32) if lines else None
-    f_lines, info["focal_lines"] = vertical.manhattan_focal(segments, K_default[:2, 2])
-    overrule = False
-    if f_lines is not None and info.get("focal_estimate_used"):
-        lo, hi = info["focal_lines"]["range_px"]
-        overrule = not lo / LINES_FOCAL_SLACK <= float(K[0, 0]) <= hi * LINES_FOCAL_SLACK
-    if settings.estimate_focal and f_lines is not None and (overrule or not info.get("focal_estimate_used")):
+    if settings.estimate_focal and f_lines is not None and not info.get("focal_estimate_used"):
         f_small = f_lines * scale_px
-        if overrule:
-            info["focal_rotation_overruled_px"] = round(float(K[0, 0]), 2)
         info.update(focal_estimate_used=True, focal_method="vanishing points")
         cam_R = resolve_chain(tracker.records, _K_with_focal(tracker.K, f_small))
         K = _K_with_focal(K_default, f_lines)

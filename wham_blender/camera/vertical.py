@@ -174,9 +174,7 @@ def _vanishing_point(seg: np.ndarray, candidates: np.ndarray, rng, s: FocalLines
     idx = np.flatnonzero(candidates)
     if len(idx) < max(s.min_inliers, 2):
         return None, None
-    a = np.column_stack([seg[:, :2], np.ones(len(seg))])
-    b = np.column_stack([seg[:, 2:], np.ones(len(seg))])
-    lines = np.cross(a, b)
+    lines = plane_normals(seg, np.eye(3))[0]                   # the image lines, homogeneous
     lines /= np.linalg.norm(lines[:, :2], axis=1, keepdims=True)
     mid = 0.5 * (seg[:, :2] + seg[:, 2:])
     direction = seg[:, 2:] - seg[:, :2]

@@ -219,25 +219,22 @@ def solve_track_open(track, cam_R, intrinsics, fps: float, cam_angvel=None, widt
     return _person_result(track, frame_ids, keypoints, bbox, out, R_track, cam_position, sha, meta, settings)
 
 
-def scaled_to_height(person: PersonResult, height: float, cam_position: np.ndarray | None = None) -> PersonResult:
+def scaled_to_height(person: PersonResult, height: float) -> PersonResult:
     """``person`` (the open solver's default 1.70 m skeleton) as an actor ``height`` m tall.
 
     A monocular view fixes size and depth only together: the same pixels show a body ``k`` times
     larger ``k`` times further away. So the skeleton, the camera-frame position and the network's
-    world path are scaled by ``k = height / stature``, the path about the camera centre of the
-    track's first frame (where the solver starts it: the first frame as that camera sees it).
-    Reprojection through a still camera is unchanged."""
+    world path are scaled by ``k = height / stature``, the path about the world's origin (where the
+    capture solves it from: the first frame as the camera there sees it). Reprojection through a
+    still camera is unchanged."""
     rest = np.asarray(person.rest_joints, np.float64)
     k = float(height) / skeleton.stature(rest)
-    ids = np.asarray(person.frame_ids)
-    trans_cam = np.asarray(person.trans_cam, np.float64) * k
-    centre = np.zeros(3) if cam_position is None else np.asarray(cam_position, np.float64)[ids[0]]
-    trans_world = centre + k * (np.asarray(person.trans_world, np.float64) - centre)
+    trans_world = k * np.asarray(person.trans_world, np.float64)
     rest = rest * k
     joints_world = skeleton.forward_kinematics(np.asarray(person.pose_world, np.float64), rest, trans_world)[1]
     f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
-    return replace(person, rest_joints=f32(rest), trans_cam=f32(trans_cam), trans_world=f32(trans_world),
-                   joints_world=f32(joints_world),
+    return replace(person, rest_joints=f32(rest), trans_cam=f32(k * np.asarray(person.trans_cam, np.float64)),
+                   trans_world=f32(trans_world), joints_world=f32(joints_world),
                    info={**person.info, "height_source": "given", "height": float(height), "scale": round(k, 5)})
 
 

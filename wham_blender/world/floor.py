@@ -23,7 +23,7 @@ offset) that :func:`apply_floor` applies to persons and cameras.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -110,15 +110,12 @@ def _basis(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def fit_up(points: np.ndarray, horizon_axes: np.ndarray | None = None, body_up: np.ndarray | None = None,
-           gravity_up: np.ndarray | None = None, settings: FloorSettings = FloorSettings(),
-           lines_up: np.ndarray | None = None) -> tuple[np.ndarray, float, dict]:
+           gravity_up: np.ndarray | None = None, settings: FloorSettings = FloorSettings()) -> tuple[np.ndarray, float, dict]:
     """Up unit vector and floor offset d (floor: n·p = d) from the evidence (see module docstring)."""
     pts = np.asarray(points, np.float64).reshape(-1, 3)
     u = UP.copy()
     if gravity_up is not None:
         u = gravity_up / np.linalg.norm(gravity_up)
-    elif lines_up is not None:
-        u = lines_up / np.linalg.norm(lines_up)
     elif body_up is not None:
         u = body_up / np.linalg.norm(body_up)
     w = np.ones(len(pts))
@@ -137,8 +134,7 @@ def fit_up(points: np.ndarray, horizon_axes: np.ndarray | None = None, body_up: 
             rows.append(np.column_stack([x @ e1, x @ e2, np.zeros(len(x))]))
             rhs.append(-(x @ u))
             wts.append(np.full(len(x), 1.0 / s))
-        for prior, sigma in ((body_up, settings.body_sigma_deg), (gravity_up, settings.gravity_sigma_deg),
-                             (lines_up, settings.lines_sigma_deg)):
+        for prior, sigma in ((body_up, settings.body_sigma_deg), (gravity_up, settings.gravity_sigma_deg)):
             if prior is None:
                 continue
             g = prior / np.linalg.norm(prior)
@@ -190,10 +186,11 @@ def estimate_floor(persons: dict, cam_R: np.ndarray, fps: float, gravity_cam: np
         down_world = np.einsum("tji,tj->ti", cam_R[:len(g)], g) if len(g) > 1 else (cam_R[0].T @ g[0])[None]
         gravity_up = -down_world.mean(0)
         sources.append("accelerometer")
-    lines_up = None if lines_down is None else -np.asarray(lines_down, np.float64)
-    if lines_up is not None:
+    elif lines_down is not None:   # the same gravity prior, at the lines' own σ
+        gravity_up = -np.asarray(lines_down, np.float64)
+        settings = replace(settings, gravity_sigma_deg=settings.lines_sigma_deg)
         sources.append("vertical lines")
-    up, d, fit = fit_up(pts, horizon, body_up, gravity_up, settings, lines_up)
+    up, d, fit = fit_up(pts, horizon, body_up, gravity_up, settings)
     R = rotation_onto(up, UP)
     t = np.array([0.0, -d, 0.0])
     tilt = float(np.degrees(np.arccos(np.clip(up @ UP, -1, 1))))
