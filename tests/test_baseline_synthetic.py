@@ -20,7 +20,7 @@ from conftest import shared_path
 from wham_blender.solvers import baseline
 from wham_blender.training import metrics
 from wham_blender.world.floor import person_height
-from wham_blender.body import kinematics
+from wham_blender.body import ground, kinematics
 from wham_blender.training import retarget as cr
 from wham_blender.io import results
 from wham_blender.body import skeleton
@@ -332,28 +332,6 @@ def test_low_confidence_frames_are_interpolated(motion):
     assert np.linalg.norm(res.trans_cam[40:44] - truth["joints_cam"][40:44, 0], axis=1).max() < 0.15
 
 
-def test_velocity_reset_rule():
-    n = 6
-    feet = np.zeros((n, 4, 3))
-    feet[:, :, 2] = -0.02 * np.arange(n)[:, None]  # feet slide back relative to the root
-    root_vel = np.zeros((n, 3))
-    contact = np.zeros((n, 4))
-    contact[:, 0] = 0.9  # only the left heel is planted
-    out = baseline.velocity_reset(root_vel, feet, contact)
-    # Planted heel world velocity = −0.02 → the root must move +0.02 to keep it still.
-    assert np.allclose(out[1:, 2], 0.02 / (1 + 1e-4 / 1), atol=1e-5) and np.allclose(out[0], 0.0)
-    assert np.allclose(baseline.velocity_reset(root_vel, feet, np.zeros((n, 4))), root_vel)
-
-
-def test_fuse_path_limits():
-    rng = np.random.default_rng(0)
-    anchor = rng.normal(size=(20, 3))
-    vel = rng.normal(size=(20, 3))
-    integrated = baseline.fuse_path(anchor, vel, 0.0)
-    assert np.allclose(integrated, anchor[0] + np.concatenate([[np.zeros(3)], np.cumsum(vel[1:], 0)]), atol=1e-4)
-    assert np.allclose(baseline.fuse_path(anchor, vel, 1e8), anchor, atol=1e-5)
-
-
 def test_bad_inputs_raise_and_leave_inputs_untouched(motion):
     cam_R = camera_path(motion.n_frames)
     track, _ = synthesize(motion, cam_R)
@@ -418,8 +396,9 @@ def test_tilted_world_still_finds_contacts(motion):
     tilted = baseline.solve_baseline(track, camera_path(motion.n_frames), K, 30.0)
     agree = lambda r: ((r.contact > 0.5) == (truth["contacts"] > 0.5)).mean()  # noqa: E731
     assert agree(tilted) > 0.75 and abs(agree(tilted) - agree(level)) < 0.05
-    level_h = baseline.floor_heights(truth["sites_world"])
-    tilted_h = baseline.floor_heights(truth["sites_world"] @ pitch.T)  # the same feet on a tilted floor
+    heights = lambda sites: sites @ ground.floor_frame(sites)[0] - ground.floor_frame(sites)[1]  # noqa: E731
+    level_h = heights(truth["sites_world"])
+    tilted_h = heights(truth["sites_world"] @ pitch.T)  # the same feet on a tilted floor
     diff = tilted_h - level_h
     assert np.abs(diff - np.median(diff)).max() < 0.015 and abs(np.median(diff)) < 0.03
 

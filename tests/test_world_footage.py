@@ -60,7 +60,10 @@ def test_turning_view_meets_the_measured_quality(captures):
     # bone lengths (issue 28): PA-MPJPE 57.7 / 62.4, W-MPJPE100 305 / 171, WA-MPJPE100 79.8 / 76.3; with
     # the clip's start held (issue 28, 2026-12-24): FS 6.5 / 38.5, plant2cm 97.8 % / 14 %, PA-MPJPE 57.0 / 61.8,
     # W-MPJPE100 188 / 171, WA-MPJPE100 76.9 / 75.6; with gravity from the vertical lines (issue 27):
-    # tilt 0.39° (the lines alone 0.50° off here; the camera's horizon alone 0.07°), the rest unchanged
+    # tilt 0.39° (the lines alone 0.50° off here; the camera's horizon alone 0.07°), the rest unchanged; with
+    # the one contact detector, footsteps and the level-camera prior (issue 27 item 2): tilt 0.61° (0.35° without
+    # that prior), FS 5.9 / 38.7, plant2cm 97.8 % / 31 %, RTE 2.57 / 2.40 %, PA-MPJPE 58.2 / 61.8, W-MPJPE100
+    # 186 / 172, WA-MPJPE100 76.7 / 77.1, jitter 18.0 / 36.7
     assert on["tilt_deg"] < 1.0                   # goal 1°
     assert on["plant2cm"] > 0.93                  # goal 0.90
     assert on["FS"] < 0.25 * off["FS"]
@@ -92,4 +95,4 @@ def test_still_and_turning_views_give_one_path(captures):
     _, R, t = metrics.similarity_align(pa, pb, with_scale=False)
     rms = float(np.sqrt(np.mean(np.sum((pb @ R.T + t - pa) ** 2, axis=1))))
     print(f"\nstill vs turning: {rms:.3f} m RMS over {len(frames)} frames")
-    assert rms < 0.15                             # measured 0.055 m; goal 0.3 m
+    assert rms < 0.15                             # measured 0.055 m (0.059 since issue 27 item 2); goal 0.3 m

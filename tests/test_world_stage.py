@@ -205,23 +205,6 @@ def test_refinement_plants_feet_without_losing_the_pose(motion):
         assert r["info"]["cpu_ms_per_frame"] < 30.0              # measured 12–15 on 2 heavily shared cores
 
 
-def test_contacts_have_hysteresis():
-    """A heel creeping at the on/off speeds does not chatter; lifting ends the contact."""
-    n = 60
-    rng = np.random.default_rng(0)
-    sites = np.zeros((n, 4, 3))
-    speed = np.r_[np.full(20, 0.005), np.full(20, 0.022), np.full(20, 0.06)]   # m/frame
-    sites[:, :, 0] = np.cumsum(speed)[:, None] + rng.normal(0, 0.0005, (n, 4))
-    c = refine.hysteresis_contacts(sites, FPS)
-    assert c[2:18].all()                 # slow: planted
-    assert c[22:38].all()                # between the thresholds: stays planted (no chatter)
-    assert not c[45:].any()              # fast: lifted
-    assert np.count_nonzero(np.diff(c[:, 0])) == 1
-    high = sites.copy()
-    high[:, :, 1] = 0.2                  # 20 cm above the floor is never planted
-    assert not refine.hysteresis_contacts(high, FPS).any()
-
-
 # ------------------------------------------------------------------------------------------ focal
 
 

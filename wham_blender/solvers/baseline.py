@@ -17,10 +17,11 @@ frame from the track's first to its last, so gaps in the track are gaps in time)
    then smoothed separately (the distance, i.e. depth, more strongly).
 3. **World motion.**  The root orientation goes to the world with the camera rotations
    (R_world = cam_Rᵀ · R_cam); the camera-consistent pelvis path is cam_Rᵀ · t (+ camera
-   centre when given).  Contacts come from heel/toe speed (WHAM's label rule) and height above
-   a fitted floor plane.  The paper's contact-based velocity reset (spec §4.3) removes the
-   motion of feet in contact from the root velocity; the final path fuses these velocities with
-   the camera-consistent path (``anchor_seconds``) under an acceleration penalty
+   centre when given).  Contacts, the floor under them and the path come from
+   :mod:`wham_blender.body.ground`, the same for every solver: planted feet (slower than the body
+   and the other foot, and low above the plane through the feet), the paper's contact-based
+   velocity reset (spec §4.3: the root moves so that planted feet do not) and one fusion of these
+   velocities with the camera-consistent path (``anchor_seconds``) under an acceleration penalty
    (``path_smoothing_s``), so planted feet slide less, the path does not drift and the
    corrections add no jitter.
 
@@ -31,23 +32,20 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
-from scipy import sparse
 from scipy.ndimage import gaussian_filter1d
 from scipy.signal import savgol_filter
-from scipy.sparse.linalg import spsolve
 from scipy.spatial.transform import Rotation, Slerp
 
 from .. import progress as progress_mod
-from ..body import skeleton
+from ..body import ground, skeleton
 from ..body.rotations import make_continuous
-from ..body.kinematics import (CONTACT_ALPHA, HEAD_POINT_FRACTIONS, WHAM_FPS, coco_from_joints, local_from_global,
+from ..body.kinematics import (HEAD_POINT_FRACTIONS, coco_from_joints, local_from_global,
                            rotation_between, sites_from_joints, solve_global_rotations)
 from ..errors import InputError
 from ..io.results import PersonResult
 
 MODEL_NAME = "baseline"
 KEYPOINT_THRESHOLD = 0.3       # WHAM's keypoint mask threshold (spec §7)
-CONTACT_THRESHOLD = 0.5        # WHAM's velocity-reset threshold (spec §4.3)
 
 # BlazePose landmark indices (MediaPipe Pose, 33 landmarks).
 BP = {
@@ -88,12 +86,10 @@ class BaselineSettings:
         limb_weight: weight of limb keypoints against torso/face ones in that solve.
         translation_from_raw_pose: place the unsmoothed pose (it matches each frame's
             keypoints) rather than the smoothed one.
-        contact_speed: heel/toe speed (m per 30 fps frame) at which contact is half likely;
-            WHAM's labels use 0.01 on clean mocap, per-frame estimates need more tolerance.
-        contact_window_s: Savitzky–Golay window of the heel/toe paths before their speed is taken.
-        contact_root_window_s: window of the root path the feet are placed on for that.
-        contact_height: heel/toe height above the floor (m) at which contact is half likely.
         velocity_reset: apply the contact-based velocity correction (spec §4.3).
+        reset_site_speed: a planted foot's heel/toe point takes part in it (and is a contact of
+            the solver's output) only when slower than this, m per 30 fps frame: a rolling foot's
+            heel or toe moves (issue 27: without it the turning renders' FS rose 6.5 → 8.9).
         anchor_seconds: time scale over which the world path follows the camera-consistent
             position (0 = pure integration of corrected velocities, like WHAM's roll-out).
         path_smoothing_s: time scale of the acceleration penalty in that fusion (0 = none);
@@ -114,11 +110,8 @@ class BaselineSettings:
     min_keypoints: int = 4
     limb_weight: float = 1.0
     translation_from_raw_pose: bool = True
-    contact_speed: float = 0.03
-    contact_window_s: float = 0.3
-    contact_root_window_s: float = 1.0
-    contact_height: float = 0.08
     velocity_reset: bool = True
+    reset_site_speed: float = 0.02
     anchor_seconds: float = 0.3
     path_smoothing_s: float = 0.1
 
@@ -132,13 +125,12 @@ class BaselineSettings:
                      "proportion_landmark_sigma"):
             if not getattr(self, name) > 0:
                 raise InputError(f"baseline {name} must be positive, got {getattr(self, name)}")
-        for name in ("pose_smoothing_s", "trans_window_s", "depth_window_s", "contact_window_s", "contact_root_window_s",
+        if not self.reset_site_speed > 0:
+            raise InputError(f"baseline reset_site_speed must be positive, got {self.reset_site_speed}")
+        for name in ("pose_smoothing_s", "trans_window_s", "depth_window_s",
                      "anchor_seconds", "path_smoothing_s", "limb_weight"):
             if not getattr(self, name) >= 0:
                 raise InputError(f"baseline setting {name} must be ≥ 0, got {getattr(self, name)}")
-        for name in ("contact_height", "contact_speed"):
-            if not getattr(self, name) > 0:
-                raise InputError(f"baseline {name} must be positive, got {getattr(self, name)}")
         if not 2 <= self.min_keypoints <= 17:
             raise InputError(f"baseline min_keypoints must be 2–17, got {self.min_keypoints}")
         return self
@@ -555,101 +547,6 @@ def solve_camera_translation(points: np.ndarray, keypoints: np.ndarray, K: np.nd
     return t, solved
 
 
-def estimate_contacts(sites_rel: np.ndarray, root: np.ndarray, fps: float,
-                      settings: BaselineSettings = BaselineSettings()) -> np.ndarray:
-    """(F, 4) contact probabilities of the heel/toe points (y-up world, metres).
-
-    The feet are placed on a strongly smoothed root path (``contact_root_window_s``: per-frame
-    depth from a monocular solve is noisy, the body-relative foot motion much less), their
-    paths smoothed (``contact_window_s``); then WHAM's label rule 1 / (1 + exp(α (v − v_c) /
-    v_c)) on their speed per 30 fps frame, v_c = ``contact_speed``, times a soft height test:
-    points more than ``contact_height`` above the floor (:func:`floor_heights`) fall off
-    quickly.
-
-    Args:
-        sites_rel: (F, 4, 3) heel/toe points relative to the root, world orientation.
-        root: (F, 3) root path in the world.
-    """
-    root_s = smooth_path(root, settings.contact_root_window_s * fps)
-    sites = root_s[:, None, :] + sites_rel
-    smooth = np.stack([smooth_path(sites[:, k], settings.contact_window_s * fps) for k in range(4)], axis=1)
-    speed = np.zeros(sites.shape[:2])
-    if len(sites) > 1:
-        speed[1:] = np.linalg.norm(np.diff(smooth, axis=0), axis=-1) * (fps / WHAM_FPS)
-        speed[0] = speed[1]
-    z = np.clip(CONTACT_ALPHA * (speed - settings.contact_speed) / settings.contact_speed, -60, 60)
-    heights = floor_heights(smooth)
-    zh = np.clip((heights - settings.contact_height) / (0.25 * settings.contact_height), -60, 60)
-    return 1.0 / (1.0 + np.exp(z)) / (1.0 + np.exp(zh))
-
-
-def floor_heights(sites: np.ndarray, ridge: float = 1.0) -> np.ndarray:
-    """(F, 4) heights of heel/toe points above a floor plane fitted to the lowest point of
-    every frame.
-
-    The world's y axis is only as vertical as the camera rotations say (a tripod pitched down
-    with "static" camera motion tilts it), so the floor is fitted as y = a·x + b·z + c by
-    least squares, ridge-regularised towards level (a person standing in place gives no
-    slope information), refitted without frames whose lowest point is clearly airborne.
-    """
-    low = sites[np.arange(len(sites)), sites[..., 1].argmin(axis=1)]  # (F, 3)
-    keep = np.ones(len(low), bool)
-    for _ in range(2):
-        pts = low[keep]
-        a = np.column_stack([pts[:, 0], pts[:, 2], np.ones(len(pts))])
-        coef = np.linalg.solve(a.T @ a + np.diag([ridge, ridge, 0.0]), a.T @ pts[:, 1])
-        resid = low[:, 1] - (low[:, 0] * coef[0] + low[:, 2] * coef[1] + coef[2])
-        keep = resid < np.median(resid) + 0.03
-    floor = sites[..., 0] * coef[0] + sites[..., 2] * coef[1] + coef[2]
-    return sites[..., 1] - floor
-
-
-def velocity_reset(root_vel: np.ndarray, feet_rel: np.ndarray, contact: np.ndarray,
-                   threshold: float = CONTACT_THRESHOLD) -> np.ndarray:
-    """WHAM's contact-based velocity reset (spec §4.3), in the world frame.
-
-    Foot velocity f_t = feet_t − feet_{t−1} + w_t (f_0 = 0); the velocities of feet in contact
-    (contact > threshold) are averaged per coordinate over non-zero entries (+1e-4) and
-    subtracted from the root velocity; frames without contact keep their velocity.
-
-    Args:
-        root_vel: (F, 3) world root velocity w_t (metres per frame).
-        feet_rel: (F, 4, 3) foot points relative to the root, world orientation.
-        contact: (F, 4) contact probabilities.
-    Returns:
-        (F, 3) corrected root velocities.
-    """
-    foot_vel = np.zeros_like(feet_rel)
-    foot_vel[1:] = feet_rel[1:] - feet_rel[:-1] + root_vel[1:, None, :]
-    mask = (contact > threshold)[..., None]
-    masked = foot_vel * mask
-    count = (masked != 0).sum(axis=1) + 1e-4
-    avg = masked.sum(axis=1) / count
-    return root_vel - avg
-
-
-def fuse_path(anchor: np.ndarray, vel: np.ndarray, weight: float, accel_weight: float = 0.0) -> np.ndarray:
-    """Path x (F, 3) minimising
-
-        Σ|x_t − x_{t−1} − v_t|² + weight · Σ|x_t − anchor_t|² + accel_weight · Σ|x_{t+1} − 2x_t + x_{t−1}|²
-
-    (velocities v_1 … v_{F−1}; v_0 is unused).  weight = 0 integrates the velocities from
-    anchor_0 (the start is always pinned to the anchor).  A sparse banded least-squares solve.
-    """
-    n = len(anchor)
-    if n == 1:
-        return np.array(anchor, dtype=np.float64, copy=True)
-    d1 = sparse.diags([-np.ones(n - 1), np.ones(n - 1)], [0, 1], shape=(n - 1, n))
-    lam = np.full(n, float(weight))
-    lam[0] = max(weight, 1e6)
-    normal = d1.T @ d1 + sparse.diags(lam)
-    if accel_weight > 0 and n > 2:
-        d2 = sparse.diags([np.ones(n - 2), -2 * np.ones(n - 2), np.ones(n - 2)], [0, 1, 2], shape=(n - 2, n))
-        normal = normal + accel_weight * (d2.T @ d2)
-    rhs = d1.T @ np.asarray(vel[1:], dtype=np.float64) + lam[:, None] * anchor
-    return np.asarray(spsolve(sparse.csc_matrix(normal), rhs)).reshape(n, 3)
-
-
 # ------------------------------------------------------------------------------------------
 # The solver
 # ------------------------------------------------------------------------------------------
@@ -753,14 +650,15 @@ def solve_baseline(track, cam_R, intrinsics, fps: float, settings: BaselineSetti
     # 3. World path: contacts, velocity reset, fusion with the camera-consistent path.
     glob_w, joints_w = skeleton.forward_kinematics(pose_world_d, rest, anchor_d)
     # heel/toe sites keep the default skeleton's offsets from the ankles and feet, at this stature
-    feet_rel = sites_from_joints(joints_w, glob_w, skeleton.default_rest_joints(height), height) - anchor_d[:, None, :]
-    contact_d = estimate_contacts(feet_rel, anchor_d, fps, settings)
+    sites_d = sites_from_joints(joints_w, glob_w, skeleton.default_rest_joints(height), height)
+    # the floor: fitted to the feet (tilted world); only still heel/toe points of a planted foot
+    contact_d = ground.detect_contacts(sites_d, fps, anchor_d,
+                                       settings=ground.ContactSettings(site_speed=settings.reset_site_speed))
     root_vel = np.zeros_like(anchor_d)
     root_vel[1:] = np.diff(anchor_d, axis=0)
-    if settings.velocity_reset:
-        root_vel = velocity_reset(root_vel, feet_rel, contact_d)
-    weight = 0.0 if settings.anchor_seconds <= 0 else 1.0 / (settings.anchor_seconds * fps) ** 2
-    trans_world_d = fuse_path(anchor_d, root_vel, weight, (settings.path_smoothing_s * fps) ** 2)
+    trans_world_d = ground.world_path(anchor_d, root_vel, sites_d - anchor_d[:, None, :], contact_d, fps,
+                                      settings.anchor_seconds, smoothing_seconds=settings.path_smoothing_s,
+                                      foot_anchored=settings.velocity_reset)
     sink.update("baseline", 3, 4, "forward kinematics")
     pose_world, trans_world, contact = pose_world_d[rows], trans_world_d[rows], contact_d[rows]
     pose_cam = _pose_cam(pose_world, cam_R_t)

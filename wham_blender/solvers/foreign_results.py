@@ -23,8 +23,8 @@ Converting (wham-network.md §4.1, §4.2, §5.3):
 - camera: ``cam_R = R_root,cam · R_root,worldᵀ`` per tracked frame (mean over people, slerped
   across untracked frames), its centre from ``pelvis_world − cam_Rᵀ · pelvis_cam``, and the
   intrinsics WHAM assumes (focal √(W² + H²), principal point at the centre) or GVHMR's ``K``;
-- contacts are not in either file: they are estimated from foot height and speed
-  (``estimate_contacts``), and the file says so in ``info["contact_source"]``.
+- contacts are not in either file: they come from the motion with the one contact detector
+  (:func:`wham_blender.body.ground.detect_contacts`), and the file says so in ``info["contact_source"]``.
 """
 from __future__ import annotations
 
@@ -41,14 +41,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from ..io import results as results_mod
-from ..body import skeleton
+from ..body import ground, skeleton
 from ..errors import InputError, MissingAssetError, UnsafeFileError
 
 WHAM_KEYS = ("pose", "trans", "pose_world", "trans_world", "betas", "frame_ids")
 GVHMR_KEYS = ("smpl_params_global", "smpl_params_incam")
 GVHMR_FPS = 30.0          # GVHMR's demo re-encodes every clip at 30 fps
-CONTACT_HEIGHT = 0.05     # m above the estimated floor
-CONTACT_SPEED = 0.35      # m/s
 
 
 # --- safe reading ------------------------------------------------------------------------------
@@ -334,32 +332,15 @@ def _person(tid, frame_ids, pose_cam, pose_world, betas, pelvis_cam, pelvis_worl
     betas10 = np.zeros((len(frame_ids), 10))
     betas10[:, :min(10, betas.shape[1])] = betas[:, :10]
     rest = _rest_joints(smpl, betas10)
-    contact = estimate_contacts(pose_world, pelvis_world, rest, fps)
+    skel = skeleton.default_rest_joints() if rest is None else rest
+    glob, joints = skeleton.forward_kinematics(pose_world, skel, pelvis_world)
+    contact = ground.detect_contacts(ground.foot_sites(joints, glob, skel), fps, pelvis_world)
     return results_mod.PersonResult(
         track_id=int(tid), frame_ids=frame_ids, pose_cam=pose_cam.astype(np.float32),
         pose_world=pose_world.astype(np.float32), betas=betas10.astype(np.float32),
         trans_cam=pelvis_cam.astype(np.float32), trans_world=pelvis_world.astype(np.float32),
         contact=contact.astype(np.float32), model=model, rest_joints=rest,
-        info={"contact_source": "estimated from foot height and speed"})
-
-
-def estimate_contacts(pose_world, pelvis_world, rest_joints, fps) -> np.ndarray:
-    """Heuristic contacts (F, 4): a heel/toe site near the floor and moving slowly.
-
-    The floor is the 5th percentile of the lowest site per frame; near = within 5 cm,
-    slow = under 0.35 m/s.
-    """
-    rest = skeleton.default_rest_joints() if rest_joints is None else np.asarray(rest_joints, np.float64)
-    rot, pos = skeleton.forward_kinematics(pose_world, rest, pelvis_world)
-    parents = list(skeleton.SITE_PARENTS.values())
-    offsets = skeleton.default_sites() - skeleton.default_rest_joints()[parents]
-    sites = pos[:, parents] + np.einsum("fsij,sj->fsi", rot[:, parents], offsets)        # (F, 4, 3)
-    floor = np.percentile(sites[..., 1].min(axis=1), 5)
-    speed = np.zeros(sites.shape[:2])
-    if len(sites) > 1:
-        step = np.linalg.norm(np.diff(sites, axis=0), axis=-1) * fps
-        speed[1:], speed[0] = step, step[0]
-    return ((sites[..., 1] - floor < CONTACT_HEIGHT) & (speed < CONTACT_SPEED)).astype(np.float64)
+        info={"contact_source": "detected from the motion (body.ground)"})
 
 
 def _results(persons, n_frames, fps, width, height, K, video_path, info) -> results_mod.Results:

@@ -7,8 +7,10 @@
    and shifted so that the floor is y = 0 (cameras turned and moved with it).
 2. :mod:`.refine` — whole-track refinement in torch on the CPU (``refine``, on by default):
    2D reprojection, smoothness, planted feet still and on the floor, no penetration, one
-   bone-length scale per person, a prior holding the solver's pose; contacts re-estimated.
-3. The floor height is re-fitted on the refined feet (one shift, same for everyone).
+   bone-length scale per person, a prior holding the solver's pose.
+3. The floor height is re-fitted on the refined feet (one shift, same for everyone), and every
+   person's contacts are detected on the final motion (body/ground.py: the one detector for every
+   solver, refined or not).
 
 :mod:`.focal` (the focal length's source) runs earlier, in the camera stage.
 Importing this package is cheap: torch is imported only when refinement runs.
@@ -87,12 +89,13 @@ def run_world(persons: dict, cam_R: np.ndarray, cam_position, tracks, camera, se
         info["refine"] = "off"
     sink.update("world", 2, 3, "floor height")
     # one height shift for everyone so that the (refined) planted feet stand on y = 0
-    pts = [floor_mod.planted_points(floor_mod.person_kinematics(p)[2], fps, floor_settings.plant_speed)
-           for p in persons.values()]
-    pts = np.concatenate(pts)
+    pts = np.concatenate([floor_mod.person_planted_points(p, fps, floor_at_zero=True) for p in persons.values()])
     shift = float(np.median(pts[:, 1])) if len(pts) else 0.0
     final = floor_mod.Floor(R=np.eye(3), t=np.array([0.0, -shift, 0.0]))
     persons = {tid: floor_mod.apply_floor(p, final) for tid, p in persons.items()}
+    # the contacts every solver writes: the one detector on the final motion, floor y = 0
+    persons = {tid: replace(p, contact=floor_mod.person_contacts(p, fps, floor_at_zero=True))
+               for tid, p in persons.items()}
     cam_R, centres = floor_mod.apply_floor_camera(cam_R, centres, final)
     info["floor"]["final_shift_m"] = round(-shift, 4)
     # p_results = R p_source + t, p_source in the camera source's y-up world (chan.py exports back through it)

@@ -5,8 +5,8 @@ level as the camera was in its first frame. This module finds the up direction a
 height from three kinds of evidence over the **whole clip** and turns the world so that gravity is
 −y and the floor is y = 0:
 
-1. **Planted feet** (every person together): the lowest heel/toe point of each frame where it is
-   nearly still; a plane through them, fitted robustly (iteratively reweighted, Geman–McClure
+1. **Planted feet** (every person together): the lowest heel/toe point of each frame where the
+   one contact detector (body/ground.py) says it is planted; a plane through them, fitted robustly (iteratively reweighted, Geman–McClure
    with a 3 cm scale). A straight walk spreads these points along its path, which fixes the tilt
    about the sideways axis well and the roll about the path poorly.
 2. **The camera's horizon**: people hold cameras and set tripods nearly level, so each frame's
@@ -27,15 +27,14 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..body import skeleton
-from ..body.kinematics import sites_from_joints
+from ..body import ground, skeleton
+from ..body.ground import person_kinematics
 
-UP = np.array([0.0, 1.0, 0.0])
+UP = ground.UP
 
 
 @dataclass(frozen=True)
 class FloorSettings:
-    plant_speed: float = 0.02          # m per 30 fps frame: a lowest foot point slower than this is planted
     foot_sigma: float = 0.03           # m, robust scale of the plane residuals
     foot_points: float = 30.0          # the feet count as at most this many independent points (their
                                        # depth errors are correlated over the clip)
@@ -44,6 +43,9 @@ class FloorSettings:
     body_sigma_deg: float = 20.0       # clip-mean pelvis up axis about gravity (monocular poses lean with the camera)
     gravity_sigma_deg: float = 1.0     # accelerometer gravity
     lines_sigma_deg: float = 1.0       # gravity from the footage's vertical lines (camera/vertical.py)
+    forward_sigma_deg: float = 20.0    # how far from level a camera's optical axis is expected to be (0 = no prior),
+                                       # as if horizon_frames independent frames (≈ 7° per clip): only where the
+                                       # feet do not fix the pitch (a still camera, a walk at one depth)
     iterations: int = 4
 
 
@@ -65,93 +67,29 @@ def person_height(rest_joints: np.ndarray) -> float:
     return skeleton.stature(rest_joints)
 
 
-def foot_sites(joints: np.ndarray, glob_rot: np.ndarray, rest_joints: np.ndarray) -> np.ndarray:
-    """(F, 4, 3) heel/toe points (skeleton.CONTACT_NAMES) carried by the ankles and feet of any
-    rest skeleton (the default skeleton's site offsets, scaled to the skeleton's stature)."""
-    rest = np.asarray(rest_joints, np.float64)
-    h = person_height(rest)
-    scale = h / skeleton.DEFAULT_HEIGHT
-    default = skeleton.default_rest_joints()
-    fake_rest = rest.copy()
-    # sites_from_joints places site k at joint j + R_j (site_rest(h) − rest_j): use offsets of the
-    # default skeleton scaled to this stature, independent of small differences in joint layout.
-    for name in skeleton.CONTACT_NAMES:
-        j = skeleton.SITE_PARENTS[name]
-        fake_rest[j] = default[j] * scale
-    return sites_from_joints(joints, glob_rot, fake_rest, h)
+def person_contacts(person, fps: float, floor_at_zero: bool = False, settings=None) -> np.ndarray:
+    """(F, 4) the one contact detector (body/ground.py) on a PersonResult's world motion; the floor is
+    y = 0 when ``floor_at_zero`` (after this stage), else the plane through the person's feet."""
+    _, _, sites = person_kinematics(person)
+    kwargs = {} if settings is None else {"settings": settings}
+    return ground.detect_contacts(sites, fps, np.asarray(person.trans_world, np.float64),
+                                  (UP, 0.0) if floor_at_zero else None, **kwargs)
 
 
-def person_kinematics(person) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(global rotations (F, 24, 3, 3), joints (F, 24, 3), sites (F, 4, 3)) in the person's world."""
-    rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
-    glob, joints = skeleton.forward_kinematics(np.asarray(person.pose_world, np.float64), rest,
-                                               np.asarray(person.trans_world, np.float64))
-    return glob, joints, foot_sites(joints, glob, rest)
-
-
-def planted_points(sites: np.ndarray, fps: float, plant_speed: float) -> np.ndarray:
-    """Lowest heel/toe point of each frame where it is nearly still: (N, 3)."""
-    low_idx = sites[..., 1].argmin(axis=1)
-    low = sites[np.arange(len(sites)), low_idx]
-    if len(sites) < 3:
-        return low
-    speed = np.linalg.norm(np.diff(sites, axis=0), axis=-1) * (fps / 30.0)
-    speed = np.concatenate([speed[:1], speed]) if len(speed) else np.zeros(sites.shape[:2])
-    speed = np.minimum(speed, np.concatenate([speed[1:], speed[-1:]]))  # either neighbour step
-    still = speed[np.arange(len(sites)), low_idx] < plant_speed
-    return low[still] if still.sum() >= 5 else low
-
-
-def _basis(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    a = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
-    e1 = np.cross(u, a)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(u, e1)
+def person_planted_points(person, fps: float, floor_at_zero: bool = False) -> np.ndarray:
+    """(N, 3) one point per footstep the detector finds (body/ground.footsteps)."""
+    return ground.footsteps(person_kinematics(person)[2], person_contacts(person, fps, floor_at_zero))
 
 
 def fit_up(points: np.ndarray, horizon_axes: np.ndarray | None = None, body_up: np.ndarray | None = None,
-           gravity_up: np.ndarray | None = None, settings: FloorSettings = FloorSettings()) -> tuple[np.ndarray, float, dict]:
-    """Up unit vector and floor offset d (floor: n·p = d) from the evidence (see module docstring)."""
-    pts = np.asarray(points, np.float64).reshape(-1, 3)
-    u = UP.copy()
-    if gravity_up is not None:
-        u = gravity_up / np.linalg.norm(gravity_up)
-    elif body_up is not None:
-        u = body_up / np.linalg.norm(body_up)
-    w = np.ones(len(pts))
-    d = float(np.median(pts @ u)) if len(pts) else 0.0
-    for _ in range(settings.iterations):
-        e1, e2 = _basis(u)
-        rows, rhs, wts = [], [], []
-        # feet: (u + a e1 + b e2)·p − d = 0  →  a e1·p + b e2·p − d = −u·p
-        if len(pts):
-            rows.append(np.column_stack([pts @ e1, pts @ e2, -np.ones(len(pts))]))
-            rhs.append(-(pts @ u))
-            wts.append(w / settings.foot_sigma ** 2 * min(1.0, settings.foot_points / len(pts)))
-        if horizon_axes is not None and len(horizon_axes):
-            x = np.asarray(horizon_axes, np.float64)
-            s = np.radians(settings.horizon_sigma_deg) ** 2 * len(x) / settings.horizon_frames
-            rows.append(np.column_stack([x @ e1, x @ e2, np.zeros(len(x))]))
-            rhs.append(-(x @ u))
-            wts.append(np.full(len(x), 1.0 / s))
-        for prior, sigma in ((body_up, settings.body_sigma_deg), (gravity_up, settings.gravity_sigma_deg)):
-            if prior is None:
-                continue
-            g = prior / np.linalg.norm(prior)
-            rows.append(np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
-            rhs.append(np.array([g @ e1, g @ e2]))
-            wts.append(np.full(2, 1.0 / np.radians(sigma) ** 2))
-        A, b, W = np.concatenate(rows), np.concatenate(rhs), np.concatenate(wts)
-        reg = np.diag([1e-6, 1e-6, 1e-9])
-        sol = np.linalg.solve(A.T @ (A * W[:, None]) + reg, A.T @ (W * b))
-        n = u + sol[0] * e1 + sol[1] * e2
-        norm = np.linalg.norm(n)
-        u, d = n / norm, float(sol[2] / norm)
-        if len(pts):  # Geman–McClure weights for the next round
-            r = (pts @ u - d) / settings.foot_sigma
-            w = 1.0 / (1.0 + r ** 2) ** 2
-    resid = pts @ u - d if len(pts) else np.zeros(0)
-    return u, d, {"points": int(len(pts)), "residual_median_m": float(np.median(np.abs(resid))) if len(pts) else None}
+           gravity_up: np.ndarray | None = None, settings: FloorSettings = FloorSettings(),
+           forward_axes: np.ndarray | None = None) -> tuple[np.ndarray, float, dict]:
+    """Up unit vector and floor offset d (floor: n·p = d) from the evidence (see module docstring),
+    through the one floor fit (body/ground.py)."""
+    return ground.fit_floor(points, [(body_up, settings.body_sigma_deg), (gravity_up, settings.gravity_sigma_deg)],
+                            horizon_axes, settings.foot_sigma, settings.foot_points, settings.horizon_sigma_deg,
+                            settings.horizon_frames, settings.iterations, forward_axes,
+                            settings.forward_sigma_deg)
 
 
 def rotation_onto(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -171,9 +109,8 @@ def estimate_floor(persons: dict, cam_R: np.ndarray, fps: float, gravity_cam: np
     direction in this world from the footage's vertical lines (camera/vertical.py)."""
     pts, ups = [], []
     for person in persons.values():
-        glob, _, sites = person_kinematics(person)
-        pts.append(planted_points(sites, fps, settings.plant_speed))
-        ups.append(glob[:, 0, :, 1])  # pelvis up axis per frame
+        pts.append(person_planted_points(person, fps))
+        ups.append(person_kinematics(person)[0][:, 0, :, 1])  # pelvis up axis per frame
     pts = np.concatenate(pts) if pts else np.zeros((0, 3))
     body_up = np.concatenate(ups).mean(0) if ups else None
     cam_R = np.asarray(cam_R, np.float64)
@@ -190,7 +127,8 @@ def estimate_floor(persons: dict, cam_R: np.ndarray, fps: float, gravity_cam: np
         gravity_up = -np.asarray(lines_down, np.float64)
         settings = replace(settings, gravity_sigma_deg=settings.lines_sigma_deg)
         sources.append("vertical lines")
-    up, d, fit = fit_up(pts, horizon, body_up, gravity_up, settings)
+    forward = cam_R[:, 2, :] if settings.forward_sigma_deg > 0 else None
+    up, d, fit = fit_up(pts, horizon, body_up, gravity_up, settings, forward)
     R = rotation_onto(up, UP)
     t = np.array([0.0, -d, 0.0])
     tilt = float(np.degrees(np.arccos(np.clip(up @ UP, -1, 1))))

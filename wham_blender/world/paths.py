@@ -8,8 +8,10 @@ Here the world motion is rebuilt from the camera-frame motion through each frame
 - root orientation: R_world = cam_Rᵀ · R_cam;
 - path: kept where it already lies within ``CONSISTENT_RMS_M`` of the camera-consistent anchor
   a_t = cam_Rᵀ · t_cam + c_t (the baseline's does); otherwise the anchor fused with the solver's
-  own world velocities (baseline.fuse_path: the velocities hold over ``anchor_seconds``, the
-  anchor beyond), so the solver's local motion survives and its drift does not.
+  own world velocities made foot-anchored (body/ground.py's one contact detector and path fusion,
+  as the baseline's own path: planted feet do not move; the velocities hold over
+  ``anchor_seconds`` across the view ray, ``depth_seconds`` along it, the anchor beyond), so the
+  solver's local motion survives and its drift does not.
 
 A still and a turning view of one walker then give one world path up to a rigid transform.
 """
@@ -19,16 +21,20 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..body import ground, skeleton
+
 ANCHOR_SECONDS = 0.3   # as the baseline's own fusion (BaselineSettings.anchor_seconds)
 DEPTH_SECONDS = 3.0    # along the view ray the solver's own velocities hold this long
+SMOOTHING_SECONDS = 0.1  # acceleration penalty, as the baseline's (BaselineSettings.path_smoothing_s): the
+                         # foot-anchored velocities carry the pose's jitter into the path without it
 CONSISTENT_RMS_M = 0.10  # a solver path this close to its camera-consistent anchor is kept as it is
 
 
 def camera_consistent(person, cam_R: np.ndarray, centres: np.ndarray | None, fps: float,
                       anchor_seconds: float = ANCHOR_SECONDS, depth_seconds: float = DEPTH_SECONDS):
     """A new PersonResult whose world root orientation and path follow the cameras (y-up world)."""
-    from ..body import skeleton
     ids = np.asarray(person.frame_ids)
+    rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
     R = np.asarray(cam_R, np.float64)[ids]
     c = np.zeros((len(ids), 3)) if centres is None else np.asarray(centres, np.float64)[ids]
     pose_world = np.array(person.pose_world, np.float64, copy=True)
@@ -43,36 +49,17 @@ def camera_consistent(person, cam_R: np.ndarray, centres: np.ndarray | None, fps
     if gap <= CONSISTENT_RMS_M:
         path = own          # the solver's path already follows its cameras (the baseline's does)
     else:
-        # the pixels fix the person's direction from the camera well and the distance poorly: the
+        # the body moves over its planted feet (the one detector on the solver's motion), and the
+        # pixels fix the person's direction from the camera well and the distance poorly: the
         # anchor holds across the view ray over ``anchor_seconds``, along it over ``depth_seconds``
-        rays = anchor - c
-        rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-9)
-        path = fuse_anisotropic(anchor, vel, rays, 1.0 / max(anchor_seconds * fps, 1e-6) ** 2,
-                                1.0 / max(depth_seconds * fps, 1e-6) ** 2)
-    rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
+        glob, joints = skeleton.forward_kinematics(pose_world, rest, own)
+        sites = ground.foot_sites(joints, glob, rest)
+        contact = ground.detect_contacts(sites, fps, own)
+        path = ground.world_path(anchor, vel, sites - own[:, None], contact, fps, max(anchor_seconds, 1e-6),
+                                 depth_seconds, anchor - c, smoothing_seconds=SMOOTHING_SECONDS)
     joints = skeleton.forward_kinematics(pose_world, rest, path)[1]
     f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
     info = dict(person.info)
     info["world_path"] = {"method": "solver's (camera-consistent)" if path is own else "rebuilt from the cameras",
                           "anchor_seconds": anchor_seconds, "solver_gap_rms_m": round(gap, 4)}
     return replace(person, pose_world=f32(pose_world), trans_world=f32(path), joints_world=f32(joints), info=info)
-
-
-def fuse_anisotropic(anchor: np.ndarray, vel: np.ndarray, rays: np.ndarray, w_across: float,
-                     w_along: float) -> np.ndarray:
-    """Path x (F, 3) minimising Σ|x_t − x_{t−1} − v_t|² + Σ (x_t − a_t)ᵀ W_t (x_t − a_t),
-    W_t = w_across (I − r_t r_tᵀ) + w_along r_t r_tᵀ (r_t: unit view ray); the start is pinned."""
-    from scipy import sparse
-    from scipy.sparse.linalg import spsolve
-
-    n = len(anchor)
-    if n == 1:
-        return np.array(anchor, np.float64, copy=True)
-    d1 = sparse.diags([-np.ones(n - 1), np.ones(n - 1)], [0, 1], shape=(n - 1, n))
-    D = sparse.kron(d1, sparse.eye(3))
-    W = w_across * np.eye(3)[None] + (w_along - w_across) * np.einsum("ti,tj->tij", rays, rays)
-    W[0] = np.eye(3) * max(w_across, 1e6)
-    Wb = sparse.block_diag(list(W))
-    normal = (D.T @ D + Wb).tocsc()
-    rhs = D.T @ np.asarray(vel[1:], np.float64).reshape(-1) + np.einsum("tij,tj->ti", W, anchor).reshape(-1)
-    return np.asarray(spsolve(normal, rhs)).reshape(n, 3)

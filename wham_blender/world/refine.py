@@ -35,7 +35,8 @@ the truth's (the upper body is still smoothed a little too much; with ``upper_bo
 smoothness 6000 jitter is 1.08–1.56× but one synthetic noise seed of tests/test_world_stage.py
 keeps 1.37×).
 
-Contacts are re-estimated from the refined motion (speed and height, with hysteresis).
+The feet held are those the one contact detector (body/ground.py) finds planted in the solver's
+motion; the contacts written are the same detector's on the refined motion.
 """
 from __future__ import annotations
 
@@ -44,7 +45,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..body import skeleton
+from ..body import ground, skeleton
 from ..body.kinematics import head_points
 from .floor import person_height
 
@@ -82,75 +83,12 @@ class RefineSettings:
     scale_prior_weight: float = 2.0   # on log scale
     fix_scale: bool = False           # the actor's height is given (--height): the bone lengths stay as solved
     keypoint_threshold: float = 0.3
-    contact_on_speed: float = 0.015   # m per 30 fps frame: a site slower than this ...
-    contact_on_height: float = 0.05   # ... and lower than this is planted
-    contact_off_speed: float = 0.03   # it lifts when faster than this
-    contact_off_height: float = 0.08  # ... or higher than this
-    contact_root_smoothing: float = 6.0  # ... and of the root path under them (0 = the feet's own path)
-    contact_smoothing: float = 2.0    # initial contacts: Gaussian σ of the foot paths, frames at 30 fps
+    contacts: ground.ContactSettings = ground.ContactSettings()   # the held feet: the one detector's
     heel_lift: float = 0.0            # m; > 0: a planted foot's heel/toe point this much above the other one
                                       # is not held (push-off; off by default: it costs plant2cm, see the docs)
-    contact_dilate: int = 1           # frames added to each end of an initial contact
-    plant_body_share: float = 0.8     # initial contacts: a foot slower than this share of the body's speed
     threads: int = 1                  # one thread: two are 1.6× faster in wall time at the capture's tail
                                       # (4.3 against 6.9 ms/frame, 540 frames) but burn 2.5× the CPU, which
                                       # batch workers sharing the cores pay for (docs/benchmarks.md)
-
-
-def hysteresis_contacts(sites: np.ndarray, fps: float, s: RefineSettings = RefineSettings()) -> np.ndarray:
-    """(F, 4) 0/1 contacts of heel/toe points (y-up, floor y = 0) with hysteresis on speed and height."""
-    from scipy.ndimage import gaussian_filter1d
-
-    sites = np.asarray(sites, np.float64)
-    n = len(sites)
-    if n < 2:
-        return np.ones(sites.shape[:2], np.float32)
-    smooth = gaussian_filter1d(sites, 1.0, axis=0, mode="nearest")
-    speed = np.zeros(sites.shape[:2])
-    speed[1:] = np.linalg.norm(np.diff(smooth, axis=0), axis=-1) * (fps / 30.0)
-    speed[0] = speed[1]
-    height = smooth[..., 1]
-    out = np.zeros(sites.shape[:2], np.float32)
-    for k in range(sites.shape[1]):
-        on = False
-        for t in range(n):
-            if on:
-                on = not (speed[t, k] > s.contact_off_speed or height[t, k] > s.contact_off_height)
-            else:
-                on = speed[t, k] < s.contact_on_speed and height[t, k] < s.contact_on_height
-            out[t, k] = on
-    return out
-
-
-def initial_contacts(sites: np.ndarray, fps: float, s: RefineSettings, root: np.ndarray | None = None) -> np.ndarray:
-    """Planted heel/toe points to hold during refinement, read from the solver's motion alone (its
-    contact outputs are not used: the open network's are view-dependent, docs/training.md D9):
-    per foot, slower than the body and the other foot, and low; hysteresis on clips under 5 frames."""
-    from scipy.ndimage import gaussian_filter1d
-
-    sites = np.asarray(sites, np.float64)
-    if len(sites) < 5:
-        return hysteresis_contacts(sites, fps, s)
-    # per foot: the mean of heel and toe, smoothed (the per-frame depth noise of a monocular
-    # solve is larger than a planted foot's motion), against the body's own speed
-    feet = sites.reshape(len(sites), 2, 2, 3).mean(2)
-    if root is not None and s.contact_root_smoothing > 0:   # body-relative foot motion on a strongly smoothed root path
-        root = np.asarray(root, np.float64)
-        root_s = gaussian_filter1d(root, s.contact_root_smoothing * fps / 30.0, axis=0, mode="nearest")
-        feet = feet - root[:, None] + root_s[:, None]
-    feet = gaussian_filter1d(feet, s.contact_smoothing * fps / 30.0, axis=0, mode="nearest")
-    speed = np.zeros(feet.shape[:2])
-    speed[1:] = np.linalg.norm(np.diff(feet[..., [0, 2]], axis=0), axis=-1) * (fps / 30.0)
-    speed[0] = speed[1]
-    body = np.median(speed.mean(1))
-    low = sites.reshape(len(sites), 2, 2, 3)[..., 1].min(2)
-    slow = speed < np.maximum(s.contact_on_speed, s.plant_body_share * body)
-    slower = speed <= speed[:, ::-1]           # the slower of the two feet
-    planted = slow & (slower | (speed < s.contact_on_speed)) & (low < s.contact_off_height + 0.05)
-    for _ in range(s.contact_dilate):   # a foot lands and lifts within a frame of what the speed shows
-        planted[1:] |= planted[:-1] & (speed[1:] < 2 * s.contact_off_speed)
-        planted[:-1] |= planted[1:] & (speed[:-1] < 2 * s.contact_off_speed)
-    return np.repeat(planted, 2, axis=1).astype(np.float32)
 
 
 class _Adam:
@@ -183,16 +121,6 @@ class _Adam:
                 v.mul_(self.b2).addcmul_(p.grad, p.grad, value=1 - self.b2)
                 p.addcdiv_(m, (v / c2).sqrt_().add_(self.eps), value=-self.lr / c1)
         return loss
-
-
-def heel_lift_mask(sites: np.ndarray, lift: float) -> np.ndarray:
-    """(F, 4) 1 where a heel/toe point is no higher than ``lift`` above the other point of its foot
-    (smoothed heights): a planted foot whose heel has lifted (push-off) keeps only its toe planted."""
-    from scipy.ndimage import gaussian_filter1d
-
-    sites = np.asarray(sites, np.float64)
-    h = gaussian_filter1d(sites[..., 1], 1.0, axis=0, mode="nearest").reshape(len(sites), 2, 2)
-    return ((h - h.min(2, keepdims=True)).reshape(len(sites), 4) < lift).astype(np.float32)
 
 
 # ------------------------------------------------------------------------------------ kinematics
@@ -383,9 +311,10 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
         rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
         height = person_height(rest)
         _, _, sites0 = person_kinematics(person)
-        contact = initial_contacts(sites0, fps, s, np.asarray(person.trans_world, np.float64))
-        if s.heel_lift > 0:
-            contact = contact * heel_lift_mask(sites0, s.heel_lift)
+        # the feet to hold, from the solver's motion alone (the open network's contact outputs are
+        # view-dependent, docs/training.md D9); both points of a planted foot unless heel_lift
+        contact = ground.detect_contacts(sites0, fps, np.asarray(person.trans_world, np.float64), (ground.UP, 0.0),
+                                         s.contacts, s.heel_lift if s.heel_lift > 0 else np.inf)
         dt = torch.float32
         T = lambda a: torch.as_tensor(np.asarray(a, np.float64), dtype=dt)  # noqa: E731
         sk_scale = height / skeleton.DEFAULT_HEIGHT
@@ -463,7 +392,7 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
     pose_cam = pose_world.copy()
     pose_cam[:, 0] = cam_R_rows @ pose_world[:, 0]
     trans_cam = np.einsum("fij,fj->fi", cam_R_rows, trans_world - np.asarray(centres, np.float64)[ids])
-    new_contact = hysteresis_contacts(sites_np, fps, s)
+    new_contact = ground.detect_contacts(sites_np, fps, trans_world, (ground.UP, 0.0), s.contacts)
     elapsed, cpu = time.monotonic() - t_start, time.process_time() - cpu_start
     info = dict(person.info)
     info["refine"] = {"scale": round(scale, 4), "height_m": round(height * scale, 3), "iterations": s.iterations,

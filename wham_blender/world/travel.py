@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..body import skeleton
-from .floor import foot_sites
+from ..body.ground import foot_sites
 
 SPEED_CAP_M = 0.05   # a frame's slowest-point speed counts at most this (m/frame at 30 fps)
 # The travel is used only when the feet stand clearly stiller with it: at most this share of their
