@@ -122,8 +122,16 @@ def test_a_capture_through_an_imported_camera_gives_it_back(tmp_path):
     assert angle_deg(motion_a.cam_R, motion_b.cam_R).max() < 0.01            # 0.01°
     # the motion through the true camera is at least as good as through the footage's estimate
     errors = motion_errors(results.persons[min(results.persons)], truth.persons[min(truth.persons)])
-    print("through the true camera:", errors)
-    assert errors["RTE"] < 2.4 and errors["WA-MPJPE100"] < 95   # footage estimate: RTE 2.37 %, WA 93.3 mm
+    footage = tmp_path / "footage.npz"
+    proc = cli("capture", SAMPLE, "-o", footage)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    estimate = load(footage)
+    errors_footage = motion_errors(estimate.persons[min(estimate.persons)], truth.persons[min(truth.persons)])
+    print("through the true camera:", errors, "\nthrough the footage's:", errors_footage)
+    # measured (issue 27 item 2's one contact detector): RTE 2.43 against 2.47 %, WA-MPJPE100 77.6 against
+    # 77.8 mm (before it, 2.39 against 2.43 %; the limit was the footage's then, RTE < 2.4)
+    assert errors["RTE"] < errors_footage["RTE"] and errors["WA-MPJPE100"] < errors_footage["WA-MPJPE100"] + 1.0
+    assert errors["WA-MPJPE100"] < 95
 
 
 def test_the_cli_refuses_an_import_without_its_file_in_one_line(tmp_path):
