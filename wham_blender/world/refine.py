@@ -77,6 +77,10 @@ class RefineSettings:
     contact_floor_weight: float = 1.0e3
     penetration_weight: float = 3.0e2  # (3e3 lifts/lowers the root under a swinging foot: W-MPJPE100 +5..+10 mm)
     pose_prior_weight: float = 5.0 / 24.0  # per corrected joint and frame, on the rotation correction (rad²)
+    spine_head_prior_factor: float = 30.0  # × pose_prior_weight for the spine, neck and head: the solver reads
+                                      # them from MediaPipe's 3D torso and face; the 2D face keypoints, fitted
+                                      # through a generic face layout, turned them (neck -> head error up on 8 of 9
+                                      # bench clips: 5.0 -> 7.5, 7.5 -> 11.0 deg), issue 28
     root_prior_factor: float = 1000.0  # × pose_prior_weight for the root orientation (heading and lean: the feet
                                       # terms turned it ~5° with 1×, issue 28)
     trans_prior_weight: float = 2.0   # on the root correction (m²)
@@ -286,6 +290,7 @@ def term_weights(s: RefineSettings) -> dict:
             "scale": s.scale_prior_weight}
 
 
+SPINE_HEAD_JOINTS = (3, 6, 9, 12, 15)            # spine 1-3, neck, head
 FREE_JOINTS = (0, 1, 2, 4, 5, 7, 8, 10, 11)   # root, hips, knees, ankles, feet (``upper_body`` off)
 
 
@@ -330,6 +335,10 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
         size = (box * 200.0)[:, None, None]
         joint_weight = torch.full((len(free),), s.pose_prior_weight, dtype=dt)
         joint_weight[0] = s.pose_prior_weight * s.root_prior_factor   # the solver's heading and lean are held harder
+        for j in SPINE_HEAD_JOINTS:   # ... and so are the spine, neck and head (the face keypoints' pull)
+            hit = np.flatnonzero(free == j)
+            if len(hit):
+                joint_weight[int(hit[0])] = s.pose_prior_weight * s.spine_head_prior_factor
         d_rot = torch.zeros(F, len(free), 3, dtype=dt, requires_grad=True)
         d_x = torch.zeros(F, 3, dtype=dt, requires_grad=True)
         with torch.no_grad():
