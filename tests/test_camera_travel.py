@@ -143,7 +143,8 @@ def test_the_travelling_camera_is_found_and_fixes_the_world(travelling):
     # W-MPJPE100 96 / 692, WA-MPJPE100 65 / 214 mm, foot skating 4.9 / 11.3 mm/frame, the walk's
     # slope 0.02 / 1.7°; the focal length 376 px (estimated; the render's is 400). The floor's tilt
     # was 9.9 / 3.3° from the feet, horizon and bodies alone; with gravity from the background's
-    # vertical lines (camera/vertical.py) 1.03 / 0.74°.
+    # vertical lines (camera/vertical.py) 1.03 / 0.74°; with the one contact detector's footsteps (issue 27
+    # item 2) 0.77°.
     assert q_on["cam_path%"] < 7.0 and q_off["cam_path%"] > 3 * q_on["cam_path%"]
     assert q_on["RTE"] < 3.0 < q_off["RTE"]
     assert q_on["W-MPJPE100"] < 130.0 and q_on["WA-MPJPE100"] < 85.0

@@ -61,8 +61,8 @@ def test_turning_view_meets_the_measured_quality(captures):
     # the clip's start held (issue 28, 2026-12-24): FS 6.5 / 38.5, plant2cm 97.8 % / 14 %, PA-MPJPE 57.0 / 61.8,
     # W-MPJPE100 188 / 171, WA-MPJPE100 76.9 / 75.6; with gravity from the vertical lines (issue 27):
     # tilt 0.39° (the lines alone 0.50° off here; the camera's horizon alone 0.07°), the rest unchanged; with
-    # the one contact detector, footsteps and the level-camera prior (issue 27 item 2): tilt 0.61° (0.35° without
-    # that prior), FS 5.9 / 38.7, plant2cm 97.8 % / 31 %, RTE 2.57 / 2.40 %, PA-MPJPE 58.2 / 61.8, W-MPJPE100
+    # the one contact detector and footsteps (issue 27 item 2): tilt 0.37° (0.61° while the level-camera prior
+    # applied where the lines measure gravity too), FS 5.9 / 38.7, plant2cm 97.8 % / 31 %, RTE 2.57 / 2.40 %, PA-MPJPE 58.2 / 61.8, W-MPJPE100
     # 186 / 172, WA-MPJPE100 76.7 / 77.1, jitter 18.0 / 36.7
     assert on["tilt_deg"] < 1.0                   # goal 1°
     assert on["plant2cm"] > 0.93                  # goal 0.90

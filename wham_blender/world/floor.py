@@ -45,7 +45,8 @@ class FloorSettings:
     lines_sigma_deg: float = 1.0       # gravity from the footage's vertical lines (camera/vertical.py)
     forward_sigma_deg: float = 20.0    # how far from level a camera's optical axis is expected to be (0 = no prior),
                                        # as if horizon_frames independent frames (≈ 7° per clip): only where the
-                                       # feet do not fix the pitch (a still camera, a walk at one depth)
+                                       # feet do not fix the pitch (a still camera, a walk at one depth) and
+                                       # nothing measures gravity (no accelerometer, too few vertical lines)
     iterations: int = 4
 
 
@@ -127,7 +128,8 @@ def estimate_floor(persons: dict, cam_R: np.ndarray, fps: float, gravity_cam: np
         gravity_up = -np.asarray(lines_down, np.float64)
         settings = replace(settings, gravity_sigma_deg=settings.lines_sigma_deg)
         sources.append("vertical lines")
-    forward = cam_R[:, 2, :] if settings.forward_sigma_deg > 0 else None
+    # a fallback for the pitch: not where gravity is measured (accelerometer, the footage's vertical lines)
+    forward = cam_R[:, 2, :] if settings.forward_sigma_deg > 0 and gravity_up is None else None
     up, d, fit = fit_up(pts, horizon, body_up, gravity_up, settings, forward)
     R = rotation_onto(up, UP)
     t = np.array([0.0, -d, 0.0])
