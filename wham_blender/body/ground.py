@@ -26,10 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import skeleton
-from .kinematics import sites_from_joints
+from .kinematics import WHAM_FPS, sites_from_joints
 
 UP = np.array([0.0, 1.0, 0.0])
-WHAM_FPS = 30.0
 CONTACT_THRESHOLD = 0.5   # WHAM's velocity-reset threshold (spec §4.3)
 
 
@@ -83,14 +82,15 @@ def _basis(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def fit_floor(points: np.ndarray, priors=(), horizon_axes: np.ndarray | None = None, foot_sigma: float = 0.03,
               foot_points: float = 30.0, horizon_sigma_deg: float = 1.0, horizon_frames: float = 8.0,
               iterations: int = 4, forward_axes: np.ndarray | None = None,
-              forward_sigma_deg: float = 10.0) -> tuple[np.ndarray, float, dict]:
+              forward_sigma_deg: float = 20.0) -> tuple[np.ndarray, float, dict]:
     """Up unit vector u and offset d of the floor plane u·p = d through foot ``points`` (N, 3).
 
     One linear least-squares problem around the current up (re-linearised ``iterations`` times):
     the points' distances to the plane (Geman–McClure weights, scale ``foot_sigma``; together they
     count as at most ``foot_points`` independent points, their depth errors being correlated over
     a clip), each camera x axis of ``horizon_axes`` (M, 3) lying level (σ ``horizon_sigma_deg``,
-    as if ``horizon_frames`` independent frames), and each ``(up, sigma_deg)`` of ``priors``.
+    as if ``horizon_frames`` independent frames), each camera optical axis of ``forward_axes`` lying
+    level the same way at ``forward_sigma_deg``, and each ``(up, sigma_deg)`` of ``priors``.
     """
     pts = np.asarray(points, np.float64).reshape(-1, 3)
     priors = [(np.asarray(g, np.float64) / np.linalg.norm(g), float(s)) for g, s in priors if g is not None]

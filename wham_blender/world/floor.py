@@ -68,18 +68,22 @@ def person_height(rest_joints: np.ndarray) -> float:
     return skeleton.stature(rest_joints)
 
 
-def person_contacts(person, fps: float, floor_at_zero: bool = False, settings=None) -> np.ndarray:
+def person_contacts(person, fps: float, floor_at_zero: bool = False, sites: np.ndarray | None = None) -> np.ndarray:
     """(F, 4) the one contact detector (body/ground.py) on a PersonResult's world motion; the floor is
-    y = 0 when ``floor_at_zero`` (after this stage), else the plane through the person's feet."""
-    _, _, sites = person_kinematics(person)
-    kwargs = {} if settings is None else {"settings": settings}
+    y = 0 when ``floor_at_zero`` (after this stage), else the plane through the person's feet.
+    ``sites``: the person's heel/toe points when the caller has them (person_kinematics)."""
+    if sites is None:
+        sites = person_kinematics(person)[2]
     return ground.detect_contacts(sites, fps, np.asarray(person.trans_world, np.float64),
-                                  (UP, 0.0) if floor_at_zero else None, **kwargs)
+                                  (UP, 0.0) if floor_at_zero else None)
 
 
-def person_planted_points(person, fps: float, floor_at_zero: bool = False) -> np.ndarray:
+def person_planted_points(person, fps: float, floor_at_zero: bool = False,
+                          sites: np.ndarray | None = None) -> np.ndarray:
     """(N, 3) one point per footstep the detector finds (body/ground.footsteps)."""
-    return ground.footsteps(person_kinematics(person)[2], person_contacts(person, fps, floor_at_zero))
+    if sites is None:
+        sites = person_kinematics(person)[2]
+    return ground.footsteps(sites, person_contacts(person, fps, floor_at_zero, sites))
 
 
 def fit_up(points: np.ndarray, horizon_axes: np.ndarray | None = None, body_up: np.ndarray | None = None,
@@ -110,8 +114,9 @@ def estimate_floor(persons: dict, cam_R: np.ndarray, fps: float, gravity_cam: np
     direction in this world from the footage's vertical lines (camera/vertical.py)."""
     pts, ups = [], []
     for person in persons.values():
-        pts.append(person_planted_points(person, fps))
-        ups.append(person_kinematics(person)[0][:, 0, :, 1])  # pelvis up axis per frame
+        glob, _, sites = person_kinematics(person)
+        pts.append(person_planted_points(person, fps, sites=sites))
+        ups.append(glob[:, 0, :, 1])  # pelvis up axis per frame
     pts = np.concatenate(pts) if pts else np.zeros((0, 3))
     body_up = np.concatenate(ups).mean(0) if ups else None
     cam_R = np.asarray(cam_R, np.float64)
