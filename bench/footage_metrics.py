@@ -89,7 +89,8 @@ def world_joints(person: PersonResult) -> np.ndarray:
 
 
 def motion_errors(pred: PersonResult, truth: PersonResult) -> dict[str, float]:
-    """MPJPE, PA-MPJPE (mm), W-MPJPE100, WA-MPJPE100 (mm) and RTE (%) over the frames both have."""
+    """MPJPE, PA-MPJPE (mm), W-MPJPE100, WA-MPJPE100, W-MPJPE100s (mm; over start frames) and RTE
+    (%) over the frames both have."""
     frames, ip, it = np.intersect1d(pred.frame_ids, truth.frame_ids, return_indices=True)
     if len(frames) < 3:
         raise InputError(f"motion errors need ≥ 3 common frames, got {len(frames)}")
@@ -98,7 +99,7 @@ def motion_errors(pred: PersonResult, truth: PersonResult) -> dict[str, float]:
     w, wa = metrics.world_mpjpe(pw, tw)
     return {"frames": int(len(frames)), "MPJPE": float(metrics.mpjpe(pc, tc).mean()),
             "PA-MPJPE": float(metrics.pa_mpjpe(pc, tc).mean()), "W-MPJPE100": float(w.mean()),
-            "WA-MPJPE100": float(wa.mean()),
+            "WA-MPJPE100": float(wa.mean()), "W-MPJPE100s": metrics.world_mpjpe_starts(pw, tw),
             "RTE": float(metrics.rte(np.asarray(pred.trans_world)[ip], np.asarray(truth.trans_world)[it]).mean())}
 
 

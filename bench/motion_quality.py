@@ -12,6 +12,10 @@ captures each with every open solver, refinement off and on, and prints one tabl
 - ``FS``: foot skating, mm/frame, on the same planted frames (WHAM's definition);
 - ``jitter`` (and ``jit_true``, the truth's own): third difference of the joints, 10 m/s³;
 - ``RTE`` %, ``W-MPJPE100``, ``WA-MPJPE100``, ``PA-MPJPE`` mm (wham_blender.training.metrics);
+- ``W-MPJPE100s`` mm: W-MPJPE100 averaged over the chunks' start frame (every 5th frame of the
+  clip's first third, ``metrics.world_mpjpe_starts``): the paper's W-MPJPE100 aligns on two frames,
+  so on a one-chunk clip it is mostly those frames' pose, and only this column can say whether one
+  capture's world is better than another's;
 - ``path%``: the pelvis's horizontal path length against the truth's (both measured in 1/3 s steps,
   so jitter does not count as travel), 100 = as far as the truth;
 - ``contactF1``: the results' contacts (> 0.5 per heel/toe point) against the truth's planted points;
@@ -86,7 +90,8 @@ def render(clip: Clip, cache: Path, cmu: Path = SHARED_CMU) -> tuple[Path, Path]
     return mp4, truth
 
 
-COLUMNS = ("tilt_deg", "plant2cm", "FS", "jitter", "jitter_true", "RTE", "W-MPJPE100", "WA-MPJPE100", "PA-MPJPE",
+COLUMNS = ("tilt_deg", "plant2cm", "FS", "jitter", "jitter_true", "RTE", "W-MPJPE100", "W-MPJPE100s", "WA-MPJPE100",
+           "PA-MPJPE",
            "path%", "contactF1", "droop_err", "neck_head_err", "spine_err", "height_err%", "bone_err%", "slope_deg",
            "cam_path%")
 GOALS = {"tilt_deg": 1.0, "plant2cm": 0.90, "FS": 4.0, "jitter_ratio": 1.3, "RTE": 3.0, "W-MPJPE100": 150.0,

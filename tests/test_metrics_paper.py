@@ -66,6 +66,18 @@ def test_world_metrics_align_first_two_frames_or_whole_chunk():
     assert w.mean() > wa.mean() > 0  # aligning on two frames leaves the drift; the chunk fit halves it
 
 
+def test_w_mpjpe_over_start_frames_is_not_held_by_the_first_two_frames():
+    j = _walk(n=90)
+    bent = j.copy()
+    bent[:2, 15] += np.array([0.0, 0.0, 0.15])   # the head 15 cm forward in the first two frames only
+    w, _ = metrics.world_mpjpe(bent, j)
+    starts = metrics.world_mpjpe_starts(bent, j)
+    assert w.mean() > 15.0                        # measured 22: the whole chunk aligned on the two bent frames
+    assert starts < 0.2 * w.mean()                # measured 1/6: 1 of the 6 starts (0, 5, ... 25) is the bent one
+    assert metrics.world_mpjpe_starts(j, j) < 1e-6
+    assert np.isclose(metrics.world_mpjpe_starts(bent, j, share=0.01), w.mean())   # start 0 alone
+
+
 def test_rte_is_rigid_and_relative_to_path_length():
     j = _walk(100)
     root = j[:, 0]

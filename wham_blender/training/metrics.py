@@ -11,6 +11,7 @@ metrics from SLAHMR); this is an independent numpy implementation of them:
 - **W-MPJPE100** (mm): world joints in chunks of 100 frames; each chunk's prediction is aligned to
   the truth with the similarity transform that best fits the chunk's **first two frames**.
 - **WA-MPJPE100** (mm): the same, aligned with the similarity fitted to the **whole chunk**.
+  (:func:`world_mpjpe_starts`, not the paper's: W-MPJPE100 averaged over the chunks' start frame.)
 - **RTE** (%): root (pelvis) trajectory rigidly aligned (rotation + translation, no scale) to the
   truth over the whole sequence; per-frame distance divided by the true path length, × 100.
 - **Jitter** (10 m/s³): mean norm of the third difference of the predicted world joints × fps³,
@@ -121,6 +122,18 @@ def world_mpjpe(pred, true, chunk: int = CHUNK) -> tuple[np.ndarray, np.ndarray]
         s, R, t = similarity_align(g.reshape(-1, 3), p.reshape(-1, 3))
         wa.append(np.linalg.norm(_apply(s, R, t, p) - g, axis=-1).mean(axis=-1))
     return np.concatenate(w) * M_TO_MM, np.concatenate(wa) * M_TO_MM
+
+
+def world_mpjpe_starts(pred, true, chunk: int = CHUNK, step: int = 5, share: float = 1 / 3) -> float:
+    """W-MPJPE100 (mm) averaged over the chunks' start frame: the mean of :func:`world_mpjpe`'s
+    W-MPJPE with the chunks beginning at frame 0, ``step``, 2·``step``, … up to ``share`` of the
+    clip (or of one chunk). W-MPJPE aligns each chunk on its first two frames alone, so on a clip
+    of one or two chunks it measures mostly those two frames' pose: on the bench's 3 s renders it
+    ranges 97–289 mm over start frames 0–30 of one capture. Not a metric of the paper; for
+    comparing two captures of the same clip (refined against unrefined, before against after)."""
+    pred, true = _check_pair(pred, true, "W-MPJPE")
+    last = max(int(min(len(pred), chunk) * share), 1)
+    return float(np.mean([world_mpjpe(pred[k:], true[k:], chunk)[0].mean() for k in range(0, last, step)]))
 
 
 def rte(pred_root, true_root) -> np.ndarray:
