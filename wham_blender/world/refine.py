@@ -20,7 +20,11 @@ minimising the weighted sum (``term_weights``) of small named terms, each a func
 - ``contact_still_term`` / ``contact_floor_term``: planted heel/toe points (from the solver's
   motion) stay still and lie on the floor; ``penetration_term``: none below it;
 - ``pose_prior_term`` / ``path_prior_term`` / ``scale_prior_term``: the solver's own pose (its
-  root orientation held ``root_prior_factor`` × harder), path and bone lengths.
+  root orientation held ``root_prior_factor`` × harder), path and bone lengths;
+- ``leg_lateral_term``: a Gaussian prior (CMU statistics) on each ankle's sideways offset from its
+  hip, weighted per frame by how far the hip axis lies along the line of sight
+  (``hip_axis_along_view``): in a side view that offset is depth, which the pixels cannot see
+  and MediaPipe overstates for the far leg; in a frontal view the pixels see it and the prior is off.
 
 Issue 28 (measured on the saved world-stage inputs of the bench renders, the sample, the e2e
 render and tests/test_world_footage.py's renders, docs/motion-quality.md): with the prior spread
@@ -83,6 +87,14 @@ class RefineSettings:
                                       # bench clips: 5.0 -> 7.5, 7.5 -> 11.0 deg), issue 28
     root_prior_factor: float = 1000.0  # × pose_prior_weight for the root orientation (heading and lean: the feet
                                       # terms turned it ~5° with 1×, issue 28)
+    # each ankle's sideways offset from its hip, where the line of sight hides it (leg_lateral_term):
+    # MediaPipe puts the far ankle of a side view 12-15 cm out from under its hip (the truth's: 0-1 cm
+    # on the bench renders). A Gaussian of the 49 CMU clips not held out (12,152 frames at 30 fps: mean +0.6 /
+    # -0.7 cm, std 12.8 / 13.8 cm); weight 0.05: PA-MPJPE -0.8..-2.0 mm on all 9 bench clips, FS
+    # -0.3..+0.4 (0.1: PA -1.0..-3.0, FS up to +0.5; 0.3: FS +0.5..+1.2)
+    leg_lateral_weight: float = 0.05
+    leg_lateral_mean: float = 0.0     # m
+    leg_lateral_sigma: float = 0.13   # m
     trans_prior_weight: float = 2.0   # on the root correction (m²)
     scale_prior_weight: float = 2.0   # on log scale
     fix_scale: bool = False           # the actor's height is given (--height): the bone lengths stay as solved
@@ -262,6 +274,37 @@ def penetration_term(sites):
     return (torch.relu(-sites[..., 1]) ** 2).mean()
 
 
+def hip_axes(pos):
+    """(F, 3) unit hip axes (right hip → left hip) of world joints (F, 24, 3)."""
+    x = pos[:, 1] - pos[:, 2]
+    return x / x.norm(dim=-1, keepdim=True).clamp(min=1e-6)
+
+
+def _outward_offsets(pos, axes):
+    """(F, 2): each ankle's offset from its hip along ``axes`` (F, 3), outward positive (left, right; m)."""
+    return torch_stack([((pos[:, 7] - pos[:, 1]) * axes).sum(-1), -((pos[:, 8] - pos[:, 2]) * axes).sum(-1)])
+
+
+def hip_axis_along_view(pos, C):
+    """(F,) squared cosine between the hip axis and the camera's line of sight to the pelvis:
+    1 where the hips point at the camera (a side view: the legs' sideways offsets lie in depth),
+    0 where they lie across it (the pixels see those offsets)."""
+    x = pos[:, 1] - pos[:, 2]
+    ray = pos[:, 0] - C
+    cos = (x * ray).sum(-1) / (x.norm(dim=-1) * ray.norm(dim=-1)).clamp(min=1e-9)
+    return cos ** 2
+
+
+def leg_lateral_term(pos, axes, view_weight, mean: float, sigma: float):
+    """Weighted mean over frames of ((outward offset − mean) / sigma)² summed over both ankles, the
+    offsets along ``axes`` (:func:`hip_axes` of the solver's body, so that turning the hips does not
+    pay) and each frame weighted by ``view_weight`` (:func:`hip_axis_along_view`, also the
+    solver's): a Gaussian prior on how far each foot stands out from under its hip, where the pixels
+    cannot tell."""
+    z = (_outward_offsets(pos, axes) - mean) / sigma
+    return _weighted_mean((z ** 2).sum(-1), view_weight)
+
+
 def pose_prior_term(d_rot, joint_weight):
     """Per frame, the weighted sum over the corrected joints of the squared correction angle (rad²)."""
     return ((d_rot ** 2).sum(-1) * joint_weight).sum(-1).mean()
@@ -276,6 +319,12 @@ def scale_prior_term(log_s):
     return (log_s ** 2).sum()
 
 
+def torch_stack(tensors):
+    import torch
+
+    return torch.stack(tensors, -1)
+
+
 def torch_einsum(*args):
     import torch
 
@@ -286,7 +335,7 @@ def term_weights(s: RefineSettings) -> dict:
     """Each term's weight (the name refine_person reports its value under)."""
     return {"reproj": s.reproj_weight, "sites": s.site_reproj_weight, "foot_dir": s.foot_dir_weight,
             "smooth": s.smooth_weight, "hold": s.start_hold_weight, "still": s.contact_still_weight, "floor": s.contact_floor_weight,
-            "penetration": s.penetration_weight, "pose": 1.0, "path": s.trans_prior_weight,
+            "penetration": s.penetration_weight, "pose": 1.0, "lateral": s.leg_lateral_weight, "path": s.trans_prior_weight,
             "scale": s.scale_prior_weight}
 
 
@@ -343,6 +392,7 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
         d_x = torch.zeros(F, 3, dtype=dt, requires_grad=True)
         with torch.no_grad():
             pos_in = body(torch.zeros(F, len(free), 3, dtype=dt), torch.zeros(F, 3, dtype=dt), torch.zeros(1, dtype=dt))[2]
+        view_w, axes_in = hip_axis_along_view(pos_in, C), hip_axes(pos_in)   # the solver's: no gradient turns the hips
         hold = np.exp(-np.arange(F) * (30.0 / fps) / max(s.start_hold_frames, 1e-6))[:, None] * np.ones(24)
         for k, name in enumerate(skeleton.CONTACT_NAMES):   # a planted heel/toe point's joint: mostly the still term's
             hold[:, skeleton.SITE_PARENTS[name]] *= 1.0 - (1.0 - s.start_hold_planted) * contact[:, k]
@@ -364,6 +414,7 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
                     "floor": contact_floor_term(sites, c),
                     "penetration": penetration_term(sites),
                     "pose": pose_prior_term(d_rot, joint_weight),
+                    "lateral": leg_lateral_term(pos, axes_in, view_w, s.leg_lateral_mean, s.leg_lateral_sigma),
                     "path": path_prior_term(d_x),
                     "scale": scale_prior_term(log_s)}
 
