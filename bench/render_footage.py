@@ -171,7 +171,7 @@ def render_clip(out_path: str | Path, bvh: str | Path | None = None, start_s: fl
         out_path: the .mp4 to write (replaced only when rendering succeeds).
         bvh: CMU clip (retargeted with wham_blender.cmu_retarget); None = procedural walk.
         start_s, duration_s: window of the clip, seconds.
-        variant: "pan_tilt", "moving", "dolly" or "static" camera.
+        variant: "pan_tilt", "moving", "dolly", "static" or "front" (ahead of the walker, facing it) camera.
         settings: bench.render_scene.RenderSettings (default Workbench 640×360, 30 fps).
         camera: CameraPath tuning (its variant and seed are replaced by the arguments).
         truth_path: where the truth .npz goes (default ``<out stem>_truth.npz``).

@@ -63,7 +63,10 @@ def test_turning_view_meets_the_measured_quality(captures):
     # tilt 0.39° (the lines alone 0.50° off here; the camera's horizon alone 0.07°), the rest unchanged; with
     # the one contact detector and footsteps (issue 27 item 2): tilt 0.37° (0.61° while the level-camera prior
     # applied where the lines measure gravity too), FS 5.9 / 38.7, plant2cm 97.8 % / 31 %, RTE 2.57 / 2.40 %, PA-MPJPE 58.2 / 61.8, W-MPJPE100
-    # 186 / 172, WA-MPJPE100 76.7 / 77.1, jitter 18.0 / 36.7
+    # 186 / 172, WA-MPJPE100 76.7 / 77.1, jitter 18.0 / 36.7; with the leg prior (refine.leg_lateral_term) and
+    # the side lean undone (world/lean.py, issue 28): FS 5.8 / 38.6, PA-MPJPE 57.4 / 62.2, MPJPE 78 / 81 (116 /
+    # 118 before), W-MPJPE100 163 / 158, WA-MPJPE100 71.8 / 77.2, the spine's direction 5.7° off the truth's
+    # (15.5 before), neck -> head 5.4° (9.8)
     assert on["tilt_deg"] < 1.0                   # goal 1°
     assert on["plant2cm"] > 0.93                  # goal 0.90
     assert on["FS"] < 0.25 * off["FS"]
@@ -73,6 +76,7 @@ def test_turning_view_meets_the_measured_quality(captures):
     assert on["PA-MPJPE"] < 62.0
     assert on["W-MPJPE100"] < 235.0               # two-frame alignment: see docs/motion-quality.md
     assert on["WA-MPJPE100"] < 90.0
+    assert on["spine_err"] < 8.0 and on["MPJPE"] < 90.0   # the body stands up (world/lean.py)
 
 
 def test_results_meta_records_the_floor_focal_and_refinement(captures):

@@ -366,8 +366,10 @@ def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSet
     # issue 15: every solver's output goes through the world stage (gravity, one floor at y = 0,
     # whole-clip refinement); it turns the cameras with the world.
     from .world import WorldSettings, run_world
-
-    world = run_world(persons, cam_R, cam_position, tracks, camera, WorldSettings(refine=settings.refine), progress)
+    # the baseline's body is MediaPipe's, which leans away from a side camera (world/lean.py)
+    world = run_world(persons, cam_R, cam_position, tracks, camera,
+                      WorldSettings(refine=settings.refine, side_lean=_baseline_side_lean() if solver == "baseline" else None),
+                      progress)
     persons, cam_R, cam_position = world.persons, world.cam_R, world.cam_position
     timestamps = getattr(info, "timestamps", None)
     if timestamps is not None and len(timestamps) != len(cam_R):
@@ -382,6 +384,14 @@ def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSet
                          "people": to_jsonable(_people_info(tracks, ids)),
                          "camera": to_jsonable(getattr(camera, "info", {}), 64),
                          "world": to_jsonable(world.info, 64)})
+
+
+def _baseline_side_lean():
+    """The world stage's lean correction for the baseline's body, its path rebuilt as the solver does."""
+    from .solvers.baseline import BaselineSettings
+    from .world.lean import SideLean
+
+    return SideLean(path=BaselineSettings())
 
 
 def _people_info(tracks, ids) -> dict:

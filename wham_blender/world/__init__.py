@@ -31,6 +31,7 @@ class WorldSettings:
     anchor_seconds: float = 0.3      # ... keeping the solver's own world velocities over this time
     floor: object = None      # floor.FloorSettings (None = defaults)
     refinement: object = None  # refine.RefineSettings (None = defaults)
+    side_lean: object = None   # lean.SideLean: undo a solver's lean away from a side camera (None = off)
 
 
 @dataclass
@@ -66,6 +67,14 @@ def run_world(persons: dict, cam_R: np.ndarray, cam_position, tracks, camera, se
         lines_down, info["vertical_lines"] = down_from_lines(camera.line_segments, cam_R, camera.intrinsics)
     floor = floor_mod.estimate_floor(persons, cam_R, fps, None if gravity is None else np.asarray(gravity),
                                      floor_settings, lines_down)
+    if settings.side_lean is not None:   # the baseline's MediaPipe body leans away from a side camera
+        from .lean import upright_side_lean
+
+        persons = {tid: upright_side_lean(p, cam_R, cam_position, settings.side_lean, fps, level=floor)
+                   for tid, p in persons.items()}
+        info["side_lean"] = {str(tid): p.info.get("side_lean", {}) for tid, p in persons.items()}
+        floor = floor_mod.estimate_floor(persons, cam_R, fps, None if gravity is None else np.asarray(gravity),
+                                         floor_settings, lines_down)   # the turned bodies' feet
     persons = {tid: floor_mod.apply_floor(p, floor) for tid, p in persons.items()}
     cam_R, centres = floor_mod.apply_floor_camera(cam_R, cam_position, floor)
     info["floor"] = floor.info
@@ -104,3 +113,4 @@ def run_world(persons: dict, cam_R: np.ndarray, cam_position, tracks, camera, se
     info["floor"]["camera_height_m"] = round(float(np.median(centres[:, 1])), 4)
     sink.update("world", 3, 3, "done")
     return WorldOutput(persons, cam_R, centres, info)
+
