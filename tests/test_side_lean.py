@@ -3,6 +3,8 @@ on a hand-made body, then on a rendered side view captured end to end (tests/tes
 holds the render's numbers)."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -72,6 +74,8 @@ def test_a_body_leaning_away_from_a_side_camera_is_stood_up(height):
     # the camera-frame root is the world root seen through the camera
     assert np.allclose(np.asarray(fixed.pose_cam)[:, 0], cam_R @ np.asarray(fixed.pose_world)[:, 0], atol=1e-5)
     assert fixed.info["side_lean"]["median_deg"] == pytest.approx(np.degrees(away), abs=0.6)
+    with_joints = upright_side_lean(replace(person, joints_world=before.astype(np.float32)), cam_R, centres, lean)
+    assert np.allclose(with_joints.joints_world, _world(with_joints)[1], atol=1e-5)   # solved joints follow the turn
     assert person.pose_world[0, 0, 0, 1] == pytest.approx(Rotation.from_rotvec([0, 0, -away]).as_matrix()[0, 1])  # input untouched
 
 

@@ -38,7 +38,7 @@ KEEP = (NECK, 1, 2)
 
 @dataclass(frozen=True)
 class SideLean:
-    """The lean removed, degrees: ``per_elevation_deg`` x the line of sight's elevation + ``offset_deg``."""
+    """The lean removed, degrees: ``per_elevation`` x the line of sight's elevation (degrees) + ``offset_deg``."""
 
     per_elevation: float = 0.6
     offset_deg: float = 3.5
@@ -108,8 +108,12 @@ def upright_side_lean(person, cam_R: np.ndarray, centres: np.ndarray | None, lea
                                               lean.path)
     info = {**dict(person.info or {}), "side_lean": {"median_deg": round(float(np.degrees(np.median(angles))), 2),
                                                       "max_deg": round(float(np.degrees(np.max(np.abs(angles)))), 2)}}
+    joints_world = None
+    if person.joints_world is not None:   # the baseline's are its skeleton's: forward kinematics again
+        rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
+        joints_world = f32(skeleton.forward_kinematics(pose_world, rest, trans_world)[1])
     return replace(person, pose_world=f32(pose_world), pose_cam=f32(pose_cam), trans_world=f32(trans_world),
-                   joints_world=None, info=info)
+                   joints_world=joints_world, info=info)
 
 
 def _path_over_planted_feet(person, pose_world, Rcam, centres, fps, path) -> np.ndarray:
