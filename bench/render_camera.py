@@ -71,9 +71,10 @@ def camera_track(pelvis: np.ndarray, fps: float, path: CameraPath) -> tuple[np.n
         travel = spread @ along
         pos_xz = pos_xz + gaussian_filter1d(travel, fps * 0.5, mode="nearest")[:, None] * along
     if path.variant == "front":   # ahead of the subject on its line of travel, facing it as it walks in
-        ahead = float((spread @ along).max()) if float(np.mean(np.diff(spread @ along))) >= 0 else float((spread @ along).min())
-        sign = 1.0 if ahead >= 0 else -1.0
-        pos_xz = np.tile(centre + along * (ahead + sign * path.distance), (n, 1))
+        travel = spread @ along
+        forward = 1.0 if travel[-1] >= travel[0] else -1.0
+        end = travel.max() if forward > 0 else travel.min()
+        pos_xz = np.tile(centre + along * (end + forward * path.distance), (n, 1))
     height = np.full(n, path.height)
     if path.variant == "moving":
         height = path.height + 0.25 * np.sin(2 * np.pi * t / 5.0)

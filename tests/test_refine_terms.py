@@ -118,23 +118,27 @@ def _standing(F, out_left=0.0):
     """Rest joints (F, 24, 3) of a body facing +z, its left ankle ``out_left`` m further out."""
     pos = np.repeat(skeleton.default_rest_joints()[None], F, axis=0).copy()
     pos[:, 7, 0] += out_left   # the skeleton's left is +x
-    return _T(pos)
+    return pos
 
 
 def test_the_leg_prior_acts_where_the_line_of_sight_hides_the_feet():
+    from wham_blender.world.lean import hip_axis_along_view
+
     F = 4
-    side, front = _T(np.tile([[5.0, 0.0, 0.0]], (F, 1))), _T(np.tile([[0.0, 0.0, 5.0]], (F, 1)))
+    side, front = np.tile([[5.0, 0.0, 0.0]], (F, 1)), np.tile([[0.0, 0.0, 5.0]], (F, 1))
     body = _standing(F)
-    w_side = refine.hip_axis_along_view(body, side)    # camera on the body's right: the hip axis is the ray
-    w_front = refine.hip_axis_along_view(body, front)  # camera in front: the hip axis crosses the view
-    assert np.allclose(w_side.numpy(), 1.0, atol=1e-3) and np.allclose(w_front.numpy(), 0.0, atol=1e-3)
+    w_side = hip_axis_along_view(body, side)    # camera on the body's right: the hip axis is the ray
+    w_front = hip_axis_along_view(body, front)  # camera in front: the hip axis crosses the view
+    assert np.allclose(w_side, 1.0, atol=1e-3) and np.allclose(w_front, 0.0, atol=1e-3)
     s = refine.RefineSettings()
-    under = refine.leg_lateral_term(body, refine.hip_axes(body), w_side, s.leg_lateral_mean, s.leg_lateral_sigma)
-    splayed = refine.leg_lateral_term(_standing(F, 0.13), refine.hip_axes(body), w_side, s.leg_lateral_mean, s.leg_lateral_sigma)
-    inward = refine.leg_lateral_term(_standing(F, -0.13), refine.hip_axes(body), w_side, s.leg_lateral_mean, s.leg_lateral_sigma)
-    assert float(splayed) > float(under) + 0.9 and float(inward) > float(under) + 0.9   # 1 sigma out or in
-    seen = refine.leg_lateral_term(_standing(F, 0.13), refine.hip_axes(body), w_front, s.leg_lateral_mean, s.leg_lateral_sigma)
-    assert float(seen) < 1e-3                          # the pixels see a wide stance from the front
+    axes = _T(refine.hip_axes(body))
+
+    def term(pos, w):
+        return float(refine.leg_lateral_term(_T(pos), axes, _T(w), s.leg_lateral_mean, s.leg_lateral_sigma))
+
+    under, splayed, inward = term(body, w_side), term(_standing(F, 0.13), w_side), term(_standing(F, -0.13), w_side)
+    assert splayed > under + 0.9 and inward > under + 0.9   # 1 sigma out or in
+    assert term(_standing(F, 0.13), w_front) < 1e-3        # the pixels see a wide stance from the front
 
 
 def test_term_weights_name_every_reported_loss():

@@ -83,7 +83,7 @@ def test_a_body_seen_from_the_front_is_left_as_it_is():
     centre = np.array([0.0, 2.3, 4.0])            # ahead of it, looking down at it
     cam_R = np.tile(_look_at(centre, PELVIS), (F, 1, 1))
     person = _person(np.array([np.radians(8.0), 0.0, 0.0]), cam_R)   # bent forward 8°: the pixels see that
-    angles, _ = side_lean_angles(person, cam_R, np.tile(centre, (F, 1)), SideLean())
+    angles, _ = side_lean_angles(person, np.tile(centre, (F, 1)), SideLean())
     assert np.abs(np.degrees(angles)).max() < 0.05
     fixed = upright_side_lean(person, cam_R, np.tile(centre, (F, 1)))
     assert np.allclose(fixed.pose_world, person.pose_world, atol=1e-4)

@@ -113,4 +113,3 @@ def run_world(persons: dict, cam_R: np.ndarray, cam_position, tracks, camera, se
     info["floor"]["camera_height_m"] = round(float(np.median(centres[:, 1])), 4)
     sink.update("world", 3, 3, "done")
     return WorldOutput(persons, cam_R, centres, info)
-

@@ -11,7 +11,7 @@ the head's droop and W-MPJPE100 (aligned on two frames of a leaning body) do.
 
 ``upright_side_lean`` turns each frame's pelvis and trunk (the arms ride on it) about the pelvis,
 about the level axis across the line of sight, by that amount times how side-on the view is (the
-hip axis's squared cosine with the line of sight, as refine.hip_axis_along_view). The legs keep
+hip axis's squared cosine with the line of sight, ``hip_axis_along_view``). The legs keep
 their world orientation: MediaPipe's shanks do not lean with the trunk (their lean error -12.8..+5
 degrees; the ankles lie 3-15 cm further from the camera than the truth's), and a body turned whole,
 feet and all, skated more after refinement (FS 5.9 -> 9.7 mm/frame on the steep turning render of
@@ -27,7 +27,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..body import skeleton
+from ..body import ground, skeleton
 
 UP = np.array([0.0, 1.0, 0.0])
 # joints that keep their world orientation when the pelvis and trunk turn: both hips (and so the
@@ -52,22 +52,29 @@ class SideLean:
     path: object = None
 
 
-def side_lean_angles(person, cam_R: np.ndarray, centres: np.ndarray, lean: SideLean) -> tuple[np.ndarray, np.ndarray]:
-    """(angles (F,) radians, axes (F, 3) unit): per frame, the turn that undoes the lean (right-hand
-    rule about the axis; it tilts the body's top towards the camera), in the levelled y-up world."""
-    ids = np.asarray(person.frame_ids)
-    rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
-    _, joints = skeleton.forward_kinematics(np.asarray(person.pose_world, np.float64), rest,
-                                            np.asarray(person.trans_world, np.float64))
-    ray = joints[:, 0] - np.asarray(centres, np.float64)[ids]
-    ray /= np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-9)
-    elevation = np.degrees(np.arcsin(np.clip(-ray[:, 1], -1.0, 1.0)))   # > 0: the camera looks down
-    level = ray - ray[:, 1:2] * UP
-    level /= np.maximum(np.linalg.norm(level, axis=1, keepdims=True), 1e-9)
+def hip_axis_along_view(joints: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """(F,) squared cosine between the hip axis of world joints (F, 24, 3) and the line of sight
+    from camera centres (F, 3) to the pelvis: 1 where the hips point at the camera (a side view:
+    sideways offsets and leans lie in depth), 0 where they lie across it (the pixels see them)."""
     hips = joints[:, 1] - joints[:, 2]
-    side_on = ((hips * ray).sum(1) / np.maximum(np.linalg.norm(hips, axis=1), 1e-9)) ** 2
-    angles = np.radians(lean.per_elevation * elevation + lean.offset_deg) * side_on
-    return angles, np.cross(level, UP)
+    ray = joints[:, 0] - centres
+    cos = (hips * ray).sum(1) / np.maximum(np.linalg.norm(hips, axis=1) * np.linalg.norm(ray, axis=1), 1e-9)
+    return cos ** 2
+
+
+def side_lean_angles(person, centres: np.ndarray, lean: SideLean, up: np.ndarray = UP) -> tuple[np.ndarray, np.ndarray]:
+    """(angles (F,) radians, axes (F, 3) unit): per frame, the turn that undoes the lean (right-hand
+    rule about the axis; it tilts the body's top towards the camera); ``up``: gravity's up in the
+    person's world, ``centres`` (T, 3) the camera centres there."""
+    joints = ground.person_kinematics(person)[1]
+    centres = np.asarray(centres, np.float64)[np.asarray(person.frame_ids)]
+    ray = joints[:, 0] - centres
+    ray /= np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-9)
+    elevation = np.degrees(np.arcsin(np.clip(-(ray @ up), -1.0, 1.0)))   # > 0: the camera looks down
+    level = ray - (ray @ up)[:, None] * up
+    level /= np.maximum(np.linalg.norm(level, axis=1, keepdims=True), 1e-9)
+    angles = np.radians(lean.per_elevation * elevation + lean.offset_deg) * hip_axis_along_view(joints, centres)
+    return angles, np.cross(level, up)
 
 
 def upright_side_lean(person, cam_R: np.ndarray, centres: np.ndarray | None, lean: SideLean = SideLean(),
@@ -77,21 +84,15 @@ def upright_side_lean(person, cam_R: np.ndarray, centres: np.ndarray | None, lea
     levels this world, when it is not level yet (the lean is measured from gravity's up)."""
     from scipy.spatial.transform import Rotation
 
-    from .floor import apply_floor, apply_floor_camera
-
     centres = np.zeros((len(cam_R), 3)) if centres is None else np.asarray(centres, np.float64)
-    if level is None:
-        angles, axes = side_lean_angles(person, cam_R, centres, lean)
-        L = np.eye(3)
-    else:
-        angles, axes = side_lean_angles(apply_floor(person, level), *apply_floor_camera(cam_R, centres, level), lean)
-        L = np.asarray(level.R, np.float64)
-    turn = L.T @ Rotation.from_rotvec(axes * angles[:, None]).as_matrix() @ L      # (F, 3, 3), this world
+    up = UP if level is None else np.asarray(level.R, np.float64).T @ UP
+    angles, axes = side_lean_angles(person, centres, lean, up)
+    turn = Rotation.from_rotvec(axes * angles[:, None]).as_matrix()                  # (F, 3, 3)
+    head_back = Rotation.from_rotvec(axes * ((1 - lean.head_share) * angles)[:, None]).as_matrix()
     pose_world = np.array(person.pose_world, np.float64, copy=True)
     glob, _ = skeleton.forward_kinematics(pose_world, np.zeros((24, 3)))
     # the root turns (the body about the pelvis); the neck and the hips, whose parents turn with it,
     # turn back (local' = Gᵀ Tᵀ G local, G the parent's world rotation): the head and legs keep theirs
-    head_back = L.T @ Rotation.from_rotvec(axes * ((1 - lean.head_share) * angles)[:, None]).as_matrix() @ L
     for joint in KEEP:
         G = glob[:, skeleton.PARENTS[joint]]
         back = head_back if joint == NECK else turn
@@ -99,29 +100,25 @@ def upright_side_lean(person, cam_R: np.ndarray, centres: np.ndarray | None, lea
     pose_world[:, 0] = turn @ pose_world[:, 0]
     pose_cam = np.array(person.pose_cam, np.float64, copy=True)
     pose_cam[:, 1:] = pose_world[:, 1:]   # the local rotations below the root are the same in both frames
-    Rcam = np.asarray(cam_R, np.float64)[np.asarray(person.frame_ids)]
+    ids = np.asarray(person.frame_ids)
+    Rcam = np.asarray(cam_R, np.float64)[ids]
     pose_cam[:, 0] = Rcam @ turn @ np.swapaxes(Rcam, 1, 2) @ pose_cam[:, 0]
     f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
     trans_world = np.asarray(person.trans_world, np.float64)
     if lean.path is not None:
-        trans_world = _path_over_planted_feet(person, pose_world, Rcam, centres[np.asarray(person.frame_ids)], fps,
-                                              lean.path)
+        trans_world = _path_over_planted_feet(person, pose_world, Rcam, centres[ids], fps, lean.path)
     info = {**dict(person.info or {}), "side_lean": {"median_deg": round(float(np.degrees(np.median(angles))), 2),
                                                       "max_deg": round(float(np.degrees(np.max(np.abs(angles)))), 2)}}
-    joints_world = None
+    out = replace(person, pose_world=f32(pose_world), pose_cam=f32(pose_cam), trans_world=f32(trans_world), info=info)
     if person.joints_world is not None:   # the baseline's are its skeleton's: forward kinematics again
-        rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
-        joints_world = f32(skeleton.forward_kinematics(pose_world, rest, trans_world)[1])
-    return replace(person, pose_world=f32(pose_world), pose_cam=f32(pose_cam), trans_world=f32(trans_world),
-                   joints_world=joints_world, info=info)
+        out = replace(out, joints_world=f32(ground.person_kinematics(out)[1]))
+    return out
 
 
 def _path_over_planted_feet(person, pose_world, Rcam, centres, fps, path) -> np.ndarray:
     """The pelvis path of the turned body: its camera-frame position (unchanged by a turn about the
     pelvis) fused with velocities that keep its planted feet still (body/ground.world_path), as the
     baseline solver builds it."""
-    from ..body import ground
-
     rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
     anchor = np.einsum("fji,fj->fi", Rcam, np.asarray(person.trans_cam, np.float64)) + centres
     glob, joints = skeleton.forward_kinematics(pose_world, rest, anchor)

@@ -23,7 +23,7 @@ minimising the weighted sum (``term_weights``) of small named terms, each a func
   root orientation held ``root_prior_factor`` × harder), path and bone lengths;
 - ``leg_lateral_term``: a Gaussian prior (CMU statistics) on each ankle's sideways offset from its
   hip, weighted per frame by how far the hip axis lies along the line of sight
-  (``hip_axis_along_view``): in a side view that offset is depth, which the pixels cannot see
+  (``lean.hip_axis_along_view``): in a side view that offset is depth, which the pixels cannot see
   and MediaPipe overstates for the far leg; in a frontal view the pixels see it and the prior is off.
 
 Issue 28 (measured on the saved world-stage inputs of the bench renders, the sample, the e2e
@@ -52,6 +52,7 @@ import numpy as np
 from ..body import ground, skeleton
 from ..body.kinematics import head_points
 from .floor import person_height
+from .lean import hip_axis_along_view
 
 # MediaPipe landmarks of the heel/toe sites (skeleton.CONTACT_NAMES order: L heel, L toe, R heel, R toe)
 SITE_LANDMARKS = (29, 31, 30, 32)
@@ -274,32 +275,21 @@ def penetration_term(sites):
     return (torch.relu(-sites[..., 1]) ** 2).mean()
 
 
-def hip_axes(pos):
+def hip_axes(joints: np.ndarray) -> np.ndarray:
     """(F, 3) unit hip axes (right hip → left hip) of world joints (F, 24, 3)."""
-    x = pos[:, 1] - pos[:, 2]
-    return x / x.norm(dim=-1, keepdim=True).clamp(min=1e-6)
+    x = joints[:, 1] - joints[:, 2]
+    return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-9)
 
 
 def _outward_offsets(pos, axes):
     """(F, 2): each ankle's offset from its hip along ``axes`` (F, 3), outward positive (left, right; m)."""
-    return torch_stack([((pos[:, 7] - pos[:, 1]) * axes).sum(-1), -((pos[:, 8] - pos[:, 2]) * axes).sum(-1)])
-
-
-def hip_axis_along_view(pos, C):
-    """(F,) squared cosine between the hip axis and the camera's line of sight to the pelvis:
-    1 where the hips point at the camera (a side view: the legs' sideways offsets lie in depth),
-    0 where they lie across it (the pixels see those offsets)."""
-    x = pos[:, 1] - pos[:, 2]
-    ray = pos[:, 0] - C
-    cos = (x * ray).sum(-1) / (x.norm(dim=-1) * ray.norm(dim=-1)).clamp(min=1e-9)
-    return cos ** 2
+    return ((pos[:, [7, 8]] - pos[:, [1, 2]]) * axes[:, None]).sum(-1) * axes.new_tensor([1.0, -1.0])
 
 
 def leg_lateral_term(pos, axes, view_weight, mean: float, sigma: float):
     """Weighted mean over frames of ((outward offset − mean) / sigma)² summed over both ankles, the
     offsets along ``axes`` (:func:`hip_axes` of the solver's body, so that turning the hips does not
-    pay) and each frame weighted by ``view_weight`` (:func:`hip_axis_along_view`, also the
-    solver's): a Gaussian prior on how far each foot stands out from under its hip, where the pixels
+    pay) and each frame weighted by ``view_weight`` (lean.hip_axis_along_view, also the solver's): a Gaussian prior on how far each foot stands out from under its hip, where the pixels
     cannot tell."""
     z = (_outward_offsets(pos, axes) - mean) / sigma
     return _weighted_mean((z ** 2).sum(-1), view_weight)
@@ -317,12 +307,6 @@ def path_prior_term(d_x):
 
 def scale_prior_term(log_s):
     return (log_s ** 2).sum()
-
-
-def torch_stack(tensors):
-    import torch
-
-    return torch.stack(tensors, -1)
 
 
 def torch_einsum(*args):
@@ -392,7 +376,8 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
         d_x = torch.zeros(F, 3, dtype=dt, requires_grad=True)
         with torch.no_grad():
             pos_in = body(torch.zeros(F, len(free), 3, dtype=dt), torch.zeros(F, 3, dtype=dt), torch.zeros(1, dtype=dt))[2]
-        view_w, axes_in = hip_axis_along_view(pos_in, C), hip_axes(pos_in)   # the solver's: no gradient turns the hips
+        joints_in = pos_in.numpy().astype(np.float64)   # the solver's body: no gradient turns the hips away
+        view_w, axes_in = T(hip_axis_along_view(joints_in, np.asarray(centres)[ids])), T(hip_axes(joints_in))
         hold = np.exp(-np.arange(F) * (30.0 / fps) / max(s.start_hold_frames, 1e-6))[:, None] * np.ones(24)
         for k, name in enumerate(skeleton.CONTACT_NAMES):   # a planted heel/toe point's joint: mostly the still term's
             hold[:, skeleton.SITE_PARENTS[name]] *= 1.0 - (1.0 - s.start_hold_planted) * contact[:, k]
