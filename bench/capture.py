@@ -22,6 +22,7 @@ average is printed too, since wall time on a shared machine says little.
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 
 import numpy as np
@@ -210,6 +211,30 @@ def run_cli(argv, env=None, cwd=REPO) -> dict:
     watcher.join()
     return {"rc": child.returncode, "wall_s": time.perf_counter() - start, "cpu_s": usage.ru_utime + usage.ru_stime,
             "peak_mib": peak[0], "stderr": err.decode(errors="replace")}
+
+
+def pose_look_cpu(clip, looks: int = 30) -> float:
+    """CPU seconds of one BlazePose look (tracking mode) on this machine now: the median over
+    three rounds of ``looks`` frames of ``clip``, after a first look that builds the graph.
+
+    The unit the tests judge tracking's CPU time in: the same commit tracks a clip in half or in
+    twice the CPU time depending on the day's CPU, and BlazePose is most of tracking's cost."""
+    from wham_blender.io.video import iter_frames
+    from wham_blender.people.detection import BlazePose
+
+    frames = [frame for _, frame in itertools.islice(iter_frames(str(clip)), looks)]
+    model = BlazePose(tracking=True)
+    try:
+        model.estimate(frames[0])
+        rounds = []
+        for _ in range(3):
+            start = time.process_time()
+            for frame in frames:
+                model.estimate(frame)
+            rounds.append((time.process_time() - start) / len(frames))
+    finally:
+        model.close()
+    return float(np.median(rounds))
 
 
 def whole_command(clip: Path, folder: Path, person: str = "subject") -> tuple[float, float, float]:

@@ -5,7 +5,10 @@ A synthetic crowd made from the rendered walker of the crossing clip: 5 or 40 pa
 ones pasted over the shorter. Each clip is tracked by the real CLI in a child process of its own;
 its peak RSS (the child's own high-water mark) and CPU time come from ``bench.capture.run_cli``
 (CPU time, not wall-clock, so a busy machine does not fail the test), the pose graph count and
-the people seen from the tracks file.
+the people seen from the tracks file. The CPU time is judged in units of this machine's own
+BlazePose look (one tracking-mode ``estimate`` on a crowd frame, measured before and after the
+runs): the same commit tracks 60 frames in 4.6 or in 10-13 CPU-seconds depending on the day's
+CPU, so a fixed floor in seconds fails on a slow machine and misses a regression on a fast one.
 """
 from __future__ import annotations
 
@@ -22,7 +25,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from bench.capture import _write, run_cli as run_child  # noqa: E402  (the bench's clip writer and measured run)
+from bench.capture import _write, pose_look_cpu as look_cost, run_cli as run_child  # noqa: E402  (the bench's clip writer, measured run and look)
 
 WIDTH, HEIGHT, FPS, FRAMES = 640, 360, 15, 60
 
@@ -107,22 +110,31 @@ CLIPS = ((5, 5), (40, 40), (40, 41))  # (walkers, seed): the crowd twice, as two
 
 @pytest.fixture(scope="module")
 def crowds(tmp_path_factory):
-    """{(walkers, seed): (run, people meta, tracks file)}."""
+    """{(walkers, seed): (run, people meta, tracks file)}, and under "look" the CPU seconds of one
+    BlazePose look on this machine (the mean of one measure before and one after the runs)."""
     folder = tmp_path_factory.mktemp("crowd")
     out = {}
+    clips = {key: _write(folder / f"crowd{key[0]}_{key[1]}.mp4", crowd_frames(*key), (WIDTH, HEIGHT), FPS)
+             for key in CLIPS}
+    before = look_cost(clips[CLIPS[-1]])
     for walkers, seed in CLIPS:
-        clip = _write(folder / f"crowd{walkers}_{seed}.mp4", crowd_frames(walkers, seed=seed), (WIDTH, HEIGHT), FPS)
+        clip = clips[walkers, seed]
         tracks = folder / f"crowd{walkers}_{seed}.npz"
         run = run_child(["track", str(clip), "-o", str(tracks)])
         assert run["rc"] == 0, run["stderr"][-2000:]
         out[walkers, seed] = (run, people_meta(tracks), tracks)
+    out["look"] = (before + look_cost(clips[CLIPS[-1]])) / 2
+    for walkers, seed in CLIPS:
+        run, people, _ = out[walkers, seed]
         print(f"{walkers} walkers (seed {seed}): peak {run['peak_mib']:.0f} MiB, CPU {run['cpu_s']:.1f} s "
-              f"({FRAMES / run['cpu_s']:.1f} frames per CPU-second), people {out[walkers, seed][1]}")
+              f"({FRAMES / run['cpu_s']:.1f} frames per CPU-second, "
+              f"{run['cpu_s'] / FRAMES / out['look']:.1f} BlazePose looks' worth a frame; "
+              f"one look {1000 * out['look']:.1f} ms), people {people}")
     return out
 
 
 def test_pose_graphs_are_a_fixed_pool_however_many_people_are_in_view(crowds):
-    for _, people, _ in crowds.values():
+    for _, people, _ in (crowds[key] for key in CLIPS):
         assert people["max_followed"] == 3
         assert people["pose_graphs"] <= people["max_followed"]
     for seed in (40, 41):
@@ -144,7 +156,10 @@ def test_time_does_not_depend_on_the_people_in_view(crowds):
         # measured: 40 walkers cost 1.3-1.4x what 5 do (both follow 3 people); before the bound, 40 walkers
         # meant a follower each and a still-mode look at every HOG box
         assert many <= 1.5 * few + 2.0, (few, many)
-        assert FRAMES / many > 6.0, many  # frames per CPU-second; measured 10-13
+        # all of tracking (start-up, decoding, HOG, association, every look) per frame, in BlazePose
+        # looks: measured 9.4-12.3 over runs (5 walkers: 7.0-7.5), of which 4.7-4.9 looks a frame are
+        # BlazePose's own, on a day of 22-24 ms looks (60 frames took 12-16 CPU-s; 5-6 on a fast day)
+        assert many / FRAMES < 15.0 * crowds["look"], (many, crowds["look"])
 
 
 def test_the_walker_in_front_is_followed_among_a_few_and_someone_tall_among_many(crowds):
@@ -171,6 +186,6 @@ def test_the_walker_in_front_is_followed_among_a_few_and_someone_tall_among_many
 
 
 def test_no_third_party_lines_reach_the_terminal(crowds):
-    for run, _, _ in crowds.values():
+    for run, _, _ in (crowds[key] for key in CLIPS):
         lines = [l for l in run["stderr"].splitlines() if l.strip()]
         assert not lines, lines[:5]

@@ -3,7 +3,8 @@ bounds. The clip has no truth, so only the bounds are asserted: memory, pose gra
 people seen and followed, and a terminal free of third-party lines.
 
 ``../shared/data/real/street.avi`` (1280×720, 50 fps, 205 frames; its README says what it is).
-Measured on the 2-core machine: 14-15 s wall, 16-19 s CPU, 1.0-1.25 GB peak RSS, 3 pose graphs.
+Measured on the 2-core machine: 14-33 s wall, 16-41 s CPU (the day's CPU speed halves or doubles
+it: the CPU time is judged in BlazePose looks), 1.0-1.25 GB peak RSS, 3 pose graphs.
 """
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 
 from conftest import shared_path
-from test_crowd import run_child
+from test_crowd import look_cost, run_child
 
 pytestmark = pytest.mark.slow
 
@@ -29,15 +30,21 @@ def on_street(command: str, folder) -> tuple[object, object, dict]:
 
 @pytest.fixture(scope="module")
 def street(tmp_path_factory):
+    """(the measured run, its results meta, the CPU seconds of one BlazePose look on this machine:
+    the mean of one measure before and one after the capture)."""
+    clip = shared_path("data", "real", "street.avi")
+    before = look_cost(clip)
     _, out, run = on_street("capture", tmp_path_factory.mktemp("street"))
+    look = (before + look_cost(clip)) / 2
     with np.load(out) as data:
         meta = json.loads(str(data["meta"]))
-    print(f"street: peak {run['peak_mib']:.0f} MiB, CPU {run['cpu_s']:.1f} s, people {meta['info']['people']}")
-    return run, meta
+    print(f"street: peak {run['peak_mib']:.0f} MiB, CPU {run['cpu_s']:.1f} s ({run['cpu_s'] / look:.0f} BlazePose "
+          f"looks' worth; one look {1000 * look:.1f} ms), people {meta['info']['people']}")
+    return run, meta, look
 
 
 def test_memory_and_pose_graphs_are_bounded(street):
-    run, meta = street
+    run, meta, _ = street
     people = meta["info"]["people"]
     assert run["peak_mib"] < 2048  # the goal; measured 1.0-1.25 GB (14.7 GB and rising before the bound)
     assert people["pose_graphs"] <= people["max_followed"] == 3
@@ -51,8 +58,12 @@ def test_the_crowd_is_seen_but_not_followed(street):
 
 
 def test_cpu_time_is_bounded(street):
-    # measured 18 s of CPU for the 4.1 s clip (before the bound: 13 min of CPU had not finished it)
-    assert street[0]["cpu_s"] < 40
+    # in units of this machine's BlazePose look (bench.capture.pose_look_cpu): measured 1721 looks' worth
+    # for the 4.1 s clip, 676 of them BlazePose's own (40.6 s of CPU on a day of 23.6 ms looks, 16-19 s on a
+    # fast day; 1460 at the commit that bounded the crowd, before the focal and translation estimates;
+    # before the bound, 13 min of CPU had not finished it)
+    run, _, look = street
+    assert run["cpu_s"] < 2100 * look, (run["cpu_s"], look)
 
 
 def test_no_third_party_lines_reach_the_terminal(street):
