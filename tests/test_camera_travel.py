@@ -148,8 +148,9 @@ def test_the_travelling_camera_is_found_and_fixes_the_world(travelling):
     # spine's direction 11.3 -> 4.9° off the truth's, MPJPE 87 -> 64 mm, W-MPJPE100 92 -> 91, FS 3.8 -> 3.8.
     assert q_on["cam_path%"] < 7.0 and q_off["cam_path%"] > 3 * q_on["cam_path%"]
     assert q_on["RTE"] < 3.0 < q_off["RTE"]
-    assert q_on["W-MPJPE100"] < 130.0 and q_on["WA-MPJPE100"] < 85.0
-    assert q_on["slope_deg"] < 0.5 and q_on["FS"] < 6.5 < q_off["FS"]
+    # measured W-MPJPE100 91.2, WA-MPJPE100 64.2, FS 3.75 (limits 130 / 85 / 6.5 before the fifth round of issue 28)
+    assert q_on["W-MPJPE100"] < 110.0 and q_on["WA-MPJPE100"] < 75.0
+    assert q_on["slope_deg"] < 0.5 and q_on["FS"] < 4.5 < q_off["FS"]
     assert q_on["tilt_deg"] < 1.5 and on.info["world"]["vertical_lines"]["used"]
     assert q_on["spine_err"] < 7.0 and q_on["MPJPE"] < 75.0     # the body stands up (world/lean.py)
     assert abs(on.intrinsics[0, 0] / truth.intrinsics[0, 0] - 1) < 0.1

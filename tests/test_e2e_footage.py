@@ -34,8 +34,10 @@ LIMITS = {
     # turned those frames' pose by 4-7°), 88 mm since (2026-12-24, docs/motion-quality.md); the
     # limit is the measured value + 25 %.
     # MPJPE, PA-MPJPE, WA-MPJPE100: measured 81.7 / 52.0 / 65.6 mm with the per-person bone
-    # lengths of issue 28 (95.3 / 64.8 / 75.6 before), limits at measured + a margin.
-    "MPJPE": 95.0, "PA-MPJPE": 60.0, "WA-MPJPE100": 75.0, "W-MPJPE100": 110.0, "RTE": 6.0,
+    # lengths of issue 28 (95.3 / 64.8 / 75.6 before), 61.0 / 49.4 / 63.7 with the side lean undone
+    # and the leg prior (issue 28, fifth round); limits at measured + a margin (tightened then from
+    # 95 / 60 / 75).
+    "MPJPE": 72.0, "PA-MPJPE": 55.0, "WA-MPJPE100": 72.0, "W-MPJPE100": 110.0, "RTE": 6.0,
 }
 
 

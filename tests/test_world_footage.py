@@ -73,9 +73,10 @@ def test_turning_view_meets_the_measured_quality(captures):
     assert on["FS"] < 7.0                         # goal 4: missed by 0.6, see docs/motion-quality.md
     assert on["jitter"] < 1.3 * on["jitter_true"]  # goal
     assert on["RTE"] < 3.5                        # goal 3 %
-    assert on["PA-MPJPE"] < 62.0
-    assert on["W-MPJPE100"] < 235.0               # two-frame alignment: see docs/motion-quality.md
-    assert on["WA-MPJPE100"] < 90.0
+    # tightened as the motion improved (62 / 235 / 90 before the fifth round of issue 28)
+    assert on["PA-MPJPE"] < 60.0                  # goal 60
+    assert on["W-MPJPE100"] < 195.0               # two-frame alignment: see docs/motion-quality.md
+    assert on["WA-MPJPE100"] < 80.0
     assert on["spine_err"] < 8.0 and on["MPJPE"] < 90.0   # the body stands up (world/lean.py)
 
 
