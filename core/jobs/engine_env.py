@@ -317,14 +317,16 @@ class EngineInstallJob(Job):
         take_lock(self.env)           # BusyError before anything starts when another Blender installs
         return super().start()
 
-    def _main(self) -> None:
+    # the work, in the job's thread
+    def _run(self):
+        # the lock goes before the job reports its end (Job._main sets it finished after _run): an
+        # operator that sees the install cancelled or done must find the environment free
         try:
-            super()._main()
+            return self._install()
         finally:
             self.env.lock.unlink(missing_ok=True)
 
-    # the work, in the job's thread
-    def _run(self):
+    def _install(self):
         env = self.env
         if not self.force and env.state() == "CURRENT" and env.versions():
             self.progress.stage, self.progress.done, self.progress.total = "checking", 0, 1
