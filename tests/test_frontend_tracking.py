@@ -256,3 +256,52 @@ def test_a_tracks_file_with_a_missing_array_is_a_format_error(tmp_path, tracks):
 def test_bad_settings_are_refused(bad):
     with pytest.raises(InputError):
         TrackingSettings(**bad)
+
+
+def _torso_keypoints(centres, torso=100.0, conf=0.9):
+    """(F, 17, 3) COCO keypoints with only the shoulders and hips placed: a torso ``torso`` px long
+    around each centre (F, 2)."""
+    kp = np.zeros((len(centres), 17, 3), np.float32)
+    for k, (dx, dy) in zip((5, 6, 11, 12), ((-20, -torso / 2), (20, -torso / 2), (-15, torso / 2), (15, torso / 2))):
+        kp[:, k, 0] = centres[:, 0] + dx
+        kp[:, k, 1] = centres[:, 1] + dy
+        kp[:, k, 2] = conf
+    return kp
+
+
+def test_a_pose_that_visits_a_neighbour_and_comes_back_is_an_excursion():
+    """What the street clip's subject did for 4 frames (its pose slid onto the woman beside her): the
+    torso 40 px (0.4 torso lengths) aside and back, on a walker crossing at 10 px a frame."""
+    from wham_blender.people.tracking import pose_excursions
+
+    t = np.arange(60, dtype=np.float64)
+    centres = np.stack([100 + 10 * t, 300 + 0 * t], 1)
+    centres[30:34, 0] += 40
+    frames = np.arange(60) + 7
+    away = pose_excursions(frames, _torso_keypoints(centres), fps=30.0)
+    assert np.flatnonzero(away).tolist() == [30, 31, 32, 33]
+    # one frame of the excursion nearer its person still belongs to it
+    centres[31, 0] -= 25
+    assert np.flatnonzero(pose_excursions(frames, _torso_keypoints(centres), fps=30.0)).tolist() == [30, 31, 32, 33]
+    # off, and frames whose torso is not confidently seen, are never flagged
+    assert not pose_excursions(frames, _torso_keypoints(centres), fps=30.0, seconds=0).any()
+    unsure = _torso_keypoints(centres)
+    unsure[30:34, :, 2] = 0.1
+    assert not pose_excursions(frames, unsure, fps=30.0).any()
+
+
+def test_fast_motion_and_a_move_that_stays_are_not_excursions():
+    from wham_blender.people.tracking import pose_excursions
+
+    t = np.arange(90, dtype=np.float64)
+    running = np.stack([50 + 25 * t, 300 + 40 * np.sin(t / 3)], 1)    # a quarter torso a frame, bobbing
+    assert not pose_excursions(np.arange(90), _torso_keypoints(running), fps=30.0).any()
+    stays = np.stack([100 + 0 * t, 300 + 0 * t], 1)
+    stays[45:, 0] += 80                                                # a jump that stays (a new person)
+    assert not pose_excursions(np.arange(90), _torso_keypoints(stays), fps=30.0).any()
+    gaps = np.flatnonzero(t % 3 != 1)                                   # every third frame missing
+    centres = stays.copy()
+    centres[20:23, 1] -= 50
+    kept = np.isin(np.arange(90), gaps)
+    away = pose_excursions(np.arange(90)[kept], _torso_keypoints(centres[kept]), fps=30.0)
+    assert set(np.arange(90)[kept][away]) == {20, 21, 22} & set(np.arange(90)[kept])

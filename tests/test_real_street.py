@@ -40,11 +40,11 @@ def street(tmp_path_factory):
         meta = json.loads(str(data["meta"]))
     print(f"street: peak {run['peak_mib']:.0f} MiB, CPU {run['cpu_s']:.1f} s ({run['cpu_s'] / look:.0f} BlazePose "
           f"looks' worth; one look {1000 * look:.1f} ms), people {meta['info']['people']}")
-    return run, meta, look
+    return run, meta, look, out
 
 
 def test_memory_and_pose_graphs_are_bounded(street):
-    run, meta, _ = street
+    run, meta, _, _ = street
     people = meta["info"]["people"]
     assert run["peak_mib"] < 2048  # the goal; measured 1.0-1.25 GB (14.7 GB and rising before the bound)
     assert people["pose_graphs"] <= people["max_followed"] == 3
@@ -62,8 +62,23 @@ def test_cpu_time_is_bounded(street):
     # for the 4.1 s clip, 676 of them BlazePose's own (40.6 s of CPU on a day of 23.6 ms looks, 16-19 s on a
     # fast day; 1460 at the commit that bounded the crowd, before the focal and translation estimates;
     # before the bound, 13 min of CPU had not finished it)
-    run, _, look = street
+    run, _, look, _ = street
     assert run["cpu_s"] < 2100 * look, (run["cpu_s"], look)
+
+
+def test_the_subjects_visit_to_her_neighbour_is_dropped(street):
+    """For frames 140-143 BlazePose's tracking window slid onto the woman beside the subject and back
+    (seen on the frames; 0.24-0.46 torso lengths from where the frames around put her torso, every
+    other frame under 0.2): those frames are dropped from her track (a gap the solver fills), and
+    nothing else of hers is."""
+    from wham_blender.io import results as results_mod
+
+    people = street[1]["info"]["people"]
+    assert people["excursion_frames_dropped"] >= 4
+    res = results_mod.load(street[3])
+    subject = max(res.persons.values(), key=lambda p: p.n_frames)
+    missing = sorted(set(range(int(subject.frame_ids[0]), int(subject.frame_ids[-1]) + 1)) - set(subject.frame_ids.tolist()))
+    assert set(range(140, 144)) <= set(missing) and all(138 <= f <= 145 for f in missing), missing
 
 
 def test_no_third_party_lines_reach_the_terminal(street):

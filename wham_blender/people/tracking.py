@@ -71,6 +71,11 @@ class TrackingSettings:
             second a track has been lost (its prediction drifts).
         relink_min_frames: tracklets shorter than this take no part in relinking (a flicker
             fragment must not take a long track's successor).
+        excursion_seconds, excursion_torso: a track's pose that leaves its person for someone
+            beside them and comes back within ``excursion_seconds`` (BlazePose's tracking window
+            slid onto a neighbour) is dropped for those frames: the torso's centre more than
+            ``excursion_torso`` torso lengths from its running median over ± that time
+            (:func:`pose_excursions`). The frames become a gap the solvers fill. 0 turns it off.
         detection: how people are found in each frame.
     """
 
@@ -94,6 +99,8 @@ class TrackingSettings:
     match_size_ratio: float = 1.4
     lost_distance_per_second: float = 0.5
     relink_min_frames: int = 5
+    excursion_seconds: float = 0.2
+    excursion_torso: float = 0.25
     detection: DetectionSettings = field(default_factory=DetectionSettings)
 
     def __post_init__(self):
@@ -564,8 +571,9 @@ def _run_tracking(info: VideoInfo, settings: TrackingSettings, sink, detector, o
                     _collect(collected.setdefault(int(tid), _Collected()), index, person, rgb, int(tid))
             sink.update("track people", done + 1, total)
         graphs, looks = finder.pool.created, finder.looks
-    relinked = _relink(collected, settings, fps)
-    kept = [c for c in relinked if len(c.frames) >= settings.min_track_frames]
+    relinked = [_without_excursions(c, settings, fps) for c in _relink(collected, settings, fps)]
+    dropped = sum(n for _, n in relinked)
+    kept = [c for c, _ in relinked if len(c.frames) >= settings.min_track_frames]
     kept.sort(key=lambda c: int(c.frames[0]))
     tracks = [_make_track(new_id, np.array(c.frames, np.int64), np.stack(c.keypoints), fps,
                           np.stack(c.world), np.stack(c.image)) for new_id, c in enumerate(kept)]
@@ -574,7 +582,7 @@ def _run_tracking(info: VideoInfo, settings: TrackingSettings, sink, detector, o
     notes = {"people": {"seen": seen.count, "most_seen_in_a_frame": seen.most, "tracks": len(tracks),
                         "max_followed": int(d.max_people), "min_height": float(d.min_height),
                         "min_inside": float(d.min_inside), "pose_graphs": int(graphs),
-                        "pose_looks": int(looks)}}
+                        "pose_looks": int(looks), "excursion_frames_dropped": int(dropped)}}
     return Tracks(info, {t.track_id: t for t in tracks}, {**settings.to_dict(), **notes}, origins,
                   seen=seen.rows(), masked=np.asarray(masked, np.float32).reshape(-1, 5))
 
@@ -718,6 +726,71 @@ def _relink(collected: dict[int, _Collected], settings: TrackingSettings, fps: f
     return chains
 
 
+TORSO = (5, 6, 11, 12)   # COCO shoulders and hips
+
+
+def pose_excursions(frame_ids: np.ndarray, keypoints: np.ndarray, fps: float, seconds: float = 0.2,
+                    torso: float = 0.25, min_confidence: float = 0.3) -> np.ndarray:
+    """(F,) bool: the frames in which a track's pose is away on an excursion — its torso centre
+    (the mean of the COCO shoulders and hips) more than ``torso`` torso lengths (shoulder mid →
+    hip mid, the clip's median) from where the frames around it put it.
+
+    Where they put it: over ± ``seconds``, the median of the centre moved back to frame t along
+    the window's median velocity (a running median of the path with its own motion taken out), so
+    a path at any speed, a curve, and a step that stays all stay unflagged; only what leaves and
+    comes back within the window stands out. On the real street clip the subject's pose sat on
+    the woman beside her for 4 frames (0.24–0.46 torso lengths away) while every other frame stayed
+    under 0.2; the frames between two flagged ones up to 3 frames apart are part of the same
+    excursion. Frames without four confident torso points are never flagged.
+    """
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    kp = np.asarray(keypoints, np.float64)
+    n = len(kp)
+    half = int(round(seconds * fps))
+    if half < 1 or torso <= 0 or n < 2 * half + 1:
+        return np.zeros(n, bool)
+    points = kp[:, TORSO]
+    good = (points[..., 2] > min_confidence).all(1)
+    if good.sum() < 2 * half + 1:
+        return np.zeros(n, bool)
+    centre = points[..., :2].mean(1)[good]
+    length = np.linalg.norm(points[:, :2, :2].mean(1) - points[:, 2:, :2].mean(1), axis=1)
+    scale = max(float(np.median(length[good])), 1e-6)
+    time = np.asarray(frame_ids, np.float64)[good]
+    pad = lambda a: np.concatenate([a[:1].repeat(half, 0), a, a[-1:].repeat(half, 0)])  # noqa: E731
+    win_c = sliding_window_view(pad(centre), 2 * half + 1, axis=0)            # (m, 2, W)
+    win_t = sliding_window_view(pad(time), 2 * half + 1)                      # (m, W)
+    step = np.diff(win_c, axis=-1) / np.maximum(np.diff(win_t, axis=-1), 1.0)[:, None]
+    velocity = np.median(step, axis=-1)                                       # (m, 2) px per frame
+    back = win_c - velocity[..., None] * (win_t - time[:, None])[:, None]
+    expected = np.median(back, axis=-1)
+    away_good = np.linalg.norm(centre - expected, axis=1) / scale > torso
+    hits = np.flatnonzero(away_good)
+    for a, b in zip(hits[:-1], hits[1:]):   # one excursion: the frames between two of its frames too
+        if time[b] - time[a] <= 3:
+            away_good[a:b] = True
+    out = np.zeros(n, bool)
+    out[np.flatnonzero(good)] = away_good
+    return out
+
+
+def _without_excursions(c: _Collected, settings: TrackingSettings, fps: float) -> tuple[_Collected, int]:
+    """(the collected rows without their :func:`pose_excursions`, how many were dropped)."""
+    if not c.frames or settings.excursion_seconds <= 0:
+        return c, 0
+    away = pose_excursions(np.asarray(c.frames) // settings.stride, np.stack(c.keypoints), fps,
+                           settings.excursion_seconds, settings.excursion_torso)
+    if not away.any():
+        return c, 0
+    keep = np.flatnonzero(~away)
+    out = _Collected(colour=c.colour, colour_count=c.colour_count)
+    for name in ("frames", "origin", "keypoints", "world", "image"):
+        values = getattr(c, name)
+        setattr(out, name, [values[i] for i in keep])
+    return out, int(away.sum())
+
+
 def _mean_size(c: _Collected) -> float:
     kp = np.stack(c.keypoints)
     good = kp[..., 2] > 0.3
@@ -853,6 +926,7 @@ def follow_seen(video_path, tracks: Tracks, seen_id: int, settings: TrackingSett
     finally:
         still.close()
         follower.model.close()
+    store, _ = _without_excursions(store, settings, fps)
     if len(store.frames) < settings.min_track_frames:
         raise InputError(f"seen person {seen_id} was found in full in {len(store.frames)} frames, fewer than "
                          f"the {settings.min_track_frames} a track needs (too small, hidden or mostly outside the frame)")
