@@ -74,7 +74,7 @@ class TrackingSettings:
         excursion_seconds, excursion_torso: a track's pose that leaves its person for someone
             beside them and comes back within ``excursion_seconds`` (BlazePose's tracking window
             slid onto a neighbour) is dropped for those frames: the torso's centre more than
-            ``excursion_torso`` torso lengths from its running median over ± that time
+            ``excursion_torso`` torso lengths from where the frames within ± that time put it
             (:func:`pose_excursions`). The frames become a gap the solvers fill. 0 turns it off.
         detection: how people are found in each frame.
     """
