@@ -35,8 +35,8 @@ from ..io.npzfile import read_npz
 from ..io.video import VideoInfo, file_sha256, iter_frames, probe_video
 
 TRACKS_FORMAT = "wham-capture-tracks/1"
-CACHE_VERSION = 4  # 2: tracks files keep their metadata in one JSON entry; 3: bounded following, seen people;
-                   # 4: the camera's masks as tracking made them (Tracks.masked)
+CACHE_VERSION = 5  # 2: tracks files keep their metadata in one JSON entry; 3: bounded following, seen people;
+                   # 4: the camera's masks as tracking made them (Tracks.masked); 5: excursions dropped
 
 
 @dataclass(frozen=True)
@@ -741,7 +741,8 @@ def pose_excursions(frame_ids: np.ndarray, keypoints: np.ndarray, fps: float, se
     comes back within the window stands out. On the real street clip the subject's pose sat on
     the woman beside her for 4 frames (0.24–0.46 torso lengths away) while every other frame stayed
     under 0.2; the frames between two flagged ones up to 3 frames apart are part of the same
-    excursion. Frames without four confident torso points are never flagged.
+    excursion. The windows are cut at the track's ends. Frames without four confident torso points
+    are never flagged.
     """
     from numpy.lib.stride_tricks import sliding_window_view
 
@@ -758,13 +759,15 @@ def pose_excursions(frame_ids: np.ndarray, keypoints: np.ndarray, fps: float, se
     length = np.linalg.norm(points[:, :2, :2].mean(1) - points[:, 2:, :2].mean(1), axis=1)
     scale = max(float(np.median(length[good])), 1e-6)
     time = np.asarray(frame_ids, np.float64)[good]
-    pad = lambda a: np.concatenate([a[:1].repeat(half, 0), a, a[-1:].repeat(half, 0)])  # noqa: E731
+    # the windows are cut at the track's ends (NaN padding), not filled with its end frames
+    pad = lambda a: np.concatenate([np.full((half,) + a.shape[1:], np.nan), a,  # noqa: E731
+                                    np.full((half,) + a.shape[1:], np.nan)])
     win_c = sliding_window_view(pad(centre), 2 * half + 1, axis=0)            # (m, 2, W)
     win_t = sliding_window_view(pad(time), 2 * half + 1)                      # (m, W)
     step = np.diff(win_c, axis=-1) / np.maximum(np.diff(win_t, axis=-1), 1.0)[:, None]
-    velocity = np.median(step, axis=-1)                                       # (m, 2) px per frame
+    velocity = np.nanmedian(step, axis=-1)                                    # (m, 2) px per frame
     back = win_c - velocity[..., None] * (win_t - time[:, None])[:, None]
-    expected = np.median(back, axis=-1)
+    expected = np.nanmedian(back, axis=-1)
     away_good = np.linalg.norm(centre - expected, axis=1) / scale > torso
     hits = np.flatnonzero(away_good)
     for a, b in zip(hits[:-1], hits[1:]):   # one excursion: the frames between two of its frames too
