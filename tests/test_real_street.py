@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from conftest import shared_path
-from test_crowd import look_cost, run_child
+from bench.capture import pose_look_cpu as look_cost, run_cli as run_child
 
 pytestmark = pytest.mark.slow
 

@@ -749,7 +749,7 @@ def pose_excursions(frame_ids: np.ndarray, keypoints: np.ndarray, fps: float, se
     kp = np.asarray(keypoints, np.float64)
     n = len(kp)
     half = int(round(seconds * fps))
-    if half < 1 or torso <= 0 or n < 2 * half + 1:
+    if half < 1 or torso <= 0:
         return np.zeros(n, bool)
     points = kp[:, TORSO]
     good = (points[..., 2] > min_confidence).all(1)

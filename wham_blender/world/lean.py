@@ -52,13 +52,18 @@ class SideLean:
     path: object = None
 
 
+def hip_axes(joints: np.ndarray) -> np.ndarray:
+    """(F, 3) unit hip axes (right hip → left hip) of world joints (F, 24, 3)."""
+    x = joints[:, 1] - joints[:, 2]
+    return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-9)
+
+
 def hip_axis_along_view(joints: np.ndarray, centres: np.ndarray) -> np.ndarray:
     """(F,) squared cosine between the hip axis of world joints (F, 24, 3) and the line of sight
     from camera centres (F, 3) to the pelvis: 1 where the hips point at the camera (a side view:
     sideways offsets and leans lie in depth), 0 where they lie across it (the pixels see them)."""
-    hips = joints[:, 1] - joints[:, 2]
     ray = joints[:, 0] - centres
-    cos = (hips * ray).sum(1) / np.maximum(np.linalg.norm(hips, axis=1) * np.linalg.norm(ray, axis=1), 1e-9)
+    cos = (hip_axes(joints) * ray).sum(1) / np.maximum(np.linalg.norm(ray, axis=1), 1e-9)
     return cos ** 2
 
 

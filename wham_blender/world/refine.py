@@ -52,7 +52,7 @@ import numpy as np
 from ..body import ground, skeleton
 from ..body.kinematics import head_points
 from .floor import person_height
-from .lean import hip_axis_along_view
+from .lean import hip_axes, hip_axis_along_view
 
 # MediaPipe landmarks of the heel/toe sites (skeleton.CONTACT_NAMES order: L heel, L toe, R heel, R toe)
 SITE_LANDMARKS = (29, 31, 30, 32)
@@ -275,12 +275,6 @@ def penetration_term(sites):
     return (torch.relu(-sites[..., 1]) ** 2).mean()
 
 
-def hip_axes(joints: np.ndarray) -> np.ndarray:
-    """(F, 3) unit hip axes (right hip → left hip) of world joints (F, 24, 3)."""
-    x = joints[:, 1] - joints[:, 2]
-    return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-9)
-
-
 def _outward_offsets(pos, axes):
     """(F, 2): each ankle's offset from its hip along ``axes`` (F, 3), outward positive (left, right; m)."""
     return ((pos[:, [7, 8]] - pos[:, [1, 2]]) * axes[:, None]).sum(-1) * axes.new_tensor([1.0, -1.0])
@@ -288,9 +282,10 @@ def _outward_offsets(pos, axes):
 
 def leg_lateral_term(pos, axes, view_weight, mean: float, sigma: float):
     """Weighted mean over frames of ((outward offset − mean) / sigma)² summed over both ankles, the
-    offsets along ``axes`` (:func:`hip_axes` of the solver's body, so that turning the hips does not
-    pay) and each frame weighted by ``view_weight`` (lean.hip_axis_along_view, also the solver's): a Gaussian prior on how far each foot stands out from under its hip, where the pixels
-    cannot tell."""
+    offsets along ``axes`` (``lean.hip_axes`` of the solver's body, so that turning the hips does
+    not pay) and each frame weighted by ``view_weight`` (``lean.hip_axis_along_view``, also the
+    solver's): a Gaussian prior on how far each foot stands out from under its hip, where the
+    pixels cannot tell."""
     z = (_outward_offsets(pos, axes) - mean) / sigma
     return _weighted_mean((z ** 2).sum(-1), view_weight)
 
