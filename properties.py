@@ -128,6 +128,9 @@ class WHAMCaptureSettings(PropertyGroup):
                                 description="Standing height of the people solved (0 = unknown: solved from the clip, which "
                                 "keeps it near 1.70 m: give it for anyone far from that); a person's own Height "
                                 "in the People list wins")
+    lock_feet: BoolProperty(name="Lock Planted Feet", default=True, update=_inputs_changed,
+                            description="Hold every planted heel and toe exactly still on its footprint by bending "
+                            "the legs after the world stage (the pelvis path is kept)")
     flip_test: BoolProperty(name="Flip Test", default=True,
                             description="Average with the mirrored clip (WHAM checkpoint only; twice the time)", update=_inputs_changed)
     # Bake

@@ -13,6 +13,7 @@ def draw_solve(layout, props, prefs) -> None:
         else:
             layout.label(text="Set the checkpoint in the Preferences", icon='ERROR')
         layout.prop(props, "flip_test")
+    layout.prop(props, "lock_feet")
     layout.prop(props, "actor_height")
     if 0 <= props.tracks_index < len(props.tracks):
         item = props.tracks[props.tracks_index]

@@ -366,9 +366,11 @@ def run_solve(video_path, tracks, camera, settings: CaptureSettings = CaptureSet
     # issue 15: every solver's output goes through the world stage (gravity, one floor at y = 0,
     # whole-clip refinement); it turns the cameras with the world.
     from .world import WorldSettings, run_world
+    from .world.footlock import FootLockSettings
     # the baseline's body is MediaPipe's, which leans away from a side camera (world/lean.py)
     world = run_world(persons, cam_R, cam_position, tracks, camera,
-                      WorldSettings(refine=settings.refine, side_lean=_baseline_side_lean() if solver == "baseline" else None),
+                      WorldSettings(refine=settings.refine, side_lean=_baseline_side_lean() if solver == "baseline" else None,
+                                    foot_lock=FootLockSettings() if settings.foot_lock else None),
                       progress)
     persons, cam_R, cam_position = world.persons, world.cam_R, world.cam_position
     timestamps = getattr(info, "timestamps", None)

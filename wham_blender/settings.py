@@ -40,6 +40,7 @@ class CaptureSettings:
     gyro_units: str = ""            # "rad/s" or "deg/s" for CSV logs whose header does not say
     estimate_focal: bool | None = None  # self-calibrate the focal length: None = when clearly better (world/focal.py)
     refine: bool = True             # world stage: whole-clip refinement (world/refine.py); floor and gravity always
+    foot_lock: bool = True          # world stage: planted feet held on their footprints by leg IK (world/footlock.py)
     segment_people: bool = False    # also mask people out of the background with MediaPipe segmentation
     camera_travel: bool = True      # the camera's own path from the footage (camera/translation.py), in
                                     # metres from the people (world/travel.py); off: the camera only turns
@@ -298,6 +299,8 @@ FLAGS: tuple[Flag, ...] = (
     Flag("--no-flip-test", "flip_test", frozenset({SOLVE}), "turn the flip test off for the WHAM checkpoint", kind="false"),
     Flag("--refine", "refine", frozenset({SOLVE}), "whole-clip refinement of the world motion (default on; gravity and "
          "floor always)", kind="bool"),
+    Flag("--foot-lock", "foot_lock", frozenset({SOLVE}), "hold planted feet exactly still by leg IK after the world "
+         "stage (default on)", kind="bool"),
     Flag("--no-hands", "hands", frozenset({SOLVE}), "do not find hands or solve finger rotations", kind="false"),
     Flag("--hand-model", "hand_model", frozenset({SOLVE}), "MediaPipe hand models: lite (default, half the cost) or full",
          choices=HAND_MODELS),

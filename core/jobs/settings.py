@@ -109,7 +109,8 @@ def settings_from_props(props, prefs) -> StepSettings:
         frame_start=int(props.frame_start), frame_stop=int(props.frame_stop) or None,
         stride=int(props.stride), cache_dir=engine.cache_dir, hmr2_checkpoint=official.get("hmr2", ""),
         vitpose_checkpoint=official.get("vitpose", ""), yolo_weights=official.get("yolo", ""),
-        hands=bool(props.with_hands), max_people=int(props.max_people), height=height_text(props))
+        hands=bool(props.with_hands), max_people=int(props.max_people), height=height_text(props),
+        foot_lock=bool(props.lock_feet))
     bake = BakeSettings(root_mode=props.root_mode, with_mesh=props.with_mesh,
                         with_contacts=props.with_contacts, with_camera=props.with_camera,
                         with_trajectory=props.with_trajectory, with_overlay=props.with_overlay,
@@ -215,7 +216,7 @@ def step_keys(props, prefs, clip_path: str | None = None) -> dict[str, str]:
         "solve": (props.model, engine.checkpoint if props.model == 'CHECKPOINT' else engine.open_model, engine.smpl_dir,
                   props.flip_test, engine.device, props.person_mode,
                   tuple(t.track_id for t in props.tracks if t.use) if props.person_mode == 'SELECTED' else (),
-                  props.with_hands, height_text(props)),
+                  props.with_hands, height_text(props), props.lock_feet),
         "bake": (props.root_mode, props.with_mesh, props.with_contacts, props.with_camera,
                  props.with_trajectory, props.with_overlay, props.interpolate_gaps, props.scene_frame_start),
     }

@@ -11,6 +11,8 @@
 3. The floor height is re-fitted on the refined feet (one shift, same for everyone), and every
    person's contacts are detected on the final motion (body/ground.py: the one detector for every
    solver, refined or not).
+4. :mod:`.footlock` — those contacts' heel/toe points held exactly on their footprints by leg IK
+   (``foot_lock``, on by default in a capture).
 
 :mod:`.focal` (the focal length's source) runs earlier, in the camera stage.
 Importing this package is cheap: torch is imported only when refinement runs.
@@ -32,6 +34,7 @@ class WorldSettings:
     floor: object = None      # floor.FloorSettings (None = defaults)
     refinement: object = None  # refine.RefineSettings (None = defaults)
     side_lean: object = None   # lean.SideLean: undo a solver's lean away from a side camera (None = off)
+    foot_lock: object = None   # footlock.FootLockSettings: planted feet held still by leg IK (None = off)
 
 
 @dataclass
@@ -105,6 +108,11 @@ def run_world(persons: dict, cam_R: np.ndarray, cam_position, tracks, camera, se
     # the contacts every solver writes: the one detector on the final motion, floor y = 0
     persons = {tid: replace(p, contact=floor_mod.person_contacts(p, fps, floor_at_zero=True))
                for tid, p in persons.items()}
+    if settings.foot_lock is not None:
+        from .footlock import lock_feet
+
+        persons = {tid: lock_feet(p, settings.foot_lock) for tid, p in persons.items()}
+        info["foot_lock"] = {str(tid): p.info.get("foot_lock", {}) for tid, p in persons.items()}
     cam_R, centres = floor_mod.apply_floor_camera(cam_R, centres, final)
     info["floor"]["final_shift_m"] = round(-shift, 4)
     # p_results = R p_source + t, p_source in the camera source's y-up world (chan.py exports back through it)

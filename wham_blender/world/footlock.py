@@ -1,0 +1,205 @@
+"""Foot lock: planted heel/toe points held exactly still by leg IK (the world stage's last step).
+
+The refinement holds planted feet with a weighted term, against the pixels, the smoothness and the
+priors, so a held foot still creeps a few mm a frame (3–6 mm/frame on the bench renders); an
+animator would clean that up by hand. As GVHMR's post-processing does (spec refinement-notes.md §4,
+``process_ik``: each contact's target held from the frame before, then IK on the legs), each
+person's legs are bent after the refinement so that every heel/toe point the one contact detector
+finds planted (``person.contact`` > 0.5, body/ground.py) stays on one footprint over its stretch:
+
+1. per heel/toe point and stretch of consecutive planted frames, the footprint is the point's
+   median position over the stretch, on the floor (y = 0) where the point is within
+   ``floor_snap_m`` of it;
+2. per foot and frame, the foot (ankle, foot joint and both points, rigidly) turns about the ankle
+   so that heel → toe points along the two footprints where both are planted, then moves by the
+   mean of its planted points' offsets to their footprints; the move fades in over ``blend_frames``
+   before a stretch and out after it (smoothstep), so the swing never pops;
+3. an analytic two-bone IK moves the ankle there: the hip stays, the knee stays in the leg's bend
+   plane, the thigh and shin turn by their smallest rotations and the ankle's local rotation
+   takes the difference, so the foot's world orientation is kept (a toe that rolls still rolls);
+   an ankle out of the leg's reach is taken as far as ``reach`` × the leg's length.
+
+A stretch whose point travels more than ``max_travel_share`` of the pelvis's travel over it is not
+a footprint but the detector's mistake (a frontal walk, docs/motion-quality.md) and is left alone.
+The pelvis, its path, the spine, the arms, the head and the contacts are untouched: only the legs
+below the hips move (a median 7–11 mm on the bench renders, at most 5–8 cm).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..body import skeleton
+from ..body.ground import person_kinematics
+
+LEGS = ((1, 4, 7, 10, (0, 1)), (2, 5, 8, 11, (2, 3)))   # hip, knee, ankle, foot joint, heel/toe points
+
+
+@dataclass(frozen=True)
+class FootLockSettings:
+    blend_frames: int = 3        # the offset fades in before / out after a planted stretch over this many frames
+    floor_snap_m: float = 0.03   # a footprint this close to the floor is put on it
+    reach: float = 0.999         # of thigh + shin: the furthest the ankle may be from the hip
+    min_frames: int = 2          # shorter planted stretches are not locked
+    # a stretch whose point travels more than this share of the pelvis's travel over it (counted as at
+    # least 0.1 m) is the contact detector's mistake, not a footprint: the foot walks with the body.
+    # Measured: 0.05-0.39 on the bench renders; 0.51-1.14 on the real street clip's frontal walk, where
+    # the detector plants all four points for 1.8 s while the pelvis moves 0.5 m
+    max_travel_share: float = 0.5
+
+
+def _stretches(held: np.ndarray, frame_ids: np.ndarray) -> list[tuple[int, int]]:
+    """[start, end) row ranges of consecutive planted rows (consecutive frame ids)."""
+    out, start = [], None
+    for i in range(len(held) + 1):
+        on = i < len(held) and held[i] and (start is None or frame_ids[i] == frame_ids[i - 1] + 1)
+        if on and start is None:
+            start = i
+        elif not on and start is not None:
+            out.append((start, i))
+            start = i if i < len(held) and held[i] else None
+    return out
+
+
+def _smoothstep(x):
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3 - 2 * x)
+
+
+def foot_moves(sites: np.ndarray, ankles: np.ndarray, contact: np.ndarray, frame_ids: np.ndarray,
+               s: FootLockSettings = FootLockSettings(), pelvis: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(offsets (F, 2, 3), turns (F, 2, 3) rotation vectors): per frame, how each foot (left, right)
+    must turn about its ankle and then move for its planted points to stand on their footprints —
+    turned only where both its heel and toe are planted (heel -> toe onto the footprints' heel -> toe)
+    — faded in and out around each stretch."""
+    from scipy.spatial.transform import Rotation
+
+    F = len(sites)
+    offsets, turns = np.zeros((F, 2, 3)), np.zeros((F, 2, 3))
+    for leg, (_, _, _, _, points) in enumerate(LEGS):
+        target = np.full((F, 2, 3), np.nan)
+        for n, p in enumerate(points):
+            for a, b in _stretches(contact[:, p] > 0.5, frame_ids):
+                if b - a < s.min_frames:
+                    continue
+                if pelvis is not None:
+                    travel = np.linalg.norm(sites[b - 1, p, [0, 2]] - sites[a, p, [0, 2]])
+                    if travel > s.max_travel_share * max(np.linalg.norm(pelvis[b - 1, [0, 2]] - pelvis[a, [0, 2]]), 0.1):
+                        continue
+                t = np.median(sites[a:b, p], axis=0)
+                if abs(t[1]) < s.floor_snap_m:
+                    t[1] = 0.0
+                target[a:b, n] = t
+        has = ~np.isnan(target[..., 0])
+        held = has.any(axis=1)
+        both = has.all(axis=1)
+        pts = sites[:, list(points)]
+        turn = np.zeros((F, 3))
+        if both.any():
+            R = _rotation_between(_unit(pts[both, 1] - pts[both, 0]), _unit(target[both, 1] - target[both, 0]))
+            turn[both] = Rotation.from_matrix(R).as_rotvec()
+        turned = ankles[:, leg, None] + np.einsum("fij,fnj->fni", Rotation.from_rotvec(turn).as_matrix(),
+                                                  pts - ankles[:, leg, None])
+        delta = np.zeros((F, 3))
+        delta[held] = np.nanmean(target[held] - turned[held], axis=1)
+        # fade each held stretch's end moves out into the frames around it
+        fade_d, fade_t, weight = np.zeros((F, 3)), np.zeros((F, 3)), np.zeros(F)
+        for a, b in _stretches(held, frame_ids):
+            for k in range(1, s.blend_frames + 1):
+                w = float(_smoothstep(1.0 - k / (s.blend_frames + 1)))
+                for row, edge in ((a - k, a), (b - 1 + k, b - 1)):
+                    if 0 <= row < F and not held[row] and abs(int(frame_ids[row]) - int(frame_ids[edge])) == k:
+                        fade_d[row] += w * delta[edge]
+                        fade_t[row] += w * turn[edge]
+                        weight[row] += w
+        free = ~held & (weight > 0)
+        over = free & (weight > 1)   # two fades meeting in a short gap: a weighted blend of the two
+        fade_d[over] /= weight[over, None]
+        fade_t[over] /= weight[over, None]
+        delta[free], turn[free] = fade_d[free], fade_t[free]
+        offsets[:, leg], turns[:, leg] = delta, turn
+    return offsets, turns
+
+
+def _rotation_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(F, 3, 3) smallest rotations taking unit vectors u onto v (F, 3)."""
+    axis = np.cross(u, v)
+    s = np.linalg.norm(axis, axis=-1)
+    c = np.clip((u * v).sum(-1), -1.0, 1.0)
+    k = axis / np.maximum(s, 1e-12)[:, None]
+    K = np.zeros((len(u), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    angle = np.arctan2(s, c)[:, None, None]
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def _unit(v):
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def leg_ik(local: np.ndarray, glob: np.ndarray, joints: np.ndarray, leg: int, target: np.ndarray,
+           reach: float = 0.999, turn: np.ndarray | None = None) -> None:
+    """Bend one leg (``LEGS[leg]``) of the (F, 24, 3, 3) local rotations in place so that its ankle
+    reaches ``target`` (F, 3); the foot's world orientation is kept, or turned by ``turn`` (F, 3, 3)."""
+    hip, knee, ankle, _, _ = LEGS[leg]
+    H, K, A = joints[:, hip], joints[:, knee], joints[:, ankle]
+    l1 = np.linalg.norm(K - H, axis=-1)
+    l2 = np.linalg.norm(A - K, axis=-1)
+    to = target - H
+    d = np.linalg.norm(to, axis=-1)
+    # a leg already straighter than ``reach`` may stay as straight
+    d_ok = np.clip(d, np.abs(l1 - l2) + 1e-6, np.maximum(reach * (l1 + l2), np.minimum(np.linalg.norm(A - H, axis=-1), l1 + l2)))
+    u = to / np.maximum(d, 1e-12)[:, None]
+    a = (l1 ** 2 - l2 ** 2 + d_ok ** 2) / (2 * d_ok)
+    r = np.sqrt(np.maximum(l1 ** 2 - a ** 2, 0.0))
+    bend = (K - H) - ((K - H) * u).sum(-1, keepdims=True) * u   # the knee's side of the hip -> ankle line
+    n = _unit(bend)
+    K_new = H + a[:, None] * u + r[:, None] * n
+    A_new = H + d_ok[:, None] * u
+    R_thigh = _rotation_between(_unit(K - H), _unit(K_new - H))
+    R_shin = _rotation_between(_unit(np.einsum("fij,fj->fi", R_thigh, A - K)), _unit(A_new - K_new))
+    g_hip = R_thigh @ glob[:, hip]
+    g_knee = R_shin @ R_thigh @ glob[:, knee]
+    parent = glob[:, skeleton.PARENTS[hip]]
+    local[:, hip] = np.swapaxes(parent, -1, -2) @ g_hip
+    local[:, knee] = np.swapaxes(g_hip, -1, -2) @ g_knee
+    g_ankle = glob[:, ankle] if turn is None else turn @ glob[:, ankle]
+    local[:, ankle] = np.swapaxes(g_knee, -1, -2) @ g_ankle
+
+
+def lock_feet(person, settings: FootLockSettings = FootLockSettings()):
+    """The person with its planted heel/toe points held on their footprints (module docstring);
+    ``info['foot_lock']`` says how many frames were changed and how far the feet were moved (mm)."""
+    from scipy.spatial.transform import Rotation
+
+    if person.contact is None or person.n_frames < 2 or not np.any(np.asarray(person.contact) > 0.5):
+        return person
+    glob, joints, sites = person_kinematics(person)
+    ankles = joints[:, [LEGS[0][2], LEGS[1][2]]]
+    offsets, turns = foot_moves(sites, ankles, np.asarray(person.contact, np.float64), np.asarray(person.frame_ids),
+                                settings, np.asarray(person.trans_world, np.float64))
+    local = np.asarray(person.pose_world, np.float64).copy()
+    shift = np.linalg.norm(offsets, axis=-1)
+    changed = (shift > 0) | (np.linalg.norm(turns, axis=-1) > 0)
+    for leg in range(2):
+        rows = changed[:, leg]
+        if rows.any():
+            part = local[rows]
+            leg_ik(part, glob[rows], joints[rows], leg, ankles[rows, leg] + offsets[rows, leg], settings.reach,
+                   Rotation.from_rotvec(turns[rows, leg]).as_matrix())
+            local[rows] = part
+    _, joints_new = skeleton.forward_kinematics(local, rest_of(person), np.asarray(person.trans_world, np.float64))
+    pose_cam = np.asarray(person.pose_cam, np.float64).copy()
+    pose_cam[:, 1:] = local[:, 1:]   # the camera-frame pose differs in its root only
+    info = dict(person.info)
+    info["foot_lock"] = {"frames_changed": int(changed.any(axis=1).sum()),
+                         "median_mm": round(1000 * float(np.median(shift[changed])), 1) if changed.any() else 0.0,
+                         "max_mm": round(1000 * float(shift.max()), 1)}
+    f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
+    return replace(person, pose_world=f32(local), pose_cam=f32(pose_cam), joints_world=f32(joints_new), info=info)
+
+
+def rest_of(person) -> np.ndarray:
+    return skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
