@@ -32,6 +32,8 @@ import numpy as np
 
 from ..body import skeleton
 from ..body.ground import person_kinematics
+from ..body.kinematics import rotation_between
+from .pins import smoothstep
 
 LEGS = ((1, 4, 7, 10, (0, 1)), (2, 5, 8, 11, (2, 3)))   # hip, knee, ankle, foot joint, heel/toe points
 
@@ -60,11 +62,6 @@ def _stretches(held: np.ndarray, frame_ids: np.ndarray) -> list[tuple[int, int]]
             out.append((start, i))
             start = i if i < len(held) and held[i] else None
     return out
-
-
-def _smoothstep(x):
-    x = np.clip(x, 0.0, 1.0)
-    return x * x * (3 - 2 * x)
 
 
 def foot_moves(sites: np.ndarray, ankles: np.ndarray, contact: np.ndarray, frame_ids: np.ndarray,
@@ -97,7 +94,7 @@ def foot_moves(sites: np.ndarray, ankles: np.ndarray, contact: np.ndarray, frame
         pts = sites[:, list(points)]
         turn = np.zeros((F, 3))
         if both.any():
-            R = _rotation_between(_unit(pts[both, 1] - pts[both, 0]), _unit(target[both, 1] - target[both, 0]))
+            R = rotation_between(_unit(pts[both, 1] - pts[both, 0]), _unit(target[both, 1] - target[both, 0]))
             turn[both] = Rotation.from_matrix(R).as_rotvec()
         turned = ankles[:, leg, None] + np.einsum("fij,fnj->fni", Rotation.from_rotvec(turn).as_matrix(),
                                                   pts - ankles[:, leg, None])
@@ -107,7 +104,7 @@ def foot_moves(sites: np.ndarray, ankles: np.ndarray, contact: np.ndarray, frame
         fade_d, fade_t, weight = np.zeros((F, 3)), np.zeros((F, 3)), np.zeros(F)
         for a, b in _stretches(held, frame_ids):
             for k in range(1, s.blend_frames + 1):
-                w = float(_smoothstep(1.0 - k / (s.blend_frames + 1)))
+                w = float(smoothstep(1.0 - k / (s.blend_frames + 1)))
                 for row, edge in ((a - k, a), (b - 1 + k, b - 1)):
                     if 0 <= row < F and not held[row] and abs(int(frame_ids[row]) - int(frame_ids[edge])) == k:
                         fade_d[row] += w * delta[edge]
@@ -120,19 +117,6 @@ def foot_moves(sites: np.ndarray, ankles: np.ndarray, contact: np.ndarray, frame
         delta[free], turn[free] = fade_d[free], fade_t[free]
         offsets[:, leg], turns[:, leg] = delta, turn
     return offsets, turns
-
-
-def _rotation_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """(F, 3, 3) smallest rotations taking unit vectors u onto v (F, 3)."""
-    axis = np.cross(u, v)
-    s = np.linalg.norm(axis, axis=-1)
-    c = np.clip((u * v).sum(-1), -1.0, 1.0)
-    k = axis / np.maximum(s, 1e-12)[:, None]
-    K = np.zeros((len(u), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    angle = np.arctan2(s, c)[:, None, None]
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
 def _unit(v):
@@ -158,8 +142,8 @@ def leg_ik(local: np.ndarray, glob: np.ndarray, joints: np.ndarray, leg: int, ta
     n = _unit(bend)
     K_new = H + a[:, None] * u + r[:, None] * n
     A_new = H + d_ok[:, None] * u
-    R_thigh = _rotation_between(_unit(K - H), _unit(K_new - H))
-    R_shin = _rotation_between(_unit(np.einsum("fij,fj->fi", R_thigh, A - K)), _unit(A_new - K_new))
+    R_thigh = rotation_between(_unit(K - H), _unit(K_new - H))
+    R_shin = rotation_between(_unit(np.einsum("fij,fj->fi", R_thigh, A - K)), _unit(A_new - K_new))
     g_hip = R_thigh @ glob[:, hip]
     g_knee = R_shin @ R_thigh @ glob[:, knee]
     parent = glob[:, skeleton.PARENTS[hip]]

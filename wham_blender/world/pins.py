@@ -96,7 +96,8 @@ def check_pins(raw, results, a: int, b: int) -> dict[int, dict[int, dict]]:
     return out
 
 
-def _smoothstep(t):
+def smoothstep(t):
+    """3t² − 2t³ of t clipped to [0, 1]: a fade with no step in its slope at either end."""
     t = np.clip(t, 0.0, 1.0)
     return t * t * (3.0 - 2.0 * t)
 
@@ -121,14 +122,14 @@ def pin_curve(frames: np.ndarray, pin_frames, values, lo: int, hi: int, falloff:
         left = k >= 0
         right = k + 1 < len(pf)
         if left and right and pf[k + 1] - pf[k] <= 2 * falloff:
-            out[n] = pv[k] + (pv[k + 1] - pv[k]) * _smoothstep((x - pf[k]) / (pf[k + 1] - pf[k]))
+            out[n] = pv[k] + (pv[k + 1] - pv[k]) * smoothstep((x - pf[k]) / (pf[k + 1] - pf[k]))
             continue
         if left:
             width = min(falloff, hi + 1 - pf[k])
-            out[n] += pv[k] * (1.0 - _smoothstep((x - pf[k]) / width))
+            out[n] += pv[k] * (1.0 - smoothstep((x - pf[k]) / width))
         if right:
             width = min(falloff, pf[k + 1] - (lo - 1))
-            out[n] += pv[k + 1] * (1.0 - _smoothstep((pf[k + 1] - x) / width))
+            out[n] += pv[k + 1] * (1.0 - smoothstep((pf[k + 1] - x) / width))
     return out
 
 
