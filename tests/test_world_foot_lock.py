@@ -25,6 +25,7 @@ from test_baseline_synthetic import K, LEVEL, synthesize
 from test_world_stage import FPS, _Tracks, camera_path, foot_sliding, motion  # noqa: F401  (motion: the fixture)
 
 torch = pytest.importorskip("torch")
+KNEE_MARGIN = 2.0   # deg/frame²; measured -2.5..-0.1 (the locked knee against the refined one), +5.6..+11.5 with no soft reach
 ABOVE_THE_LEGS = [j for j in range(24) if j not in (1, 2, 4, 5, 7, 8, 10, 11)]
 
 
@@ -38,6 +39,16 @@ def _world(motion, seed, lock):
     out = run_world({track.track_id: person}, cam_R, None, _Tracks(track), camera,
                     WorldSettings(foot_lock=footlock.FootLockSettings() if lock else None))
     return next(iter(out.persons.values())), out.info, truth
+
+
+def _knee_acceleration(joints):
+    """Largest angular acceleration (deg/frame²) of either knee's bend."""
+    out = 0.0
+    for hip, knee, ankle in ((1, 4, 7), (2, 5, 8)):
+        u, v = joints[:, hip] - joints[:, knee], joints[:, ankle] - joints[:, knee]
+        angle = np.degrees(np.arccos(np.clip((u * v).sum(-1) / np.linalg.norm(u, axis=-1) / np.linalg.norm(v, axis=-1), -1, 1)))
+        out = max(out, float(np.abs(np.diff(angle, 2)).max()))
+    return out
 
 
 def _held_step_mm(person):
@@ -59,6 +70,7 @@ def test_planted_feet_stand_still_and_nothing_above_the_legs_moves(motion):
                      "FS": (foot_sliding(s_free, truth["sites_world"]), foot_sliding(s_lock, truth["sites_world"])),
                      "PA": (float(metrics.pa_mpjpe(j_free, truth["joints_world"]).mean()),
                             float(metrics.pa_mpjpe(j_lock, truth["joints_world"]).mean())),
+                     "knee": (_knee_acceleration(j_free), _knee_acceleration(j_lock)),
                      "info": info["foot_lock"]})
         # the pelvis path, the spine, arms and head and the contacts are the refinement's, bit for bit
         np.testing.assert_array_equal(locked.trans_world, free.trans_world)
@@ -70,14 +82,15 @@ def test_planted_feet_stand_still_and_nothing_above_the_legs_moves(motion):
         np.testing.assert_array_equal(np.asarray(locked.pose_cam)[:, 1:], np.asarray(locked.pose_world)[:, 1:])
         np.testing.assert_allclose(locked.joints_world, j_lock, atol=1e-5)
     for r in rows:
-        print("\n", {k: tuple(round(v, 2) for v in r[k]) for k in ("held", "FS", "PA")}, r["info"])
+        print("\n", {k: tuple(round(v, 2) for v in r[k]) for k in ("held", "FS", "PA", "knee")}, r["info"])
     for r in rows:
-        # measured: the planted points' step 3.5-5.2 -> 2.0-2.2 mm/frame (what is left is where the
-        # footprint lies beyond the straight leg's reach), foot skating against the truth 4.1-4.9 ->
-        # 2.1-2.8 mm/frame (0.43-0.63x), PA-MPJPE +0.02..+0.46 mm, feet moved at most 49-71 mm
+        # measured: the planted points' step 3.5-5.2 -> 2.3 mm/frame (what is left is where the footprint
+        # lies beyond the leg's soft reach), foot skating against the truth 4.1-4.9 -> 2.5-3.0 mm/frame
+        # (0.50-0.62x), PA-MPJPE +0.00..+0.37 mm, feet moved at most 49-71 mm
         assert r["held"][1] < 0.75 * r["held"][0] and r["held"][1] < 3.0
         assert r["FS"][1] < 0.75 * r["FS"][0]
         assert r["PA"][1] < r["PA"][0] + 0.8
+        assert r["knee"][1] < r["knee"][0] + KNEE_MARGIN   # no knee snapping straight to reach a footprint
         info = next(iter(r["info"].values()))
         assert info["frames_changed"] > 0 and info["max_mm"] < 90.0
 
@@ -121,6 +134,16 @@ def test_leg_ik_reaches_the_target_and_keeps_the_foot():
     j2 = skeleton.forward_kinematics(out, rest, np.zeros((F, 3)))[1]
     np.testing.assert_allclose(np.linalg.norm(j2[:, ankle] - j2[:, hip], axis=-1), 0.99 * length, rtol=1e-9)
     np.testing.assert_allclose(j2[:, ankle], joints[:, hip] + 0.99 / 1.2 * (far - joints[:, hip]), atol=1e-9)
+    # soft reach: past 0.94 of the leg the ankle eases towards it, the further the target the further it goes
+    reached = []
+    for stretch in (0.95, 1.0, 1.2):
+        target = joints[:, hip] + stretch * length[:, None] * (far - joints[:, hip]) / np.linalg.norm(far - joints[:, hip], axis=-1, keepdims=True)
+        out = local.copy()
+        footlock.leg_ik(out, glob, joints, 0, target, reach=0.99, soft=0.94)
+        j2 = skeleton.forward_kinematics(out, rest, np.zeros((F, 3)))[1]
+        reached.append(np.linalg.norm(j2[:, ankle] - j2[:, hip], axis=-1) / length)
+    assert np.all(reached[0] < 0.95) and np.all(reached[0] > 0.94)
+    assert np.all(np.diff(reached, axis=0) > 0) and np.all(reached[2] < 0.99)
 
 
 def test_the_lock_fades_in_and_out_without_a_pop():
@@ -138,6 +161,22 @@ def test_the_lock_fades_in_and_out_without_a_pop():
     assert np.all(turns == 0)                                     # one point planted: the foot does not turn
     step = np.linalg.norm(np.diff(locked, axis=0), axis=-1)
     assert step.max() < 0.05                                      # no jump: at most a few cm in a frame
+
+
+def test_a_point_that_strays_far_from_its_footprint_is_not_locked():
+    """A toe 'planted' for 20 frames while it slides 0.5 m, the pelvis 2 m: under half the pelvis's
+    travel, but 0.25 m from its footprint at the ends (max_spread_m: 0.2)."""
+    F = 20
+    sites = np.zeros((F, 4, 3))
+    sites[:, 1, 0] = np.linspace(0.0, 0.5, F)
+    pelvis = np.c_[np.linspace(0.0, 2.0, F), np.full(F, 0.9), np.zeros(F)]
+    contact = np.zeros((F, 4))
+    contact[:, 1] = 1.0
+    moves, turns = footlock.foot_moves(sites, sites[:, [0, 2]], contact, np.arange(F), pelvis=pelvis)
+    assert np.all(moves == 0) and np.all(turns == 0)
+    sites[:, 1, 0] = np.linspace(0.0, 0.3, F)   # 0.15 m from its footprint at most: locked
+    moves, _ = footlock.foot_moves(sites, sites[:, [0, 2]], contact, np.arange(F), pelvis=pelvis)
+    assert np.abs(moves).max() > 0.1
 
 
 def test_a_foot_that_walks_with_the_body_is_not_locked(motion):

@@ -17,10 +17,12 @@ finds planted (``person.contact`` > 0.5, body/ground.py) stays on one footprint 
 3. an analytic two-bone IK moves the ankle there: the hip stays, the knee stays in the leg's bend
    plane, the thigh and shin turn by their smallest rotations and the ankle's local rotation
    takes the difference, so the foot's world orientation is kept (a toe that rolls still rolls);
-   an ankle out of the leg's reach is taken as far as ``reach`` × the leg's length.
+   past ``soft_reach`` × the leg's length the ankle eases towards the footprint (never past
+   ``reach``), so a footprint beyond the leg does not snap the knee straight.
 
-A stretch whose point travels more than ``max_travel_share`` of the pelvis's travel over it is not
-a footprint but the detector's mistake (a frontal walk, docs/motion-quality.md) and is left alone.
+A stretch whose point travels more than ``max_travel_share`` of the pelvis's travel over it, or
+strays more than ``max_spread_m`` from its footprint, is not a footprint but the detector's mistake
+(a frontal walk, docs/motion-quality.md) and is left alone.
 The pelvis, its path, the spine, the arms, the head and the contacts are untouched: only the legs
 below the hips move (a median 7–11 mm on the bench renders, at most 5–8 cm).
 """
@@ -49,6 +51,15 @@ class FootLockSettings:
     # Measured: 0.05-0.39 on the bench renders; 0.51-1.14 on the real street clip's frontal walk, where
     # the detector plants all four points for 1.8 s while the pelvis moves 0.5 m
     max_travel_share: float = 0.5
+    # ... and so is one whose point strays further than this from its footprint (the bench renders'
+    # stretches: at most 0.17 m; the street clip's one that walks on less than half the pelvis's way: 0.26 m)
+    max_spread_m: float = 0.2
+    # past this share of thigh + shin the ankle eases towards a far footprint instead of snapping the knee
+    # straight (the refined stance leg is often too short in stride to reach its footprint): on the bench
+    # renders the knee's largest angular acceleration stays 5-11 deg/frame² (5-13 unlocked; 9-34 with
+    # 1.0, a knee straightening 144 -> 175 deg in a frame), PA-MPJPE -0.2..-0.6 mm and FS +0.1..+0.5
+    # mm/frame against 1.0
+    soft_reach: float = 0.94
 
 
 def _stretches(held: np.ndarray, frame_ids: np.ndarray) -> list[tuple[int, int]]:
@@ -85,6 +96,8 @@ def foot_moves(sites: np.ndarray, ankles: np.ndarray, contact: np.ndarray, frame
                     if travel > s.max_travel_share * max(np.linalg.norm(pelvis[b - 1, [0, 2]] - pelvis[a, [0, 2]]), 0.1):
                         continue
                 t = np.median(sites[a:b, p], axis=0)
+                if np.linalg.norm(sites[a:b, p] - t, axis=-1).max() > s.max_spread_m:
+                    continue
                 if abs(t[1]) < s.floor_snap_m:
                     t[1] = 0.0
                 target[a:b, n] = t
@@ -124,7 +137,7 @@ def _unit(v):
 
 
 def leg_ik(local: np.ndarray, glob: np.ndarray, joints: np.ndarray, leg: int, target: np.ndarray,
-           reach: float = 0.999, turn: np.ndarray | None = None) -> None:
+           reach: float = 0.999, turn: np.ndarray | None = None, soft: float = 1.0) -> None:
     """Bend one leg (``LEGS[leg]``) of the (F, 24, 3, 3) local rotations in place so that its ankle
     reaches ``target`` (F, 3); the foot's world orientation is kept, or turned by ``turn`` (F, 3, 3)."""
     hip, knee, ankle, _, _ = LEGS[leg]
@@ -133,8 +146,14 @@ def leg_ik(local: np.ndarray, glob: np.ndarray, joints: np.ndarray, leg: int, ta
     l2 = np.linalg.norm(A - K, axis=-1)
     to = target - H
     d = np.linalg.norm(to, axis=-1)
-    # a leg already straighter than ``reach`` may stay as straight
-    d_ok = np.clip(d, np.abs(l1 - l2) + 1e-6, np.maximum(reach * (l1 + l2), np.minimum(np.linalg.norm(A - H, axis=-1), l1 + l2)))
+    # soft reach: past ``soft`` × the leg's length the ankle gets ever less of the way towards a far
+    # target (never past ``reach``), so that the knee does not snap straight; a leg already straighter
+    # may stay as straight
+    full = reach * (l1 + l2)
+    start = np.minimum(soft * (l1 + l2), full - 1e-6)
+    span = full - start
+    eased = np.where(d > start, start + span * (1 - np.exp(-np.maximum(d - start, 0) / np.maximum(span, 1e-9))), d)
+    d_ok = np.clip(np.maximum(eased, np.minimum(d, np.linalg.norm(A - H, axis=-1))), np.abs(l1 - l2) + 1e-6, l1 + l2)
     u = to / np.maximum(d, 1e-12)[:, None]
     a = (l1 ** 2 - l2 ** 2 + d_ok ** 2) / (2 * d_ok)
     r = np.sqrt(np.maximum(l1 ** 2 - a ** 2, 0.0))
@@ -172,7 +191,7 @@ def lock_feet(person, settings: FootLockSettings = FootLockSettings()):
         if rows.any():
             part = local[rows]
             leg_ik(part, glob[rows], joints[rows], leg, ankles[rows, leg] + offsets[rows, leg], settings.reach,
-                   Rotation.from_rotvec(turns[rows, leg]).as_matrix())
+                   Rotation.from_rotvec(turns[rows, leg]).as_matrix(), settings.soft_reach)
             local[rows] = part
     _, joints_new = skeleton.forward_kinematics(local, rest_of(person), np.asarray(person.trans_world, np.float64))
     pose_cam = np.asarray(person.pose_cam, np.float64).copy()
