@@ -25,7 +25,7 @@ from test_baseline_synthetic import K, LEVEL, synthesize
 from test_world_stage import FPS, _Tracks, camera_path, foot_sliding, motion  # noqa: F401  (motion: the fixture)
 
 torch = pytest.importorskip("torch")
-KNEE_MARGIN = 2.0   # deg/frame²; measured -2.5..-0.1 (the locked knee against the refined one), +5.6..+11.5 with no soft reach
+KNEE_MARGIN = 5.0   # deg/frame²; measured -5.1..+3.6 (the locked knee against the refined one), +15..+22 with a hard reach
 ABOVE_THE_LEGS = [j for j in range(24) if j not in (1, 2, 4, 5, 7, 8, 10, 11)]
 
 
@@ -84,9 +84,9 @@ def test_planted_feet_stand_still_and_nothing_above_the_legs_moves(motion):
     for r in rows:
         print("\n", {k: tuple(round(v, 2) for v in r[k]) for k in ("held", "FS", "PA", "knee")}, r["info"])
     for r in rows:
-        # measured: the planted points' step 3.5-5.2 -> 2.3 mm/frame (what is left is where the footprint
-        # lies beyond the leg's soft reach), foot skating against the truth 4.1-4.9 -> 2.5-3.0 mm/frame
-        # (0.50-0.62x), PA-MPJPE +0.00..+0.37 mm, feet moved at most 49-71 mm
+        # measured: the planted points' step 3.5-5.2 -> 2.25-2.32 mm/frame (what is left is where the
+        # footprint lies beyond the leg's soft reach), foot skating against the truth 4.1-4.9 -> 2.4-3.0
+        # mm/frame (0.49-0.65x), PA-MPJPE +0.05..+0.45 mm, feet moved at most 50-67 mm
         assert r["held"][1] < 0.75 * r["held"][0] and r["held"][1] < 3.0
         assert r["FS"][1] < 0.75 * r["FS"][0]
         assert r["PA"][1] < r["PA"][0] + 0.8

@@ -12,8 +12,9 @@ finds planted (``person.contact`` > 0.5, body/ground.py) stays on one footprint 
    ``floor_snap_m`` of it;
 2. per foot and frame, the foot (ankle, foot joint and both points, rigidly) turns about the ankle
    so that heel → toe points along the two footprints where both are planted, then moves by the
-   mean of its planted points' offsets to their footprints; the move fades in over ``blend_frames``
-   before a stretch and out after it (smoothstep), so the swing never pops;
+   weighted mean of its points' offsets to their footprints: each point's offset (and the turn) is
+   held at its stretch's end value and faded out over ``blend_frames`` around it (smoothstep), so
+   neither a point joining or leaving the plant nor the swing pops;
 3. an analytic two-bone IK moves the ankle there: the hip stays, the knee stays in the leg's bend
    plane, the thigh and shin turn by their smallest rotations and the ankle's local rotation
    takes the difference, so the foot's world orientation is kept (a toe that rolls still rolls);
@@ -56,7 +57,7 @@ class FootLockSettings:
     max_spread_m: float = 0.2
     # past this share of thigh + shin the ankle eases towards a far footprint instead of snapping the knee
     # straight (the refined stance leg is often too short in stride to reach its footprint): on the bench
-    # renders the knee's largest angular acceleration stays 5-11 deg/frame² (5-13 unlocked; 9-34 with
+    # renders the knee's largest angular acceleration stays 5-13 deg/frame² (5-13 unlocked; 9-34 with
     # 1.0, a knee straightening 144 -> 175 deg in a frame), PA-MPJPE -0.2..-0.6 mm and FS +0.1..+0.5
     # mm/frame against 1.0
     soft_reach: float = 0.94
@@ -80,7 +81,7 @@ def foot_moves(sites: np.ndarray, ankles: np.ndarray, contact: np.ndarray, frame
     """(offsets (F, 2, 3), turns (F, 2, 3) rotation vectors): per frame, how each foot (left, right)
     must turn about its ankle and then move for its planted points to stand on their footprints —
     turned only where both its heel and toe are planted (heel -> toe onto the footprints' heel -> toe)
-    — faded in and out around each stretch."""
+    — each point's part faded in and out around its own stretches (module docstring)."""
     from scipy.spatial.transform import Rotation
 
     F = len(sites)
@@ -102,34 +103,42 @@ def foot_moves(sites: np.ndarray, ankles: np.ndarray, contact: np.ndarray, frame
                     t[1] = 0.0
                 target[a:b, n] = t
         has = ~np.isnan(target[..., 0])
-        held = has.any(axis=1)
         both = has.all(axis=1)
         pts = sites[:, list(points)]
         turn = np.zeros((F, 3))
         if both.any():
             R = rotation_between(_unit(pts[both, 1] - pts[both, 0]), _unit(target[both, 1] - target[both, 0]))
             turn[both] = Rotation.from_matrix(R).as_rotvec()
+        w_turn, turn = _faded(both, turn, frame_ids, s.blend_frames)
+        turn = turn * w_turn[:, None]
         turned = ankles[:, leg, None] + np.einsum("fij,fnj->fni", Rotation.from_rotvec(turn).as_matrix(),
                                                   pts - ankles[:, leg, None])
-        delta = np.zeros((F, 3))
-        delta[held] = np.nanmean(target[held] - turned[held], axis=1)
-        # fade each held stretch's end moves out into the frames around it
-        fade_d, fade_t, weight = np.zeros((F, 3)), np.zeros((F, 3)), np.zeros(F)
-        for a, b in _stretches(held, frame_ids):
-            for k in range(1, s.blend_frames + 1):
-                w = float(smoothstep(1.0 - k / (s.blend_frames + 1)))
-                for row, edge in ((a - k, a), (b - 1 + k, b - 1)):
-                    if 0 <= row < F and not held[row] and abs(int(frame_ids[row]) - int(frame_ids[edge])) == k:
-                        fade_d[row] += w * delta[edge]
-                        fade_t[row] += w * turn[edge]
-                        weight[row] += w
-        free = ~held & (weight > 0)
-        over = free & (weight > 1)   # two fades meeting in a short gap: a weighted blend of the two
-        fade_d[over] /= weight[over, None]
-        fade_t[over] /= weight[over, None]
-        delta[free], turn[free] = fade_d[free], fade_t[free]
-        offsets[:, leg], turns[:, leg] = delta, turn
+        # each point's offset to its footprint, held at its stretch's end value and faded out around
+        # it; the foot moves by their weighted mean, so a point joining or leaving shifts it smoothly
+        total, weight = np.zeros((F, 3)), np.zeros(F)
+        for n in range(2):
+            w, off = _faded(has[:, n], np.nan_to_num(target[:, n] - turned[:, n]), frame_ids, s.blend_frames)
+            total += w[:, None] * off
+            weight += w
+        offsets[:, leg] = total / np.maximum(weight, 1.0)[:, None]
+        turns[:, leg] = turn
     return offsets, turns
+
+
+def _faded(held: np.ndarray, values: np.ndarray, frame_ids: np.ndarray, blend: int) -> tuple[np.ndarray, np.ndarray]:
+    """(weight (F,), values (F, 3)): 1 and the values on the held rows; on the ``blend`` rows before and
+    after each held stretch a smoothstep weight falling to 0 and the stretch's edge value (where two
+    stretches' fades meet, the heavier one's)."""
+    weight = held.astype(np.float64)
+    out = np.where(held[:, None], values, 0.0)
+    for a, b in _stretches(held, frame_ids):
+        for k in range(1, blend + 1):
+            w = float(smoothstep(1.0 - k / (blend + 1)))
+            for row, edge in ((a - k, a), (b - 1 + k, b - 1)):
+                if 0 <= row < len(held) and not held[row] and abs(int(frame_ids[row]) - int(frame_ids[edge])) == k \
+                        and w > weight[row]:
+                    weight[row], out[row] = w, values[edge]
+    return weight, out
 
 
 def _unit(v):
