@@ -151,7 +151,7 @@ def test_the_travelling_camera_is_found_and_fixes_the_world(travelling):
     assert q_on["cam_path%"] < 7.0 and q_off["cam_path%"] > 3 * q_on["cam_path%"]
     assert q_on["RTE"] < 3.0 < q_off["RTE"]
     # measured W-MPJPE100 91.2, WA-MPJPE100 64.2, FS 3.75 (limits 130 / 85 / 6.5 before the fifth round of issue 28);
-    # with the foot lock (world/footlock.py) W-MPJPE100 94.0, WA-MPJPE100 64.2, FS 2.3
+    # with the foot lock (world/footlock.py) W-MPJPE100 95.7, WA-MPJPE100 64.3, FS 2.1
     assert q_on["W-MPJPE100"] < 110.0 and q_on["WA-MPJPE100"] < 75.0
     assert q_on["slope_deg"] < 0.5 and q_on["FS"] < 3.0 and q_off["FS"] > 4.5
     assert q_on["tilt_deg"] < 1.5 and on.info["world"]["vertical_lines"]["used"]
