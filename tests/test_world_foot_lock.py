@@ -153,7 +153,8 @@ def test_the_lock_fades_in_and_out_without_a_pop():
     sites[:, :, 0] = np.linspace(0.0, 0.3, F)[:, None]           # every point drifts 1 cm a frame
     contact = np.zeros((F, 4))
     contact[10:20, 1] = 1.0                                       # the left toe planted over rows 10-19
-    moves, turns = footlock.foot_moves(sites, sites[:, [0, 2]], contact, np.arange(F))
+    pelvis = np.c_[np.linspace(0.0, 1.0, F), np.full(F, 0.9), np.zeros(F)]   # the body walks on over the toe
+    moves, turns = footlock.foot_moves(sites, sites[:, [0, 2]], contact, np.arange(F), pelvis)
     locked = sites[:, 1] + moves[:, 0]
     assert np.ptp(locked[10:20], axis=0).max() < 1e-12           # still on its footprint
     np.testing.assert_allclose(locked[10], np.median(sites[10:20, 1], axis=0))
@@ -172,10 +173,10 @@ def test_a_point_that_strays_far_from_its_footprint_is_not_locked():
     pelvis = np.c_[np.linspace(0.0, 2.0, F), np.full(F, 0.9), np.zeros(F)]
     contact = np.zeros((F, 4))
     contact[:, 1] = 1.0
-    moves, turns = footlock.foot_moves(sites, sites[:, [0, 2]], contact, np.arange(F), pelvis=pelvis)
+    moves, turns = footlock.foot_moves(sites, sites[:, [0, 2]], contact, np.arange(F), pelvis)
     assert np.all(moves == 0) and np.all(turns == 0)
     sites[:, 1, 0] = np.linspace(0.0, 0.3, F)   # 0.15 m from its footprint at most: locked
-    moves, _ = footlock.foot_moves(sites, sites[:, [0, 2]], contact, np.arange(F), pelvis=pelvis)
+    moves, _ = footlock.foot_moves(sites, sites[:, [0, 2]], contact, np.arange(F), pelvis)
     assert np.abs(moves).max() > 0.1
 
 

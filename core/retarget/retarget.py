@@ -36,6 +36,8 @@ import numpy as np
 
 from ...wham_blender.body import fingers as fg
 from ...wham_blender.body import skeleton
+from ...wham_blender.body.ground import frame_runs
+from ...wham_blender.body.kinematics import two_bone_ik
 from ...wham_blender.body.rotations import make_continuous
 from ...wham_blender.errors import InputError
 from ..scene import armature as armature_mod
@@ -389,22 +391,6 @@ def _frame(direction: np.ndarray, front: np.ndarray, up: np.ndarray) -> np.ndarr
     return np.stack([side, d, np.cross(side, d)], axis=1)
 
 
-def _rotation_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) smallest rotations taking unit-ish vectors u (N, 3) onto v (N, 3)."""
-    u = u / np.linalg.norm(u, axis=-1, keepdims=True)
-    v = v / np.linalg.norm(v, axis=-1, keepdims=True)
-    axis = np.cross(u, v)
-    s = np.linalg.norm(axis, axis=-1)
-    c = np.clip(np.sum(u * v, axis=-1), -1.0, 1.0)
-    k = axis / np.maximum(s, 1e-12)[:, None]
-    K = np.zeros(u.shape[:-1] + (3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 0] = -k[:, 2], k[:, 1], k[:, 2]
-    K[:, 1, 2], K[:, 2, 0], K[:, 2, 1] = -k[:, 0], -k[:, 1], k[:, 0]
-    angle = np.arctan2(s, c)
-    eye = np.eye(3)[None]
-    return eye + np.sin(angle)[:, None, None] * K + (1 - np.cos(angle))[:, None, None] * (K @ K)
-
-
 @dataclass
 class _Rig:
     names: list[str]
@@ -494,7 +480,7 @@ def solve(arm, source: Source, bone_map: BoneMap, feet: str = "follow") -> tuple
             # hip-relative goal: the foot slides exactly as much as the scaled source's.
             world_path = scale * source.joints[:, joint]
             goal = relative.copy()
-            for start, stop in _intervals(planted, source.frame_ids):
+            for start, stop in frame_runs(planted, source.frame_ids):
                 goal[start:stop] = world_path[start:stop] + (relative[start:stop] - world_path[start:stop]).mean(axis=0)
             weight = _contact_weights(planted, source.frame_ids, goal, feet == "pin")
             goal_arm = (goal - world[:3, 3]) @ inv.T
@@ -525,27 +511,12 @@ def _leg_length(rig: _Rig, index: dict, bone_map: BoneMap) -> float:
     return float(np.linalg.norm(k - h) + np.linalg.norm(a - k))
 
 
-def _intervals(mask: np.ndarray, frame_ids: np.ndarray) -> list[tuple[int, int]]:
-    """(start, stop) index runs where ``mask`` holds over consecutive video frames."""
-    runs, start = [], None
-    for i, m in enumerate(mask):
-        gap = i > 0 and frame_ids[i] - frame_ids[i - 1] > 1
-        if start is not None and (not m or gap):
-            runs.append((start, i))
-            start = None
-        if m and start is None:
-            start = i
-    if start is not None:
-        runs.append((start, len(mask)))
-    return runs
-
-
 def _contact_weights(planted, frame_ids, goal, pin: bool) -> np.ndarray:
     """IK weight per frame (F,): 1 in contact, fading out over BLEND_FRAMES; ``pin`` also holds
     ``goal`` (modified in place) at its interval mean, so the foot cannot slide at all."""
     n = len(planted)
     weight = np.zeros(n)
-    for start, stop in _intervals(planted, frame_ids):
+    for start, stop in frame_runs(planted, frame_ids):
         if pin:
             goal[start:stop] = goal[start:stop].mean(axis=0)
         for i in range(max(0, start - BLEND_FRAMES), min(n, stop + BLEND_FRAMES)):
@@ -561,20 +532,7 @@ def _pin_foot(rig, rot, heads, ids, weight, target) -> int:
     if not active.any():
         return 0
     goal = heads[:, ankle] + weight[:, None] * (target - heads[:, ankle])
-    H, K, A = heads[:, hip], heads[:, knee], heads[:, ankle]
-    a = np.linalg.norm(K - H, axis=1)
-    b = np.linalg.norm(A - K, axis=1)
-    to_goal = goal - H
-    d = np.clip(np.linalg.norm(to_goal, axis=1), np.abs(a - b) + 1e-6, a + b - 1e-6)
-    u = to_goal / np.maximum(np.linalg.norm(to_goal, axis=1), 1e-12)[:, None]
-    perp = (K - H) - np.sum((K - H) * u, axis=1)[:, None] * u
-    v = perp / np.maximum(np.linalg.norm(perp, axis=1), 1e-12)[:, None]
-    cos_a = np.clip((a * a + d * d - b * b) / (2 * a * d), -1.0, 1.0)
-    knee_new = H + a[:, None] * (cos_a[:, None] * u + np.sqrt(1 - cos_a ** 2)[:, None] * v)
-    ankle_new = H + d[:, None] * u
-    r1 = _rotation_between(K - H, knee_new - H)
-    shin_dir = np.einsum("fij,fj->fi", r1, A - K)
-    r2 = _rotation_between(shin_dir, ankle_new - knee_new)
+    r1, r2 = two_bone_ik(heads[:, hip], heads[:, knee], heads[:, ankle], goal)
     sel = np.flatnonzero(active)
     chain_thigh = _chain(rig, hip, knee)
     chain_shin = _chain(rig, knee, ankle)

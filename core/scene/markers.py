@@ -23,6 +23,7 @@ import bpy
 import numpy as np
 
 from ...wham_blender.body import skeleton
+from ...wham_blender.body.ground import frame_runs
 from . import coords
 
 CONTACT_THRESHOLD = 0.5
@@ -72,17 +73,9 @@ def ground_height(sites: list[np.ndarray], contacts: list[np.ndarray]) -> float:
 def contact_intervals(contact: np.ndarray, frame_ids: np.ndarray) -> list[ContactInterval]:
     """Planted stretches per foot; a tracking gap always ends a stretch."""
     out = []
-    breaks = np.diff(frame_ids) > 1
     for foot, cols in FOOT_CHANNELS.items():
         planted = contact[:, cols].max(axis=1) > CONTACT_THRESHOLD
-        start = None
-        for row, on in enumerate(planted):
-            if on and start is None:
-                start = row
-            last = row == len(planted) - 1 or breaks[row] or not planted[row + 1]
-            if on and last:
-                out.append(ContactInterval(foot, start, row))
-                start = None
+        out.extend(ContactInterval(foot, start, stop - 1) for start, stop in frame_runs(planted, frame_ids))
     return out
 
 

@@ -63,9 +63,29 @@ def foot_sites(joints: np.ndarray, glob_rot: np.ndarray, rest_joints: np.ndarray
     return sites_from_joints(joints, glob_rot, fake_rest, h)
 
 
+def frame_runs(mask: np.ndarray, frame_ids: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) row ranges where ``mask`` holds over consecutive video frames (a gap in
+    ``frame_ids`` ends a run): a foot's planted stretches, a contact's interval."""
+    runs, start = [], None
+    for i, m in enumerate(mask):
+        if start is not None and (not m or frame_ids[i] - frame_ids[i - 1] > 1):
+            runs.append((start, i))
+            start = None
+        if m and start is None:
+            start = i
+    if start is not None:
+        runs.append((start, len(mask)))
+    return runs
+
+
+def person_rest(person) -> np.ndarray:
+    """A PersonResult's rest skeleton (24, 3): its own, or the default one."""
+    return skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
+
+
 def person_kinematics(person) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(global rotations (F, 24, 3, 3), joints (F, 24, 3), sites (F, 4, 3)) of a PersonResult's world motion."""
-    rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
+    rest = person_rest(person)
     glob, joints = skeleton.forward_kinematics(np.asarray(person.pose_world, np.float64), rest,
                                                np.asarray(person.trans_world, np.float64))
     return glob, joints, foot_sites(joints, glob, rest)

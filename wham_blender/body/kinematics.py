@@ -81,6 +81,29 @@ def rotation_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(axis * angle[:, None]).as_matrix()
 
 
+def two_bone_ik(hip: np.ndarray, knee: np.ndarray, end: np.ndarray, goal: np.ndarray,
+                distance: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(R_upper, R_lower) (F, 3, 3): the world turns that bring the end of a two-bone chain
+    hip → knee → end (F, 3 each) ``distance`` (F,) from the hip towards ``goal`` (F, 3) — by default
+    the goal's own distance, clipped to what the chain reaches. The knee stays on its side of the
+    hip → goal line; the upper bone turns by R_upper about the hip, the lower by R_lower @ R_upper."""
+    l1 = np.linalg.norm(knee - hip, axis=-1)
+    l2 = np.linalg.norm(end - knee, axis=-1)
+    to = goal - hip
+    if distance is None:
+        distance = np.clip(np.linalg.norm(to, axis=-1), np.abs(l1 - l2) + 1e-6, l1 + l2 - 1e-6)
+    u = _normalize(to, 1e-12)[0]
+    along = (l1 ** 2 - l2 ** 2 + distance ** 2) / (2 * distance)
+    out = np.sqrt(np.maximum(l1 ** 2 - along ** 2, 0.0))
+    side = _normalize((knee - hip) - ((knee - hip) * u).sum(-1, keepdims=True) * u, 1e-12)[0]
+    knee_new = hip + along[:, None] * u + out[:, None] * side
+    end_new = hip + distance[:, None] * u
+    r_upper = rotation_between(_normalize(knee - hip)[0], _normalize(knee_new - hip)[0])
+    r_lower = rotation_between(_normalize(np.einsum("fij,fj->fi", r_upper, end - knee))[0],
+                               _normalize(end_new - knee_new)[0])
+    return r_upper, r_lower
+
+
 def _hinge_weight(sin_angle: np.ndarray, full_at_deg: float = 25.0) -> np.ndarray:
     """Trust in a hinge axis from the sine of the bend angle: 0 when straight, 1 past ~25°."""
     return np.clip(sin_angle / np.sin(np.radians(full_at_deg)), 0.0, 1.0) ** 2

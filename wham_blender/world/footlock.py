@@ -34,8 +34,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..body import skeleton
-from ..body.ground import person_kinematics
-from ..body.kinematics import rotation_between
+from ..body.ground import frame_runs, person_kinematics, person_rest
+from ..body.kinematics import rotation_between, two_bone_ik
 from .pins import smoothstep
 
 LEGS = ((1, 4, 7, 10, (0, 1)), (2, 5, 8, 11, (2, 3)))   # hip, knee, ankle, foot joint, heel/toe points
@@ -63,21 +63,8 @@ class FootLockSettings:
     soft_reach: float = 0.94
 
 
-def _stretches(held: np.ndarray, frame_ids: np.ndarray) -> list[tuple[int, int]]:
-    """[start, end) row ranges of consecutive planted rows (consecutive frame ids)."""
-    out, start = [], None
-    for i in range(len(held) + 1):
-        on = i < len(held) and held[i] and (start is None or frame_ids[i] == frame_ids[i - 1] + 1)
-        if on and start is None:
-            start = i
-        elif not on and start is not None:
-            out.append((start, i))
-            start = i if i < len(held) and held[i] else None
-    return out
-
-
-def foot_moves(sites: np.ndarray, ankles: np.ndarray, contact: np.ndarray, frame_ids: np.ndarray,
-               s: FootLockSettings = FootLockSettings(), pelvis: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def foot_moves(sites: np.ndarray, ankles: np.ndarray, contact: np.ndarray, frame_ids: np.ndarray, pelvis: np.ndarray,
+               s: FootLockSettings = FootLockSettings()) -> tuple[np.ndarray, np.ndarray]:
     """(offsets (F, 2, 3), turns (F, 2, 3) rotation vectors): per frame, how each foot (left, right)
     must turn about its ankle and then move for its planted points to stand on their footprints —
     turned only where both its heel and toe are planted (heel -> toe onto the footprints' heel -> toe)
@@ -89,13 +76,12 @@ def foot_moves(sites: np.ndarray, ankles: np.ndarray, contact: np.ndarray, frame
     for leg, (_, _, _, _, points) in enumerate(LEGS):
         target = np.full((F, 2, 3), np.nan)
         for n, p in enumerate(points):
-            for a, b in _stretches(contact[:, p] > 0.5, frame_ids):
+            for a, b in frame_runs(contact[:, p] > 0.5, frame_ids):
                 if b - a < s.min_frames:
                     continue
-                if pelvis is not None:
-                    travel = np.linalg.norm(sites[b - 1, p, [0, 2]] - sites[a, p, [0, 2]])
-                    if travel > s.max_travel_share * max(np.linalg.norm(pelvis[b - 1, [0, 2]] - pelvis[a, [0, 2]]), 0.1):
-                        continue
+                travel = np.linalg.norm(sites[b - 1, p, [0, 2]] - sites[a, p, [0, 2]])
+                if travel > s.max_travel_share * max(np.linalg.norm(pelvis[b - 1, [0, 2]] - pelvis[a, [0, 2]]), 0.1):
+                    continue
                 t = np.median(sites[a:b, p], axis=0)
                 if np.linalg.norm(sites[a:b, p] - t, axis=-1).max() > s.max_spread_m:
                     continue
@@ -131,7 +117,7 @@ def _faded(held: np.ndarray, values: np.ndarray, frame_ids: np.ndarray, blend: i
     stretches' fades meet, the heavier one's)."""
     weight = held.astype(np.float64)
     out = np.where(held[:, None], values, 0.0)
-    for a, b in _stretches(held, frame_ids):
+    for a, b in frame_runs(held, frame_ids):
         for k in range(1, blend + 1):
             w = float(smoothstep(1.0 - k / (blend + 1)))
             for row, edge in ((a - k, a), (b - 1 + k, b - 1)):
@@ -153,8 +139,7 @@ def leg_ik(local: np.ndarray, glob: np.ndarray, joints: np.ndarray, leg: int, ta
     H, K, A = joints[:, hip], joints[:, knee], joints[:, ankle]
     l1 = np.linalg.norm(K - H, axis=-1)
     l2 = np.linalg.norm(A - K, axis=-1)
-    to = target - H
-    d = np.linalg.norm(to, axis=-1)
+    d = np.linalg.norm(target - H, axis=-1)
     # soft reach: past ``soft`` × the leg's length the ankle gets ever less of the way towards a far
     # target (never past ``reach``), so that the knee does not snap straight; a leg already straighter
     # may stay as straight
@@ -163,15 +148,7 @@ def leg_ik(local: np.ndarray, glob: np.ndarray, joints: np.ndarray, leg: int, ta
     span = full - start
     eased = np.where(d > start, start + span * (1 - np.exp(-np.maximum(d - start, 0) / np.maximum(span, 1e-9))), d)
     d_ok = np.clip(np.maximum(eased, np.minimum(d, np.linalg.norm(A - H, axis=-1))), np.abs(l1 - l2) + 1e-6, l1 + l2)
-    u = to / np.maximum(d, 1e-12)[:, None]
-    a = (l1 ** 2 - l2 ** 2 + d_ok ** 2) / (2 * d_ok)
-    r = np.sqrt(np.maximum(l1 ** 2 - a ** 2, 0.0))
-    bend = (K - H) - ((K - H) * u).sum(-1, keepdims=True) * u   # the knee's side of the hip -> ankle line
-    n = _unit(bend)
-    K_new = H + a[:, None] * u + r[:, None] * n
-    A_new = H + d_ok[:, None] * u
-    R_thigh = rotation_between(_unit(K - H), _unit(K_new - H))
-    R_shin = rotation_between(_unit(np.einsum("fij,fj->fi", R_thigh, A - K)), _unit(A_new - K_new))
+    R_thigh, R_shin = two_bone_ik(H, K, A, target, d_ok)
     g_hip = R_thigh @ glob[:, hip]
     g_knee = R_shin @ R_thigh @ glob[:, knee]
     parent = glob[:, skeleton.PARENTS[hip]]
@@ -191,7 +168,7 @@ def lock_feet(person, settings: FootLockSettings = FootLockSettings()):
     glob, joints, sites = person_kinematics(person)
     ankles = joints[:, [LEGS[0][2], LEGS[1][2]]]
     offsets, turns = foot_moves(sites, ankles, np.asarray(person.contact, np.float64), np.asarray(person.frame_ids),
-                                settings, np.asarray(person.trans_world, np.float64))
+                                np.asarray(person.trans_world, np.float64), settings)
     local = np.asarray(person.pose_world, np.float64).copy()
     shift = np.linalg.norm(offsets, axis=-1)
     changed = (shift > 0) | (np.linalg.norm(turns, axis=-1) > 0)
@@ -202,7 +179,7 @@ def lock_feet(person, settings: FootLockSettings = FootLockSettings()):
             leg_ik(part, glob[rows], joints[rows], leg, ankles[rows, leg] + offsets[rows, leg], settings.reach,
                    Rotation.from_rotvec(turns[rows, leg]).as_matrix(), settings.soft_reach)
             local[rows] = part
-    _, joints_new = skeleton.forward_kinematics(local, rest_of(person), np.asarray(person.trans_world, np.float64))
+    _, joints_new = skeleton.forward_kinematics(local, person_rest(person), np.asarray(person.trans_world, np.float64))
     pose_cam = np.asarray(person.pose_cam, np.float64).copy()
     pose_cam[:, 1:] = local[:, 1:]   # the camera-frame pose differs in its root only
     info = dict(person.info)
@@ -212,6 +189,3 @@ def lock_feet(person, settings: FootLockSettings = FootLockSettings()):
     f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
     return replace(person, pose_world=f32(local), pose_cam=f32(pose_cam), joints_world=f32(joints_new), info=info)
 
-
-def rest_of(person) -> np.ndarray:
-    return skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)

@@ -124,7 +124,7 @@ def _path_over_planted_feet(person, pose_world, Rcam, centres, fps, path) -> np.
     """The pelvis path of the turned body: its camera-frame position (unchanged by a turn about the
     pelvis) fused with velocities that keep its planted feet still (body/ground.world_path), as the
     baseline solver builds it."""
-    rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
+    rest = ground.person_rest(person)
     anchor = np.einsum("fji,fj->fi", Rcam, np.asarray(person.trans_cam, np.float64)) + centres
     glob, joints = skeleton.forward_kinematics(pose_world, rest, anchor)
     sites = ground.foot_sites(joints, glob, rest)

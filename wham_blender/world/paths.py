@@ -34,7 +34,7 @@ def camera_consistent(person, cam_R: np.ndarray, centres: np.ndarray | None, fps
                       anchor_seconds: float = ANCHOR_SECONDS, depth_seconds: float = DEPTH_SECONDS):
     """A new PersonResult whose world root orientation and path follow the cameras (y-up world)."""
     ids = np.asarray(person.frame_ids)
-    rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
+    rest = ground.person_rest(person)
     R = np.asarray(cam_R, np.float64)[ids]
     c = np.zeros((len(ids), 3)) if centres is None else np.asarray(centres, np.float64)[ids]
     pose_world = np.array(person.pose_world, np.float64, copy=True)

@@ -140,6 +140,7 @@ def pin_person(person, pins: dict, cam_R: np.ndarray, centres: np.ndarray, a: in
     from scipy.spatial.transform import Rotation
 
     from ..body import skeleton
+    from ..body.ground import person_rest
 
     ids = np.asarray(person.frame_ids)
     row_of = {int(f): r for r, f in enumerate(ids)}
@@ -173,7 +174,7 @@ def pin_person(person, pins: dict, cam_R: np.ndarray, centres: np.ndarray, a: in
     if not changed.any():
         return person, info
     rows = np.flatnonzero(changed)
-    rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
+    rest = person_rest(person)
     f32 = lambda x: np.array(x, np.float32)  # noqa: E731
     pose_world, trans_world = f32(person.pose_world), f32(person.trans_world)
     pose_world[rows], trans_world[rows] = pose[rows], trans[rows]

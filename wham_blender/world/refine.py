@@ -341,7 +341,7 @@ def refine_person(person, track, cam_R, centres, K, fps: float, settings: Refine
     try:
         F = person.n_frames
         ids = np.asarray(person.frame_ids)
-        rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
+        rest = ground.person_rest(person)
         height = person_height(rest)
         _, _, sites0 = person_kinematics(person)
         # the feet to hold, from the solver's motion alone (the open network's contact outputs are

@@ -79,8 +79,9 @@ def splice_person(p, q, cam_R: np.ndarray, centres: np.ndarray, a: int, b: int, 
     """The old person ``p`` with the range person ``q`` spliced in (see the module docstring); returns
     (PersonResult, info)."""
     from ..body import skeleton
+    from ..body.ground import person_rest
 
-    rest = skeleton.default_rest_joints() if p.rest_joints is None else np.asarray(p.rest_joints, np.float64)
+    rest = person_rest(p)
     qj = skeleton.forward_kinematics(np.asarray(q.pose_world, np.float64), rest, np.asarray(q.trans_world, np.float64))[1]
     pj = skeleton.forward_kinematics(np.asarray(p.pose_world, np.float64), rest, np.asarray(p.trans_world, np.float64))[1]
     shared, i, j = np.intersect1d(p.frame_ids, q.frame_ids, return_indices=True)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..body import skeleton
-from ..body.ground import foot_sites
+from ..body.ground import foot_sites, person_rest
 
 SPEED_CAP_M = 0.05   # a frame's slowest-point speed counts at most this (m/frame at 30 fps)
 # The travel is used only when the feet stand clearly stiller with it: at most this share of their
@@ -26,7 +26,7 @@ CONFIRM_RATIO = 0.75
 
 def camera_frame_sites(person, cam_R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(frame ids (F,), heel/toe points (F, 4, 3) with the camera at the origin: R_tᵀ × camera frame)."""
-    rest = skeleton.default_rest_joints() if person.rest_joints is None else np.asarray(person.rest_joints, np.float64)
+    rest = person_rest(person)
     glob, joints = skeleton.forward_kinematics(np.asarray(person.pose_cam, np.float64), rest,
                                                np.asarray(person.trans_cam, np.float64))
     sites = foot_sites(joints, glob, rest)
