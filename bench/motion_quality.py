@@ -65,6 +65,11 @@ CLIPS = (
     Clip("moving_b", "007_05", 0.3, 3.0, "moving", 1.8, False, seed=1),
     Clip("moving_c", "007_06", 0.2, 3.0, "moving", 1.2, False, seed=2),
     Clip("dolly", "007_07", 0.1, 3.0, "dolly", 1.5, False, seed=3),
+    # held-out travellers added in the eighth round (the gate and focal misses they showed: docs)
+    Clip("moving_d", "007_10", 0.1, 2.3, "moving", 1.5, False, seed=6),
+    Clip("dolly_b", "007_11", 0.1, 2.4, "dolly", 1.5, False, seed=7),
+    Clip("moving_e", "007_12", 0.0, 2.1, "moving", 1.8, False, seed=8),
+    Clip("dolly_c", "007_09", 0.1, 2.4, "dolly", 1.2, False, seed=9),
     Clip("static0", "007_02", 0.2, 2.4, "static", 0.95, False),
     Clip("short155", "007_08", 0.1, 2.8, "pan_tilt", 1.5, False, seed=4, stature_m=1.55),
     Clip("tall195", "007_09", 0.1, 2.4, "pan_tilt", 2.0, False, seed=5, stature_m=1.95),

@@ -95,6 +95,22 @@ def test_background_that_does_not_fit_one_scene_keeps_the_camera_still():
     assert path.still
 
 
+@pytest.mark.parametrize("seed, drifting", [(0, 60), (1, 24), (2, 28)])
+def test_a_background_three_quarters_rigid_still_gives_the_travel(seed, drifting):
+    """A travelling camera whose background is 70-75 % rigid (the held-out render `dolly_b` of
+    bench/motion_quality.py: 74 %) is still found to travel; the real street clip's crowd leaves
+    60-68 % (held still, and the people's feet must confirm a travel too, world/travel.py)."""
+    centres = np.c_[np.linspace(0, 1.2, T), np.zeros(T), np.zeros(T)]
+    tracks = synthetic_tracks(centres, TURN, seed)
+    rng = np.random.default_rng(5 + seed)
+    for t in range(T):
+        tracks.add(t, 10_000 + np.arange(drifting), rng.uniform(0, 480, (drifting, 2))
+                   + t * rng.normal(0, 2, (drifting, 2)), K)
+    path = translation.path_from_background(tracks, TURN)
+    assert 0.70 <= path.info["inlier_share"] < 0.75     # the scene the test is about (measured 0.715-0.736)
+    assert not path.still and scaled_error(path.centres, centres) < 0.05   # measured 0.021-0.028
+
+
 def test_the_path_travels_with_the_camera_file(tmp_path):
     R = np.repeat(np.eye(3)[None], 5, 0)
     motion = CameraMotion(cam_R=R, cam_angvel=angvel_from_rotations(R, 30.0), source="footage", intrinsics=K,

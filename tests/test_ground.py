@@ -137,3 +137,37 @@ def test_world_path_plants_the_feet_and_follows_the_anchor(walk, seed):
 
     assert sliding(path) < 0.35 * sliding(anchor)                   # measured 0.20-0.26
     assert np.sqrt(np.mean(np.sum((path - walk.root_pos) ** 2, 1))) < 0.02   # measured 0.009-0.010 m
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_brief_lift_inside_a_plant_is_one_plant(walk, seed):
+    """The refinement holds each planted stretch at one place: a plant cut in two by a frame or
+    two of fast motion (a solver's foot jumping while the real one stands) would be held at two
+    places with a jump between (docs/motion-quality.md, eighth round). ``close_gap`` joins such
+    pieces; no real swing is that short, so real steps stay apart."""
+    sites, root = noisy(walk, seed)
+    joined = ground.ContactSettings(close_gap=3)
+    base = ground.detect_contacts(sites, 30.0, root) > 0.5
+    closed = ground.detect_contacts(sites, 30.0, root, settings=joined) > 0.5
+    idx = np.arange(len(sites))
+    for j in range(4):   # only gaps of at most 3 frames are filled; every step taken stays a step
+        assert np.all(closed[:, j] >= base[:, j])
+        runs = ground.frame_runs(closed[:, j], idx)
+        assert all(a - b > 3 for (_, b), (a, _) in zip(runs[:-1], runs[1:]))
+    planted = truth_planted(walk.sites)
+    assert f1(closed, planted) > f1(base, planted) - 0.01
+    # a stance whose foot jumps 25 cm forward in 2 frames in its middle and stays there (as the
+    # refined left foot of the bench's `moving` did, 20 cm at frames 29-30, while the truth's stood)
+    runs = ground.frame_runs(planted[:, 0] & planted[:, 1], idx)
+    a, b = max(runs, key=lambda r: r[1] - r[0])
+    m = (a + b) // 2
+    jumped = sites.copy()
+    jumped[m, :2] += [0.0, 0.0, 0.125]
+    jumped[m + 1:, :2] += [0.0, 0.0, 0.25]
+    cut = ground.detect_contacts(jumped, 30.0, root) > 0.5
+    held = ground.detect_contacts(jumped, 30.0, root, settings=joined) > 0.5
+    inside = slice(m - 2, m + 4)
+    assert not cut[inside, 0].all() and held[inside, 0].all()
+    # at 60 fps the gap is counted in 30 fps frames: the same stance is held at twice the rate
+    fine = np.repeat(jumped, 2, axis=0)
+    assert (ground.detect_contacts(fine, 60.0, np.repeat(root, 2, axis=0), settings=joined)[2 * (m - 2):2 * (m + 4), 0] > 0.5).all()

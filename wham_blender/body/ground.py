@@ -40,6 +40,7 @@ class ContactSettings:
     lift_speed: float = 0.06      # m per 30 fps frame: a contact extends by ``dilate`` frames into slower ones
     dilate: int = 1               # frames: a foot lands and lifts within a frame of what the speed shows
     site_lift: float = 0.04       # m: a planted foot's heel/toe point this much above the other is lifted
+    close_gap: int = 0            # frames at 30 fps: a point lifted at most this long between two plants stays planted
     site_speed: float = np.inf    # m per 30 fps frame: a planted foot's heel/toe point faster than this is not
     root_smoothing: float = 6.0   # Gaussian σ (frames at 30 fps) of the root path the feet are placed on
     smoothing: float = 2.0        # ... and of the feet's own paths
@@ -222,6 +223,13 @@ def detect_contacts(sites: np.ndarray, fps: float, root: np.ndarray | None = Non
         out &= ((h - h.min(2, keepdims=True)).reshape(n, 4) < lift)
     if np.isfinite(s.site_speed):
         out &= site_speed < s.site_speed
+    gap = int(round(s.close_gap / per_30))   # no swing is this short: a lift this brief is one plant cut in two
+    if gap > 0:
+        for j in range(4):
+            runs = frame_runs(out[:, j], np.arange(n))
+            for (_, b), (a, _) in zip(runs[:-1], runs[1:]):
+                if a - b <= gap:
+                    out[b:a, j] = True
     return out.astype(np.float32)
 
 

@@ -65,16 +65,16 @@ class PathShape:
 def path_from_background(tracks: BackgroundTracks, cam_R: np.ndarray, K: np.ndarray | None = None,
                          smooth: float = 0.3, min_gain: float = 3.0, rounds: int = 4, joint_steps: int = 8,
                          damping: float = 0.001, joint_accept: float = 0.35, robust_px: float = 1.0,
-                         min_fit: float = 0.75, max_frames: int = 1200) -> PathShape:
+                         min_fit: float = 0.70, max_frames: int = 1200) -> PathShape:
     """Camera centres (T, 3) from the background corners and the rotations ``cam_R`` (T, 3, 3),
     world-to-camera (see the module docstring); ``K``: intrinsics of the tracked frame (default:
     the tracker's). ``still`` when the travel explains the tracks less than ``min_gain`` times
     better than the camera held still (RMS angle of the tracks that fit: 1.0× on the turning
     renders and the synthetic turning camera, 16–70× on the travelling renders), or when fewer
     than ``min_fit`` of the tracks fit one rigid scene with the travel (moving things not masked,
-    texture too far away to show parallax: measured 0.78–0.97 on the travelling renders of
+    texture too far away to show parallax: measured 0.74–0.98 on the travelling renders of
     bench/motion_quality.py, 0.60–0.68 on the real street clip, whose handheld camera stands and
-    turns). A travelling camera's rotations are then refined with the
+    turns; the feet must confirm the travel too, pipeline/world.travel). A travelling camera's rotations are then refined with the
     path and the depths (``joint_steps`` Gauss–Newton steps; ``damping`` holds each frame's turn
     like that many of its own views): a tracker's rotation fitted without the travel absorbs part
     of the parallax. The refinement is kept only when it explains the tracks far better (robust

@@ -100,7 +100,8 @@ class RefineSettings:
     scale_prior_weight: float = 2.0   # on log scale
     fix_scale: bool = False           # the actor's height is given (--height): the bone lengths stay as solved
     keypoint_threshold: float = 0.3
-    contacts: ground.ContactSettings = ground.ContactSettings()   # the held feet: the one detector's
+    # the held feet: the one detector's, a plant cut by a lift of up to 3 frames held as one (docs/motion-quality.md)
+    contacts: ground.ContactSettings = ground.ContactSettings(close_gap=3)
     heel_lift: float = 0.0            # m; > 0: a planted foot's heel/toe point this much above the other one
                                       # is not held (push-off; off by default: it costs plant2cm, see the docs)
     threads: int = 1                  # one thread: two are 1.6× faster in wall time at the capture's tail
