@@ -131,6 +131,22 @@ def test_the_focal_length_from_vertical_and_horizontal_vanishing_points(seed):
     assert abs(f / K[0, 0] - 1) < 0.03, (f, info)                # 420-424 px measured for 420
 
 
+def test_only_vanishing_points_across_the_principal_point_can_be_perpendicular():
+    """A pitched camera's vertical and horizontal vanishing points lie on opposite sides of the
+    principal point; a point on the vertical one's side is no horizontal VP under any focal length."""
+    c = K[:2, 2]
+    for pitch in (8.0, -8.0, 25.0):   # looking down, up, steeply down
+        R = look(15.0, pitch, 2.0)
+        v = K @ R @ np.array([0.0, -1.0, 0.0])                 # the vertical VP (homogeneous)
+        for d in ([1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, -1.0]):
+            h = K @ R @ np.asarray(d)                           # horizontal directions
+            assert vertical.can_be_perpendicular(v, h, c) and vertical.can_be_perpendicular(-3.0 * v, h, c)
+            # the same point mirrored through c, onto the vertical VP's side (scale-free: any sign)
+            p = h / h[2]
+            mirrored = np.r_[2 * c - p[:2], 1.0]
+            assert not vertical.can_be_perpendicular(v, mirrored, c) and not vertical.can_be_perpendicular(v, -mirrored, c)
+
+
 def test_no_focal_length_from_a_level_camera():
     """A level camera sees the verticals parallel: their vanishing point is at infinity under any
     focal length, so the right angles say nothing about it."""
