@@ -144,7 +144,8 @@ def test_only_vanishing_points_across_the_principal_point_can_be_perpendicular()
             # the same point mirrored through c, onto the vertical VP's side (scale-free: any sign)
             p = h / h[2]
             mirrored = np.r_[2 * c - p[:2], 1.0]
-            assert not vertical.can_be_perpendicular(v, mirrored, c) and not vertical.can_be_perpendicular(v, -mirrored, c)
+            assert not vertical.can_be_perpendicular(v, mirrored, c)
+            assert not vertical.can_be_perpendicular(v, -mirrored, c)
 
 
 def test_no_focal_length_from_a_level_camera():

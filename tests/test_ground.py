@@ -170,4 +170,5 @@ def test_a_brief_lift_inside_a_plant_is_one_plant(walk, seed):
     assert not cut[inside, 0].all() and held[inside, 0].all()
     # at 60 fps the gap is counted in 30 fps frames: the same stance is held at twice the rate
     fine = np.repeat(jumped, 2, axis=0)
-    assert (ground.detect_contacts(fine, 60.0, np.repeat(root, 2, axis=0), settings=joined)[2 * (m - 2):2 * (m + 4), 0] > 0.5).all()
+    held_fine = ground.detect_contacts(fine, 60.0, np.repeat(root, 2, axis=0), settings=joined) > 0.5
+    assert held_fine[2 * (m - 2):2 * (m + 4), 0].all()
