@@ -106,3 +106,25 @@ def test_the_keypoints_ride_with_the_camera_onto_the_footage(baked, crossing_res
                 worst = max(worst, float(np.linalg.norm(px - [u, v])))
                 assert (dot.empty_display_size > 0.001) == (score > 0.3)   # Blender's least size: 0.0001
     assert worst < 0.5, worst
+
+
+def test_jump_to_unsure_skips_a_single_frame_dip(baked):
+    """Jump to Unsure stops where the timeline's `P<id> unsure` markers are: at stretches of at least 3
+    frames below the threshold (world/confidence.low_stretches). A one-frame dip (the near walker's
+    at frame 43 as the far one passes behind it) is no stretch to jump to."""
+    from wham_capture.core.scene.review import CONFIDENCE_PATH, jump_target
+    from wham_capture.core.scene import bake as bake_mod
+
+    arm = bpy.data.objects[baked.baked_armatures.split(",")[0]]
+    curve = next(fc for fc in bake_mod.object_fcurves(arm) if fc.data_path == CONFIDENCE_PATH)
+    n = len(curve.keyframe_points)
+    values = np.full(n, 0.9)
+    values[[9]] = 0.2            # scene frame 10: one frame
+    values[19:23] = 0.2          # scene frames 20-23: a stretch
+    co = np.zeros(2 * n, np.float32)
+    curve.keyframe_points.foreach_get("co", co)
+    co[1::2] = values
+    curve.keyframe_points.foreach_set("co", co)
+    curve.update()
+    assert jump_target([arm], 1) == 20 and jump_target([arm], 20) is None
+    assert jump_target([arm], 60, forward=False) == 20

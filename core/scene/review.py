@@ -26,13 +26,15 @@ def low_threshold(arm) -> float:
 
 
 def unsure_starts(arm) -> np.ndarray:
-    """Scene frames where an unsure stretch (confidence below the bake's threshold) begins."""
+    """Scene frames where an unsure stretch begins: the engine's stretches (``low_stretches``: at least
+    3 frames below the bake's threshold), the same ones the timeline's ``P<id> unsure`` markers
+    show; a single frame that dips below it is no stretch to jump to."""
+    from ...wham_blender.world.confidence import low_stretches
+
     frames, values = confidence_series(arm)
     if not len(frames):
         return frames
-    low = values < low_threshold(arm)
-    begins = low & ~np.concatenate([[False], low[:-1]])
-    return frames[begins]
+    return np.array([frames[first] for first, _ in low_stretches(values, low_threshold(arm))], np.int64)
 
 
 def jump_target(armatures, frame: int, forward: bool = True) -> int | None:
