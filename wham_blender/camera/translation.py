@@ -77,9 +77,9 @@ def path_from_background(tracks: BackgroundTracks, cam_R: np.ndarray, K: np.ndar
     turns; the people's feet must confirm a travel too, world/travel.py). A travelling camera's
     rotations are then refined with the path and the depths (``joint_steps`` Gauss–Newton steps;
     ``damping`` holds each frame's turn like that many of its own views): a tracker's rotation
-    fitted without the travel absorbs part of the parallax. The refinement is kept only when it explains the tracks far better (robust
-    cost at most ``joint_accept`` of before): on the travelling room of tests/test_camera_blender.py
-    it falls to 0.13 of before (the largest rotation error 2.6° → 0.2°, the path error 32 % → 3 %
+    fitted without the travel absorbs part of the parallax. The refinement is kept only when it
+    explains the tracks far better (robust cost at most ``joint_accept`` of before): on the
+    travelling room of tests/test_camera_blender.py it falls to 0.13 of before (the largest rotation error 2.6° → 0.2°, the path error 32 % → 3 %
     of its reach); on the travelling renders to 0.52–0.68, where the refined paths were worse
     (dolly W-MPJPE100 368 → 599 mm), so they keep the tracker's rotations. ``cam_R`` holds the
     rotations the path goes with.

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..body.ground import frame_runs
+
 # COCO-17 body joints 5..16 (shoulders, elbows, wrists, hips, knees, ankles) and the same joints of
 # the SMPL-topology skeleton (body/skeleton.JOINT_NAMES)
 COCO_BODY = np.arange(5, 17)
@@ -76,12 +78,4 @@ def _reprojection(results, person, kp: np.ndarray) -> np.ndarray:
 def low_stretches(confidence: np.ndarray, low: float = LOW, min_frames: int = 3) -> list[tuple[int, int]]:
     """(first, last) frame indices of the runs of at least ``min_frames`` frames below ``low``."""
     below = np.asarray(confidence) < low
-    runs, start = [], None
-    for i, b in enumerate(np.append(below, False)):
-        if b and start is None:
-            start = i
-        elif not b and start is not None:
-            if i - start >= min_frames:
-                runs.append((start, i - 1))
-            start = None
-    return runs
+    return [(a, b - 1) for a, b in frame_runs(below, np.arange(len(below))) if b - a >= min_frames]
